@@ -1,0 +1,3 @@
+# TagReadArray.msg
+std_msgs/Header header          # frame_id: the antenna frame
+TagRead[] reads

@@ -1,0 +1,1 @@
+"""RF-Annotate core library: the paper's pipeline on numpy arrays. Never imports rclpy."""

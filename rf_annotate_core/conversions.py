@@ -1,0 +1,271 @@
+"""The one place where ROS messages and numpy meet.
+
+Works on rclpy messages and on rosbags dataclasses alike (same field names). Reading is
+duck-typed; building takes a :class:`MessageFactory` that returns message classes by their
+full name (``sensor_msgs/msg/Image``), so the same code fills a bag and a publisher.
+Inputs are checked with exceptions that name the field and the fix, never ``assert``.
+"""
+
+from __future__ import annotations
+
+import array
+import importlib
+from collections.abc import Callable, Iterable
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rf_annotate_core.errors import MessageError
+from rf_annotate_core.geometry import quaternion_of, transform_from
+from rf_annotate_core.types import CameraIntrinsics, FloatArray, TagReads
+
+NS_PER_S = 1_000_000_000
+
+COLOR_ENCODINGS = ('rgb8', 'bgr8')
+DEPTH_ENCODINGS = ('16UC1', 'mono16', '32FC1')
+
+
+class MessageFactory(Protocol):
+    """Returns the message class for a full type name such as ``sensor_msgs/msg/Image``."""
+
+    def __call__(self, name: str) -> Any: ...
+
+
+def rosbags_factory(store: Any) -> MessageFactory:
+    """Message classes from a rosbags typestore."""
+    def factory(name: str) -> Any:
+        return store.types[name]
+    return factory
+
+
+def rclpy_factory() -> MessageFactory:
+    """Message classes from the installed rosidl Python packages (rclpy side)."""
+    def factory(name: str) -> Any:
+        pkg, kind, cls = name.split('/')
+        return getattr(importlib.import_module(f'{pkg}.{kind}'), cls)
+    return factory
+
+
+def _is_rosbags(cls: Any) -> bool:
+    return hasattr(cls, '__msgtype__')
+
+
+# --- time -------------------------------------------------------------------------------
+
+def stamp_to_ns(stamp: Any) -> int:
+    """builtin_interfaces/Time to integer nanoseconds."""
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int, factory: MessageFactory) -> Any:
+    """Integer nanoseconds to builtin_interfaces/Time."""
+    sec, nanosec = divmod(int(ns), NS_PER_S)
+    return factory('builtin_interfaces/msg/Time')(sec=sec, nanosec=nanosec)
+
+
+def make_header(stamp_ns: int, frame_id: str, factory: MessageFactory) -> Any:
+    """std_msgs/Header."""
+    return factory('std_msgs/msg/Header')(stamp=ns_to_stamp(stamp_ns, factory), frame_id=frame_id)
+
+
+# --- images -----------------------------------------------------------------------------
+
+def _image_buffer(msg: Any, bytes_per_pixel: int, topic: str) -> NDArray[np.uint8]:
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    data = np.frombuffer(bytes(msg.data) if isinstance(msg.data, array.array) else msg.data,
+                         dtype=np.uint8)
+    if height <= 0 or width <= 0:
+        raise MessageError(f'{topic}: image has no pixels ({width}x{height})')
+    if step < width * bytes_per_pixel:
+        raise MessageError(f'{topic}: step {step} is less than width*{bytes_per_pixel}')
+    if data.size != height * step:
+        msg_ = f'{topic}: data has {data.size} bytes, expected height*step = {height * step}'
+        raise MessageError(msg_)
+    rows = data.reshape(height, step)[:, : width * bytes_per_pixel]
+    return rows
+
+
+def image_to_rgb(msg: Any, topic: str = 'image') -> NDArray[np.uint8]:
+    """sensor_msgs/Image (rgb8 or bgr8) to an (H, W, 3) uint8 RGB array."""
+    enc = str(msg.encoding)
+    if enc not in COLOR_ENCODINGS:
+        raise MessageError(f'{topic}: colour encoding {enc!r} is not supported; use rgb8 or bgr8')
+    rgb = _image_buffer(msg, 3, topic).reshape(int(msg.height), int(msg.width), 3)
+    return np.ascontiguousarray(rgb[..., ::-1] if enc == 'bgr8' else rgb)
+
+
+def image_to_depth(msg: Any, topic: str = 'depth') -> NDArray[np.float32]:
+    """sensor_msgs/Image depth (16UC1 mm or 32FC1 m) to (H, W) float32 metres, 0 = no data."""
+    enc = str(msg.encoding)
+    h, w = int(msg.height), int(msg.width)
+    big = bool(msg.is_bigendian)
+    if enc in ('16UC1', 'mono16'):
+        raw = _image_buffer(msg, 2, topic).copy().view('>u2' if big else '<u2').reshape(h, w)
+        return raw.astype(np.float32) * np.float32(1e-3)
+    if enc == '32FC1':
+        raw32 = _image_buffer(msg, 4, topic).copy().view('>f4' if big else '<f4').reshape(h, w)
+        d = raw32.astype(np.float32)
+        d[~np.isfinite(d) | (d < 0)] = 0.0
+        return d
+    raise MessageError(f'{topic}: depth encoding {enc!r} is not supported; use 16UC1 (mm) or 32FC1 (m)')
+
+
+def _image_msg(stamp_ns: int, frame_id: str, encoding: str, pixels: NDArray[Any],
+               factory: MessageFactory) -> Any:
+    cls = factory('sensor_msgs/msg/Image')
+    h, w = pixels.shape[:2]
+    raw = np.ascontiguousarray(pixels).view(np.uint8).reshape(h, -1)
+    data: Any = raw.reshape(-1) if _is_rosbags(cls) else raw.tobytes()
+    return cls(header=make_header(stamp_ns, frame_id, factory), height=h, width=w,
+               encoding=encoding, is_bigendian=0, step=raw.shape[1], data=data)
+
+
+def rgb_to_image(rgb: NDArray[np.uint8], stamp_ns: int, frame_id: str,
+                 factory: MessageFactory) -> Any:
+    """(H, W, 3) uint8 RGB to sensor_msgs/Image rgb8."""
+    return _image_msg(stamp_ns, frame_id, 'rgb8', rgb.astype(np.uint8, copy=False), factory)
+
+
+def depth_to_image(depth_m: NDArray[np.floating], stamp_ns: int, frame_id: str,
+                   factory: MessageFactory) -> Any:
+    """(H, W) depth in metres to sensor_msgs/Image 16UC1 (mm, 0 = no data)."""
+    mm = np.nan_to_num(np.asarray(depth_m, dtype=np.float64) * 1000.0, nan=0.0)
+    mm = np.clip(np.round(mm), 0, 65535).astype('<u2')
+    return _image_msg(stamp_ns, frame_id, '16UC1', mm, factory)
+
+
+def labels_to_image(labels: NDArray[np.integer], stamp_ns: int, frame_id: str,
+                    factory: MessageFactory) -> Any:
+    """(H, W) label image to sensor_msgs/Image 16UC1."""
+    return _image_msg(stamp_ns, frame_id, '16UC1', np.asarray(labels).astype('<u2'), factory)
+
+
+# --- camera info ------------------------------------------------------------------------
+
+def camera_info_to_intrinsics(msg: Any, topic: str = 'camera_info') -> CameraIntrinsics:
+    """sensor_msgs/CameraInfo to intrinsics (``k`` row-major 3x3)."""
+    k = np.asarray(msg.k, dtype=np.float64)
+    if k.size != 9 or not np.all(np.isfinite(k)) or k[0] <= 0 or k[4] <= 0:
+        raise MessageError(f'{topic}: camera_info k {k.tolist()} is not a valid camera matrix')
+    return CameraIntrinsics.from_k(k, int(msg.width), int(msg.height))
+
+
+def intrinsics_to_camera_info(intr: CameraIntrinsics, stamp_ns: int, frame_id: str,
+                              factory: MessageFactory) -> Any:
+    """Intrinsics to sensor_msgs/CameraInfo (plumb_bob, zero distortion)."""
+    cls = factory('sensor_msgs/msg/CameraInfo')
+    k = intr.k
+    p = np.zeros((3, 4))
+    p[:, :3] = k
+    roi = factory('sensor_msgs/msg/RegionOfInterest')(x_offset=0, y_offset=0, height=0, width=0,
+                                                     do_rectify=False)
+    vec: Callable[[Iterable[float]], Any] = (
+        (lambda v: np.asarray(list(v), dtype=np.float64)) if _is_rosbags(cls) else list)
+    return cls(header=make_header(stamp_ns, frame_id, factory), height=intr.height,
+               width=intr.width, distortion_model='plumb_bob', d=vec([0.0] * 5),
+               k=vec(k.reshape(-1)), r=vec(np.eye(3).reshape(-1)), p=vec(p.reshape(-1)),
+               binning_x=0, binning_y=0, roi=roi)
+
+
+# --- poses and transforms ----------------------------------------------------------------
+
+def pose_to_matrix(pose: Any) -> FloatArray:
+    """geometry_msgs/Pose to a 4x4 transform."""
+    p, q = pose.position, pose.orientation
+    return transform_from([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
+
+
+def transform_to_matrix(tf: Any) -> FloatArray:
+    """geometry_msgs/Transform to a 4x4 transform."""
+    t, q = tf.translation, tf.rotation
+    return transform_from([t.x, t.y, t.z], [q.x, q.y, q.z, q.w])
+
+
+def _quat_msg(t: FloatArray, factory: MessageFactory) -> Any:
+    x, y, z, w = quaternion_of(t)
+    return factory('geometry_msgs/msg/Quaternion')(x=float(x), y=float(y), z=float(z), w=float(w))
+
+
+def matrix_to_pose(t: FloatArray, factory: MessageFactory) -> Any:
+    """4x4 transform to geometry_msgs/Pose."""
+    pos = factory('geometry_msgs/msg/Point')(x=float(t[0, 3]), y=float(t[1, 3]), z=float(t[2, 3]))
+    return factory('geometry_msgs/msg/Pose')(position=pos, orientation=_quat_msg(t, factory))
+
+
+def matrix_to_transform(t: FloatArray, factory: MessageFactory) -> Any:
+    """4x4 transform to geometry_msgs/Transform."""
+    v = factory('geometry_msgs/msg/Vector3')(x=float(t[0, 3]), y=float(t[1, 3]), z=float(t[2, 3]))
+    return factory('geometry_msgs/msg/Transform')(translation=v, rotation=_quat_msg(t, factory))
+
+
+def pose_message_to_matrix(msg: Any) -> tuple[int, str, str, FloatArray]:
+    """nav_msgs/Odometry or geometry_msgs/PoseStamped to (stamp ns, parent, child, T).
+
+    For PoseStamped the child frame is unnamed (empty string).
+    """
+    stamp = stamp_to_ns(msg.header.stamp)
+    if hasattr(msg, 'child_frame_id'):
+        return stamp, str(msg.header.frame_id), str(msg.child_frame_id), pose_to_matrix(msg.pose.pose)
+    return stamp, str(msg.header.frame_id), '', pose_to_matrix(msg.pose)
+
+
+def odometry_msg(t: FloatArray, stamp_ns: int, frame_id: str, child_frame_id: str,
+                 factory: MessageFactory) -> Any:
+    """4x4 pose to nav_msgs/Odometry (zero twist, zero covariance)."""
+    cls = factory('nav_msgs/msg/Odometry')
+    cov: Any = np.zeros(36) if _is_rosbags(cls) else [0.0] * 36
+    pwc = factory('geometry_msgs/msg/PoseWithCovariance')(pose=matrix_to_pose(t, factory),
+                                                         covariance=cov)
+    zero = factory('geometry_msgs/msg/Vector3')(x=0.0, y=0.0, z=0.0)
+    twist = factory('geometry_msgs/msg/Twist')(linear=zero, angular=zero)
+    cov2: Any = np.zeros(36) if _is_rosbags(cls) else [0.0] * 36
+    twc = factory('geometry_msgs/msg/TwistWithCovariance')(twist=twist, covariance=cov2)
+    return cls(header=make_header(stamp_ns, frame_id, factory), child_frame_id=child_frame_id,
+               pose=pwc, twist=twc)
+
+
+def tf_message_to_edges(msg: Any) -> list[tuple[str, str, FloatArray]]:
+    """tf2_msgs/TFMessage to (parent, child, T_parent_child) edges."""
+    return [(str(ts.header.frame_id), str(ts.child_frame_id), transform_to_matrix(ts.transform))
+            for ts in msg.transforms]
+
+
+def tf_message(edges: list[tuple[str, str, FloatArray]], stamp_ns: int,
+               factory: MessageFactory) -> Any:
+    """(parent, child, T) edges to tf2_msgs/TFMessage."""
+    tss = [factory('geometry_msgs/msg/TransformStamped')(
+        header=make_header(stamp_ns, parent, factory), child_frame_id=child,
+        transform=matrix_to_transform(t, factory)) for parent, child, t in edges]
+    return factory('tf2_msgs/msg/TFMessage')(transforms=tss)
+
+
+# --- tag reads ---------------------------------------------------------------------------
+
+def tag_read_array_to_reads(msg: Any, topic: str = '/rfid/tag_reads') -> TagReads:
+    """rf_annotate_msgs/TagReadArray to column-wise :class:`TagReads` (invalid reads dropped)."""
+    reads = list(msg.reads)
+    if not reads:
+        return TagReads.empty()
+    stamp = np.array([stamp_to_ns(r.stamp) for r in reads], dtype=np.int64)
+    epc = np.array([str(r.epc).upper() for r in reads])
+    antenna = np.array([int(r.antenna) for r in reads], dtype=np.int64)
+    rssi = np.array([float(r.rssi) for r in reads], dtype=np.float64)
+    phase = np.array([float(r.phase) for r in reads], dtype=np.float64)
+    period = np.array([float(r.phase_period) for r in reads], dtype=np.float64)
+    freq = np.array([int(r.frequency) for r in reads], dtype=np.int64)
+    ok = (np.isfinite(phase) & np.isfinite(period) & (period > 0) & (freq > 0)
+          & (np.char.str_len(epc) > 0))
+    return TagReads(stamp, epc, antenna, rssi, phase, period, freq).select(ok)
+
+
+def reads_to_tag_read_array(reads: TagReads, stamp_ns: int, frame_id: str,
+                            factory: MessageFactory) -> Any:
+    """Column-wise reads to rf_annotate_msgs/TagReadArray."""
+    cls = factory('rf_annotate_msgs/msg/TagRead')
+    items = [cls(stamp=ns_to_stamp(int(reads.stamp_ns[i]), factory), epc=str(reads.epc[i]),
+                 antenna=int(reads.antenna[i]), rssi=float(reads.rssi[i]),
+                 phase=float(reads.phase[i]), phase_period=float(reads.phase_period[i]),
+                 frequency=int(reads.frequency_khz[i])) for i in range(len(reads))]
+    return factory('rf_annotate_msgs/msg/TagReadArray')(
+        header=make_header(stamp_ns, frame_id, factory), reads=items)
