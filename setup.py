@@ -41,6 +41,7 @@ setup(
         'matplotlib>=3.7',
         'pillow>=10',
         'tqdm>=4.66',
+        'pyyaml>=6',
     ],
     extras_require={
         'dev': [

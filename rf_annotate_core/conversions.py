@@ -108,7 +108,8 @@ def image_to_depth(msg: Any, topic: str = 'depth') -> NDArray[np.float32]:
         d = raw32.astype(np.float32)
         d[~np.isfinite(d) | (d < 0)] = 0.0
         return d
-    raise MessageError(f'{topic}: depth encoding {enc!r} is not supported; use 16UC1 (mm) or 32FC1 (m)')
+    msg_ = f'{topic}: depth encoding {enc!r} is not supported; use 16UC1 (mm) or 32FC1 (m)'
+    raise MessageError(msg_)
 
 
 def _image_msg(stamp_ns: int, frame_id: str, encoding: str, pixels: NDArray[Any],
@@ -206,7 +207,8 @@ def pose_message_to_matrix(msg: Any) -> tuple[int, str, str, FloatArray]:
     """
     stamp = stamp_to_ns(msg.header.stamp)
     if hasattr(msg, 'child_frame_id'):
-        return stamp, str(msg.header.frame_id), str(msg.child_frame_id), pose_to_matrix(msg.pose.pose)
+        child = str(msg.child_frame_id)
+        return stamp, str(msg.header.frame_id), child, pose_to_matrix(msg.pose.pose)
     return stamp, str(msg.header.frame_id), '', pose_to_matrix(msg.pose)
 
 

@@ -6,14 +6,14 @@ Quaternions are (x, y, z, w) as in geometry_msgs; poses are 4x4 ``T_parent_child
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
 from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.types import CameraIntrinsics, FloatArray
 
 
-def transform_from(translation: NDArray[np.floating], quaternion_xyzw: NDArray[np.floating],
+def transform_from(translation: ArrayLike, quaternion_xyzw: ArrayLike,
                    ) -> FloatArray:
     """4x4 transform from a translation (m) and a unit quaternion (x, y, z, w)."""
     q = np.asarray(quaternion_xyzw, dtype=np.float64)
@@ -48,7 +48,7 @@ def apply(t: FloatArray, points: NDArray[np.floating]) -> FloatArray:
 
 
 def look_at(eye: NDArray[np.floating], target: NDArray[np.floating],
-            up: NDArray[np.floating] = np.array([0.0, 0.0, 1.0])) -> FloatArray:
+            up: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> FloatArray:
     """Pose of an optical frame (z forward, x right, y down) at ``eye`` looking at ``target``."""
     eye = np.asarray(eye, dtype=np.float64)
     z = np.asarray(target, dtype=np.float64) - eye

@@ -1,0 +1,300 @@
+"""Offline annotation of one recording: bag in, output directory (design.md contract) out."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rf_annotate_core import output as out_mod
+from rf_annotate_core.bagio import Recording, SyncConfig, TopicConfig
+from rf_annotate_core.errors import BagError
+from rf_annotate_core.output import LabelMap, OutputDirectory
+from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator, SceneResult
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class AnnotateOptions:
+    """How one recording is read and written.
+
+    Attributes:
+        topics: Input topic names.
+        sync: Stamp pairing tolerances.
+        label_map: EPC (prefix) -> class name; None names categories by EPC.
+        overlays: Write pictures for people into ``overlays/``.
+        overlay_stride: Write an overlay for every n-th frame.
+        report: Write ``report.png`` (profiles, w(t), reward matrix).
+        progress: Show a progress bar on stderr.
+    """
+
+    topics: TopicConfig = field(default_factory=TopicConfig)
+    sync: SyncConfig = field(default_factory=SyncConfig)
+    label_map: LabelMap | None = None
+    overlays: bool = True
+    overlay_stride: int = 5
+    report: bool = True
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class TagSummary:
+    """One tag's outcome."""
+
+    epc: str
+    category: str
+    track_id: int | None
+    confidence: float
+    reads: int
+    reason: str = ''
+
+
+@dataclass(frozen=True)
+class AnnotateSummary:
+    """What ``annotate_bag`` did, for the command's closing lines and for tests."""
+
+    bag: Path
+    out: Path
+    frames: int
+    recording_s: float
+    seconds: float
+    tracks: int
+    tags: tuple[TagSummary, ...]
+    unmatched_tracks: tuple[int, ...]
+    skipped: dict[str, int]
+    timings: dict[str, float]
+
+    @property
+    def assignments(self) -> tuple[TagSummary, ...]:
+        """The tags that were matched to a track."""
+        return tuple(t for t in self.tags if t.track_id is not None)
+
+    def lines(self) -> list[str]:
+        """Human-readable summary."""
+        rt = self.seconds / self.recording_s if self.recording_s > 0 else float('nan')
+        out = [f'{self.bag}: {self.frames} frames, {self.tracks} tracks, '
+               f'{len(self.assignments)}/{len(self.tags)} tags matched '
+               f'in {self.seconds:.1f} s ({rt:.2f} x recording time) -> {self.out}']
+        for t in self.tags:
+            if t.track_id is None:
+                out.append(f'  {t.epc}  unmatched ({t.reason or "no track"}), {t.reads} reads')
+            else:
+                out.append(f'  {t.epc}  -> track {t.track_id:3d}  confidence {t.confidence:.2f}'
+                           f'  [{t.category}]')
+        if self.unmatched_tracks:
+            out.append(f'  unmatched tracks: {", ".join(map(str, self.unmatched_tracks))}')
+        if self.skipped:
+            out.append('  skipped: ' + ', '.join(f'{k} x{v}' for k, v in sorted(self.skipped.items())))
+        return out
+
+
+def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None = None,
+                 options: AnnotateOptions | None = None) -> AnnotateSummary:
+    """Annotate one recording and write the output directory (whole or not at all)."""
+    config = config or PipelineConfig()
+    options = options or AnnotateOptions()
+    bag, out = Path(bag), Path(out)
+    out_mod.check_output_dir(out)
+    t_start = time.perf_counter()
+    with Recording(bag, options.topics, options.sync) as rec:
+        t0 = time.perf_counter()
+        static = rec.static_scene()
+        annotator = SceneAnnotator(config)
+        annotator.add_reads(static.reads)
+        n_color = sum(c.msgcount for c in rec._connections(options.topics.color,
+                                                           ('sensor_msgs/msg/Image',)))
+        thumbs: dict[int, bytes] = {}
+        decode_s = time.perf_counter() - t0
+        for frame in _progress(rec.frames(), n_color, options.progress, bag.name):
+            t1 = time.perf_counter()
+            annotator.add_frame(frame)
+            if options.overlays and frame.index % max(1, options.overlay_stride) == 0:
+                thumbs[frame.index] = out_mod.jpeg_bytes(frame.color)
+            decode_s -= time.perf_counter() - t1
+        decode_s += time.perf_counter() - t0
+        if not annotator.records:
+            msg = f'{bag}: no usable frames'
+            raise BagError(msg)
+        result = annotator.solve()
+        t_write = time.perf_counter()
+        tags = _write(out, bag, annotator, result, options, thumbs, static.reads.epc)
+        timings = {'bag decode': max(0.0, decode_s - sum(annotator.timings.values())),
+                   **annotator.timings, 'output writing': time.perf_counter() - t_write}
+        matched_ids = set(result.epc_of_track)
+        return AnnotateSummary(
+            bag=bag, out=out, frames=len(annotator.records), recording_s=_span_s(annotator),
+            seconds=time.perf_counter() - t_start, tracks=len(result.tracks), tags=tags,
+            unmatched_tracks=tuple(t.track_id for t in result.tracks
+                                   if t.track_id not in matched_ids),
+            skipped=dict(rec.stats.skipped), timings=timings)
+
+
+def _span_s(annotator: SceneAnnotator) -> float:
+    recs = annotator.records
+    if len(recs) < 2:
+        return 0.0
+    n = len(recs)
+    return (recs[-1].stamp_ns - recs[0].stamp_ns) * 1e-9 * n / (n - 1)
+
+
+def _progress(items: Any, total: int, enabled: bool, name: str) -> Any:
+    if not enabled:
+        return items
+    from tqdm import tqdm
+
+    return tqdm(items, total=total, desc=f'annotate {name}', unit='frame', leave=False)
+
+
+def _write(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneResult,
+           options: AnnotateOptions, thumbs: dict[int, bytes],
+           read_epcs: NDArray[np.str_]) -> tuple[TagSummary, ...]:
+    label_map = options.label_map or LabelMap({})
+    category_names = sorted({label_map.category_of(e) for e in result.epcs})
+    category_id = {name: i + 1 for i, name in enumerate(category_names)}
+    reads_per_epc = dict(zip(*np.unique(read_epcs, return_counts=True)))
+    track_of_epc = {epc: tid for tid, epc in result.epc_of_track.items()}
+    names = {result.label_of_epc(e): _short_name(e, label_map) for e in result.epcs}
+    images: list[dict[str, Any]] = []
+    annotations: list[dict[str, Any]] = []
+    sheet: list[NDArray[np.uint8]] = []
+    with OutputDirectory(out) as od:
+        for rec in annotator.records:
+            labels = annotator.labelled_mask(rec, result)
+            name = f'{rec.index:06d}.png'
+            out_mod.write_png16(od.path(out_mod.MASKS, name), labels)
+            out_mod.write_png16(od.path(out_mod.TRACK_MASKS, name),
+                                annotator.track_mask(rec, result))
+            h, w = rec.shape
+            images.append({'id': rec.index + 1, 'file_name': f'{out_mod.MASKS}/{name}',
+                           'width': w, 'height': h, 'stamp_ns': int(rec.stamp_ns)})
+            annotations.extend(_annotations(rec.index + 1, labels, result, category_id,
+                                            label_map, track_of_epc, len(annotations)))
+            if rec.index in thumbs:
+                pic = out_mod.overlay_image(out_mod.from_jpeg(thumbs[rec.index]), labels, names,
+                                            len(result.epcs))
+                from PIL import Image
+
+                Image.fromarray(pic).save(od.path(out_mod.OVERLAYS, f'{rec.index:06d}.jpg'),
+                                          quality=90)
+                sheet.append(pic)
+        if sheet:
+            from PIL import Image
+
+            step = max(1, len(sheet) // 12)
+            Image.fromarray(out_mod.contact_sheet(sheet[::step][:12])).save(
+                od.path(out_mod.OVERLAYS, 'summary.jpg'), quality=90)
+        od.write_json('annotations.json', {
+            'info': {'description': f'RF-Annotate labels of {bag.name}', 'version': '1.0'},
+            'images': images,
+            'categories': [{'id': i, 'name': n, 'supercategory': 'object'}
+                           for n, i in category_id.items()],
+            'annotations': annotations})
+        tags = _tag_summaries(result, label_map, reads_per_epc)
+        od.write_json('assignments.json', _assignments_json(bag, annotator, result, tags))
+        if options.report:
+            _write_report(od.path('report.png'), annotator, result)
+    return tags
+
+
+def _short_name(epc: str, label_map: LabelMap) -> str:
+    cat = label_map.category_of(epc)
+    return f'{cat} ..{epc[-4:]}' if cat != epc else f'..{epc[-6:]}'
+
+
+def _annotations(image_id: int, labels: NDArray[np.uint16], result: SceneResult,
+                 category_id: dict[str, int], label_map: LabelMap, track_of_epc: dict[str, int],
+                 first_id: int) -> list[dict[str, Any]]:
+    anns = []
+    for value in np.unique(labels):
+        if value == 0:
+            continue
+        epc = result.epcs[int(value) - 1]
+        mask = labels == value
+        tid = track_of_epc[epc]
+        anns.append({'id': first_id + len(anns) + 1, 'image_id': image_id,
+                     'category_id': category_id[label_map.category_of(epc)],
+                     'segmentation': out_mod.encode_rle(mask), 'area': int(mask.sum()),
+                     'bbox': out_mod.bbox_of(mask), 'iscrowd': 0, 'epc': epc,
+                     'track_id': int(tid), 'score': round(result.confidence_of_track[tid], 4),
+                     'label': int(value)})
+    return anns
+
+
+def _tag_summaries(result: SceneResult, label_map: LabelMap,
+                   reads_per_epc: dict[Any, Any]) -> tuple[TagSummary, ...]:
+    track_of_epc = {epc: tid for tid, epc in result.epc_of_track.items()}
+    reasons = _unmatched_reasons(result)
+    return tuple(
+        TagSummary(epc=e, category=label_map.category_of(e), track_id=track_of_epc.get(e),
+                   confidence=result.confidence_of_track.get(track_of_epc.get(e, -1), 0.0),
+                   reads=int(reads_per_epc.get(e, 0)),
+                   reason='' if e in track_of_epc else reasons.get(e, 'no track'))
+        for e in result.epcs)
+
+
+def _unmatched_reasons(result: SceneResult) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in getattr(result.match, 'unmatched_tags', ()):
+        index, reason = _index_reason(item)
+        if 0 <= index < len(result.epcs):
+            out[result.epcs[index]] = reason
+    return out
+
+
+def _index_reason(item: Any) -> tuple[int, str]:
+    if isinstance(item, tuple | list):
+        return int(item[0]), str(item[1]) if len(item) > 1 else ''
+    if hasattr(item, 'index'):
+        return int(item.index), str(getattr(item, 'reason', ''))
+    return int(item), ''
+
+
+def _assignments_json(bag: Path, annotator: SceneAnnotator, result: SceneResult,
+                      tags: tuple[TagSummary, ...]) -> dict[str, Any]:
+    pairs = {(a.track_index, a.tag_index): a for a in result.match.pairs}
+    reward_of = {result.epcs[j]: a for (_i, j), a in pairs.items()}
+    return {
+        'bag': str(bag.resolve()),
+        'matcher': result.matcher,
+        'segmenter': annotator.config.segmenter,
+        'frames': len(annotator.records),
+        'tags': [{'epc': t.epc, 'label': result.label_of_epc(t.epc) if t.track_id else None,
+                  'track_id': t.track_id, 'category': t.category,
+                  'confidence': round(t.confidence, 4),
+                  'reward': _round(getattr(reward_of.get(t.epc), 'reward', None)),
+                  'normalised_reward': _round(getattr(reward_of.get(t.epc), 'normalised_reward',
+                                                      None)),
+                  'reads': t.reads} for t in tags],
+        'tracks': [{'track_id': tr.track_id, 'epc': result.epc_of_track.get(tr.track_id),
+                    'centroid': [round(float(v), 4) for v in tr.centroid],
+                    'points': int(len(tr.points)), 'seen_frames': int(tr.seen_count),
+                    'expected_frames': int(tr.expected_count)} for tr in result.tracks],
+        'unmatched_tags': [{'epc': t.epc, 'reason': t.reason} for t in tags if t.track_id is None],
+        'unmatched_tracks': [tr.track_id for tr in result.tracks
+                             if tr.track_id not in result.epc_of_track],
+    }
+
+
+def _round(v: float | None) -> float | None:
+    return None if v is None else round(float(v), 4)
+
+
+def _write_report(path: Path, annotator: SceneAnnotator, result: SceneResult) -> None:
+    from rf_annotate_core.report import write_scene_report
+
+    m = result.match
+    inputs = getattr(m, 'inputs', None)
+    stamps = np.array([r.stamp_ns for r in annotator.records], dtype=np.int64)
+    dsx = getattr(m, 'delta_s_x', getattr(inputs, 'delta_s_x', None))
+    dsy = getattr(m, 'delta_s_y', getattr(inputs, 'delta_s_y', None))
+    writer: Callable[..., Any] = write_scene_report
+    writer(path, frame_stamps_ns=stamps, delta_s_x=dsx, delta_s_y=dsy, w=m.weights,
+           reward=m.reward_matrix, pairs=m.pairs, track_ids=[t.track_id for t in result.tracks],
+           epcs=list(result.epcs))

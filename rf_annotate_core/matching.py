@@ -1,0 +1,516 @@
+"""Similarity matching of registered instances to RFID tags (paper III-C).
+
+The reward of instance x and tag y (paper eq. reward) is
+
+    r(Delta s_x, Delta s_y) = sum_t w(t) (1 - min(1, |Delta s_x(t) - Delta s_y(t)| / F)),
+
+summed over the instants where both profiles have a value (a missing tag value adds
+nothing, which is why the paper uses a reward rather than a loss). The assignment M is the
+maximum-weight bipartite matching of the reward matrix (Hungarian algorithm).
+
+Choice of F. The paper sets F to "the maximum absolute difference between Delta s_x(t) and
+Delta s_y(t) at any instant". Taken per pair, F would rescale every pair by its own worst
+instant and make a perfect match and a poor one score alike, so F here is one scale for the
+whole matrix: the largest |Delta s_x(t) - Delta s_y(t)| over every pair and instant with
+data. Then r = W_xy - sum_t w(t) |Delta s_x(t) - Delta s_y(t)| / F, with W_xy the weight of
+the instants with data: the ranking is a weighted L1 distance and F only sets the units. A
+single multipath outlier inflates F and so compresses every normalised reward towards 1 (it
+cannot reorder them); the ``robust`` matcher, which is not the paper's, takes F as a
+quantile of the differences instead so that thresholds keep their meaning.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import linear_sum_assignment
+
+from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.profiles import (
+    ProfileConfig,
+    differential,
+    informative_weights,
+    instance_profiles,
+    tag_differential_profiles,
+)
+from rf_annotate_core.types import FloatArray, IntArray, TagReads
+
+INELIGIBLE = -1.0
+"""Reward given to pairs with too little overlap before the assignment (below any real one)."""
+
+REASON_NO_TRACKS = 'no tracks'
+REASON_NO_TAGS = 'no tags'
+REASON_NO_READS = 'no tag reads'
+REASON_NO_PROFILE = 'no usable phase runs'
+REASON_NO_TRACK_PROFILE = 'no instance profile'
+REASON_NO_OVERLAP = 'too little overlap with any candidate'
+REASON_BELOW = 'reward below min_reward'
+REASON_LOST = 'not assigned (a better assignment took every candidate)'
+
+
+@dataclass(frozen=True)
+class MatchConfig:
+    """Parameters of similarity matching (paper III-C).
+
+    Attributes:
+        min_reward: Normalised reward (reward / weight of the instants with data, in [0, 1])
+            below which an assigned pair is dropped and both stay unmatched. The paper
+            thresholds nothing; 0 reproduces that.
+        weighted: Use the paper's w(t); False sets w(t) = 1 (the paper's ablation).
+        min_overlap: Least weighted number of instants where both profiles have data for a
+            pair to be eligible at all.
+        robust_quantile: Quantile of |Delta s_x - Delta s_y| taken as F by the ``robust``
+            matcher (the paper's F is the maximum, quantile 1).
+    """
+
+    min_reward: float = 0.5
+    weighted: bool = True
+    min_overlap: float = 5.0
+    robust_quantile: float = 0.95
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.min_reward <= 1.0:
+            msg = f'MatchConfig.min_reward must be in [0, 1], got {self.min_reward}'
+            raise ConfigError(msg)
+        if not self.min_overlap >= 0.0:
+            msg = f'MatchConfig.min_overlap must be >= 0 instants, got {self.min_overlap}'
+            raise ConfigError(msg)
+        if not 0.0 < self.robust_quantile <= 1.0:
+            msg = f'MatchConfig.robust_quantile must be in (0, 1], got {self.robust_quantile}'
+            raise ConfigError(msg)
+
+
+@dataclass(frozen=True)
+class MatchInputs:
+    """Everything a matcher may use, for K tracks, M tags and T frames.
+
+    Attributes:
+        delta_s_x: (K, T-1) differential instance profiles (m).
+        delta_s_y: (M, T-1) differential tag profiles (m), NaN where no evidence.
+        weights: (T-1,) the paper's w(t) computed from ``delta_s_x``.
+        frame_stamps_ns: (T,) frame stamps (ns).
+        track_centroids: (K, 3) world centroids of the tracks (m).
+        track_points: K world point clouds, each (n_k, 3) (m).
+        antenna_positions: (T, 3) antenna centre in the world frame per frame (m).
+        reads: The raw tag reads.
+        epcs: The M EPCs, in row order of ``delta_s_y``.
+        track_ids: The K track ids, in row order of ``delta_s_x``.
+    """
+
+    delta_s_x: FloatArray
+    delta_s_y: FloatArray
+    weights: FloatArray
+    frame_stamps_ns: IntArray
+    track_centroids: FloatArray
+    track_points: tuple[FloatArray, ...]
+    antenna_positions: FloatArray
+    reads: TagReads
+    epcs: tuple[str, ...]
+    track_ids: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        k, m = len(self.track_ids), len(self.epcs)
+        n = max(int(np.asarray(self.frame_stamps_ns).shape[0]) - 1, 0)
+        shapes = {'delta_s_x': (np.shape(self.delta_s_x), (k, n)),
+                  'delta_s_y': (np.shape(self.delta_s_y), (m, n)),
+                  'weights': (np.shape(self.weights), (n,)),
+                  'track_centroids': (np.shape(self.track_centroids), (k, 3)),
+                  'antenna_positions': (np.shape(self.antenna_positions), (n + 1, 3))}
+        for name, (got, want) in shapes.items():
+            if tuple(got) != want:
+                msg = f'MatchInputs.{name} has shape {tuple(got)}, expected {want}'
+                raise ConfigError(msg)
+        if len(self.track_points) != k:
+            msg = f'MatchInputs.track_points has {len(self.track_points)} clouds for {k} tracks'
+            raise ConfigError(msg)
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """One tag -> track assignment.
+
+    Attributes:
+        track_index: Row of the track in the inputs.
+        tag_index: Row of the tag in the inputs.
+        reward: The paper's reward r (weighted instants).
+        normalised_reward: r / weight of the instants with data, in [0, 1].
+        confidence: In [0, 1], see :func:`assignment_confidence`.
+    """
+
+    track_index: int
+    tag_index: int
+    reward: float
+    normalised_reward: float
+    confidence: float
+
+
+@dataclass(frozen=True)
+class Unmatched:
+    """A track or tag left without a partner, and why.
+
+    Attributes:
+        index: Row of the track or tag in the inputs.
+        reason: Why it stayed unmatched (one of the ``REASON_*`` texts).
+    """
+
+    index: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class MatchResult:
+    """Outcome of a matcher; an expected failure is a reason, not an exception.
+
+    Attributes:
+        pairs: Kept assignments, by track index.
+        unmatched_tracks: Tracks without a tag, by index, each with its reason.
+        unmatched_tags: Tags without a track, by index, each with its reason.
+        reward_matrix: (K, M) the paper's reward r.
+        normalised_matrix: (K, M) r / weight of the instants with data (0 without data).
+        weights: (T-1,) the w(t) used.
+        delta_s_x: (K, T-1) the instance profiles matched (m), for reports.
+        delta_s_y: (M, T-1) the tag profiles matched (m), for reports.
+        matcher: Name of the matcher.
+        reason: Why nothing could be matched at all ('' otherwise).
+    """
+
+    pairs: tuple[Assignment, ...]
+    unmatched_tracks: tuple[Unmatched, ...]
+    unmatched_tags: tuple[Unmatched, ...]
+    reward_matrix: FloatArray
+    normalised_matrix: FloatArray
+    weights: FloatArray
+    delta_s_x: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    delta_s_y: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    matcher: str = ''
+    reason: str = ''
+
+    def reason_of_tag(self, tag_index: int) -> str:
+        """Why a tag is unmatched ('' when it is matched)."""
+        return next((u.reason for u in self.unmatched_tags if u.index == tag_index), '')
+
+    def reason_of_track(self, track_index: int) -> str:
+        """Why a track is unmatched ('' when it is matched)."""
+        return next((u.reason for u in self.unmatched_tracks if u.index == track_index), '')
+
+    def tag_of_track(self, track_index: int) -> int | None:
+        """Tag index assigned to a track, or None."""
+        return next((p.tag_index for p in self.pairs if p.track_index == track_index), None)
+
+    def track_of_tag(self, tag_index: int) -> int | None:
+        """Track index assigned to a tag, or None."""
+        return next((p.track_index for p in self.pairs if p.tag_index == tag_index), None)
+
+
+@dataclass(frozen=True)
+class RewardMatrices:
+    """Rewards of every track/tag pair.
+
+    Attributes:
+        reward: (K, M) the paper's reward r.
+        normalised: (K, M) r / overlap, 0 where the overlap is 0.
+        overlap: (K, M) weight of the instants where both profiles have data.
+        scale: The F used (m); NaN when no pair has data.
+    """
+
+    reward: FloatArray
+    normalised: FloatArray
+    overlap: FloatArray
+    scale: float
+
+
+class Matcher(Protocol):
+    """Assigns tags to tracks from :class:`MatchInputs`."""
+
+    @property
+    def name(self) -> str:
+        """Registry name of the matcher."""
+        ...
+
+    def match(self, inputs: MatchInputs, config: MatchConfig) -> MatchResult:
+        """Match the inputs' tags to their tracks."""
+        ...
+
+
+def _pair_differences(delta_s_x: ArrayLike, delta_s_y: ArrayLike) -> FloatArray:
+    dx = np.asarray(delta_s_x, dtype=np.float64)
+    dy = np.asarray(delta_s_y, dtype=np.float64)
+    if dx.ndim != 2 or dy.ndim != 2 or dx.shape[1] != dy.shape[1]:
+        msg = f'profiles must be (K, T-1) and (M, T-1), got {dx.shape} and {dy.shape}'
+        raise ConfigError(msg)
+    return np.abs(dx[:, None, :] - dy[None, :, :])
+
+
+def reward_scale(delta_s_x: ArrayLike, delta_s_y: ArrayLike, *, quantile: float = 1.0) -> float:
+    """The scale F (m): a quantile (the paper: the maximum) of |Delta s_x - Delta s_y|.
+
+    Taken over every pair and instant where both profiles have data. NaN without data.
+    """
+    return _scale_of(_pair_differences(delta_s_x, delta_s_y), quantile)
+
+
+def _scale_of(diff: FloatArray, quantile: float) -> float:
+    finite = diff[np.isfinite(diff)]
+    if finite.size == 0:
+        return float('nan')
+    return float(finite.max() if quantile >= 1.0 else np.quantile(finite, quantile))
+
+
+def reward(delta_s_x: ArrayLike, delta_s_y: ArrayLike, w: ArrayLike, scale: float) -> float:
+    """The paper's reward r for one pair (eq. reward), summed where both have data.
+
+    Args:
+        delta_s_x: (T-1,) instance differential profile (m).
+        delta_s_y: (T-1,) tag differential profile (m), NaN where missing.
+        w: (T-1,) weights w(t).
+        scale: F (m); F = 0 counts every difference as 0 / 0 = 0.
+    """
+    dx = np.asarray(delta_s_x, dtype=np.float64)[None, :]
+    dy = np.asarray(delta_s_y, dtype=np.float64)[None, :]
+    return float(reward_matrices(dx, dy, w, scale=scale).reward[0, 0])
+
+
+def reward_matrices(delta_s_x: ArrayLike, delta_s_y: ArrayLike, w: ArrayLike, *,
+                    scale: float | None = None, quantile: float = 1.0) -> RewardMatrices:
+    """Rewards of all K x M pairs (paper eq. reward) and their normalised form.
+
+    Args:
+        delta_s_x: (K, T-1) instance differential profiles (m).
+        delta_s_y: (M, T-1) tag differential profiles (m), NaN where missing.
+        w: (T-1,) weights w(t).
+        scale: F (m); by default :func:`reward_scale` with ``quantile``.
+        quantile: Quantile for F when ``scale`` is None (1 = the paper's maximum).
+    """
+    diff = _pair_differences(delta_s_x, delta_s_y)
+    weights = np.asarray(w, dtype=np.float64)
+    if weights.shape != (diff.shape[2],):
+        msg = f'w must have shape ({diff.shape[2]},), got {weights.shape}'
+        raise ConfigError(msg)
+    f = _scale_of(diff, quantile) if scale is None else float(scale)
+    finite = np.isfinite(diff)
+    if f > 0:
+        miss = np.minimum(1.0, np.where(finite, diff, 0.0) / f)
+    else:
+        miss = np.zeros_like(diff)
+    terms = np.where(finite, weights * (1.0 - miss), 0.0)
+    overlap = np.where(finite, weights, 0.0).sum(axis=2)
+    total = terms.sum(axis=2)
+    normalised = np.divide(total, overlap, out=np.zeros_like(total), where=overlap > 0)
+    return RewardMatrices(total, normalised, overlap, float(f))
+
+
+def assignment_confidence(normalised: ArrayLike, track_index: int, tag_index: int) -> float:
+    """Confidence in [0, 1] of one assignment, from its margin over the best alternative.
+
+    With r the pair's normalised reward and r_alt the best normalised reward among the other
+    tags of its track and the other tracks of its tag (0 when there is none),
+
+        confidence = clip((r - r_alt) / (1 - r_alt), 0, 1).
+
+    For a fixed alternative it grows with the margin r - r_alt. Without clipping by
+    min(1, .), 1 - r is the pair's weighted mean |Delta s_x - Delta s_y| in units of F, so the
+    confidence is 1 - e / e_alt: 0.5 means the chosen pair fits twice as well as the best
+    rival, 0 that a rival fits as well, 1 that the fit is exact. It does not depend on F.
+    """
+    r = np.asarray(normalised, dtype=np.float64)
+    chosen = float(r[track_index, tag_index])
+    row = np.delete(r[track_index, :], tag_index)
+    col = np.delete(r[:, tag_index], track_index)
+    rivals = np.concatenate([row, col])
+    alt = float(max(rivals.max(), 0.0)) if rivals.size else 0.0
+    if alt >= 1.0:
+        return 0.0
+    return float(np.clip((chosen - alt) / (1.0 - alt), 0.0, 1.0))
+
+
+def _empty_result(inputs: MatchInputs, weights: FloatArray, name: str) -> MatchResult:
+    k, m = len(inputs.track_ids), len(inputs.epcs)
+    reason = REASON_NO_TRACKS if k == 0 else REASON_NO_TAGS
+    return MatchResult(
+        pairs=(), unmatched_tracks=tuple(Unmatched(i, REASON_NO_TAGS) for i in range(k)),
+        unmatched_tags=tuple(Unmatched(j, REASON_NO_TRACKS) for j in range(m)),
+        reward_matrix=np.zeros((k, m)), normalised_matrix=np.zeros((k, m)), weights=weights,
+        delta_s_x=inputs.delta_s_x, delta_s_y=inputs.delta_s_y, matcher=name, reason=reason)
+
+
+def _tag_reason(inputs: MatchInputs, eligible: NDArray[np.bool_], j: int) -> str:
+    if not np.isfinite(inputs.delta_s_y[j]).any():
+        has_reads = bool(np.any(inputs.reads.epc == inputs.epcs[j])) if len(inputs.reads) else False
+        return REASON_NO_PROFILE if has_reads else REASON_NO_READS
+    return REASON_NO_OVERLAP if not eligible[:, j].any() else REASON_LOST
+
+
+def _track_reason(inputs: MatchInputs, eligible: NDArray[np.bool_], i: int) -> str:
+    if not np.isfinite(inputs.delta_s_x[i]).any():
+        return REASON_NO_TRACK_PROFILE
+    return REASON_NO_OVERLAP if not eligible[i, :].any() else REASON_LOST
+
+
+def solve_assignment(rewards: RewardMatrices, config: MatchConfig,
+                     ) -> tuple[list[Assignment], dict[tuple[int, int], str]]:
+    """Hungarian assignment maximising the reward, then the min_overlap/min_reward checks.
+
+    Returns:
+        The kept assignments, and the reason for each pair the assignment chose but dropped.
+    """
+    eligible = rewards.overlap >= max(config.min_overlap, 1e-12)
+    score = np.where(eligible, rewards.reward, INELIGIBLE)
+    rows, cols = linear_sum_assignment(score, maximize=True)
+    conf_matrix = np.where(eligible, rewards.normalised, 0.0)
+    kept, dropped = [], {}
+    for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
+        if not eligible[i, j]:
+            continue
+        if rewards.normalised[i, j] < config.min_reward:
+            dropped[(i, j)] = REASON_BELOW
+            continue
+        kept.append(Assignment(i, j, float(rewards.reward[i, j]),
+                               float(rewards.normalised[i, j]),
+                               assignment_confidence(conf_matrix, i, j)))
+    return kept, dropped
+
+
+@dataclass(frozen=True)
+class RewardMatcher:
+    """The paper's matcher: reward matrix, Hungarian assignment, threshold.
+
+    Attributes:
+        name: Registry name.
+        weighted: None follows ``MatchConfig.weighted``; False forces w(t) = 1.
+        robust: Take F as ``MatchConfig.robust_quantile`` of the differences (not the paper).
+    """
+
+    name: str
+    weighted: bool | None = None
+    robust: bool = False
+
+    def weights(self, inputs: MatchInputs, config: MatchConfig) -> FloatArray:
+        """The w(t) this matcher uses."""
+        use = config.weighted if self.weighted is None else self.weighted
+        w = np.asarray(inputs.weights, dtype=np.float64)
+        return w.copy() if use else np.ones_like(w)
+
+    def match(self, inputs: MatchInputs, config: MatchConfig) -> MatchResult:
+        """Match tags to tracks (paper III-C)."""
+        w = self.weights(inputs, config)
+        if not inputs.track_ids or not inputs.epcs:
+            return _empty_result(inputs, w, self.name)
+        quantile = config.robust_quantile if self.robust else 1.0
+        rewards = reward_matrices(inputs.delta_s_x, inputs.delta_s_y, w, quantile=quantile)
+        kept, dropped = solve_assignment(rewards, config)
+        eligible = rewards.overlap >= max(config.min_overlap, 1e-12)
+        tracks = {p.track_index for p in kept}
+        tags = {p.tag_index for p in kept}
+        track_reasons = {i: _track_reason(inputs, eligible, i)
+                         for i in range(len(inputs.track_ids)) if i not in tracks}
+        tag_reasons = {j: _tag_reason(inputs, eligible, j)
+                       for j in range(len(inputs.epcs)) if j not in tags}
+        for (i, j), why in dropped.items():
+            track_reasons[i] = why
+            tag_reasons[j] = why
+        return MatchResult(
+            pairs=tuple(sorted(kept, key=lambda p: p.track_index)),
+            unmatched_tracks=tuple(Unmatched(i, r) for i, r in sorted(track_reasons.items())),
+            unmatched_tags=tuple(Unmatched(j, r) for j, r in sorted(tag_reasons.items())),
+            reward_matrix=rewards.reward, normalised_matrix=rewards.normalised, weights=w,
+            delta_s_x=inputs.delta_s_x, delta_s_y=inputs.delta_s_y, matcher=self.name)
+
+
+MATCHERS: dict[str, Matcher] = {
+    'paper': RewardMatcher('paper'),
+    'paper-unweighted': RewardMatcher('paper-unweighted', weighted=False),
+    'robust': RewardMatcher('robust', robust=True),
+}
+"""Matchers by name: ``paper`` (III-C as published), ``paper-unweighted`` (the ablation with
+w(t) = 1) and ``robust`` (the paper's reward with F a quantile; not in the paper)."""
+
+
+def get_matcher(name: str) -> Matcher:
+    """The registered matcher called ``name``."""
+    try:
+        return MATCHERS[name]
+    except KeyError:
+        msg = f'Unknown matcher {name!r}; choose one of: {", ".join(sorted(MATCHERS))}'
+        raise ConfigError(msg) from None
+
+
+class TrackLike(Protocol):
+    """What :func:`build_match_inputs` reads from a registered track."""
+
+    @property
+    def track_id(self) -> int:
+        """Track id (>= 1)."""
+        ...
+
+    @property
+    def centroid(self) -> NDArray[np.floating]:
+        """(3,) world centroid (m)."""
+        ...
+
+    @property
+    def points(self) -> NDArray[np.floating]:
+        """(n, 3) world cloud (m)."""
+        ...
+
+
+def build_match_inputs(*, antenna_positions: ArrayLike, frame_stamps_ns: ArrayLike,
+                       reads: TagReads, tracks: Sequence[TrackLike] | None = None,
+                       track_ids: Sequence[int] | None = None,
+                       track_centroids: ArrayLike | None = None,
+                       track_points: Sequence[ArrayLike] | None = None,
+                       epcs: Sequence[str] | None = None,
+                       frame_centroids: ArrayLike | None = None,
+                       config: ProfileConfig | None = None) -> MatchInputs:
+    """Compute the profiles and w(t) and bundle them with the raw inputs.
+
+    The tracks come either as ``tracks`` (objects with ``track_id``, ``centroid`` and
+    ``points``) or as the three parallel ``track_ids``, ``track_centroids``, ``track_points``.
+
+    Args:
+        tracks: K registered tracks.
+        track_ids: K track ids (instead of ``tracks``).
+        track_centroids: (K, 3) static world centroids (m) (instead of ``tracks``).
+        track_points: K world clouds (n_k, 3) (m) (instead of ``tracks``; default empty).
+        antenna_positions: (T, 3) antenna centre in the world frame per frame (m).
+        frame_stamps_ns: (T,) frame stamps (ns).
+        reads: Tag reads of the sequence.
+        epcs: Tags to match; all EPCs of ``reads`` by default (sorted).
+        frame_centroids: Optional (K, T, 3) per-frame centroids (NaN where unseen) used for
+            s_x instead of the static centroids.
+        config: Profile parameters (sigma, unwrapping).
+    """
+    config = config or ProfileConfig()
+    ids, centroids, clouds = _track_arrays(tracks, track_ids, track_centroids, track_points)
+    antenna = np.asarray(antenna_positions, dtype=np.float64)
+    source = centroids if frame_centroids is None else frame_centroids
+    delta_s_x = differential(instance_profiles(source, antenna))
+    tags = tuple(reads.epcs if epcs is None else epcs)
+    delta_s_y = tag_differential_profiles(reads, list(tags), frame_stamps_ns, config)
+    return MatchInputs(
+        delta_s_x=delta_s_x, delta_s_y=delta_s_y,
+        weights=informative_weights(delta_s_x, config.sigma),
+        frame_stamps_ns=np.asarray(frame_stamps_ns, dtype=np.int64),
+        track_centroids=centroids,
+        track_points=clouds, antenna_positions=antenna, reads=reads, epcs=tags,
+        track_ids=ids)
+
+
+def _track_arrays(tracks: Sequence[TrackLike] | None, track_ids: Sequence[int] | None,
+                  track_centroids: ArrayLike | None, track_points: Sequence[ArrayLike] | None,
+                  ) -> tuple[tuple[int, ...], FloatArray, tuple[FloatArray, ...]]:
+    if tracks is not None:
+        track_ids = [t.track_id for t in tracks]
+        track_centroids = [np.asarray(t.centroid, dtype=np.float64) for t in tracks]
+        track_points = [t.points for t in tracks]
+    if track_ids is None or track_centroids is None:
+        msg = 'build_match_inputs needs tracks=, or track_ids= and track_centroids='
+        raise ConfigError(msg)
+    ids = tuple(int(t) for t in track_ids)
+    centroids = np.asarray(track_centroids, dtype=np.float64).reshape(-1, 3)
+    clouds = tuple(np.asarray(p, dtype=np.float64).reshape(-1, 3)
+                   for p in (track_points if track_points is not None else [()] * len(ids)))
+    return ids, centroids, clouds

@@ -1,0 +1,196 @@
+"""The streaming scene annotator shared by ``rf-annotate annotate`` and the ROS nodes.
+
+Frames go in one at a time (segment -> back-project -> register, paper III-A) and tag reads
+whenever they arrive; :meth:`SceneAnnotator.solve` builds the spatial profiles (III-B), solves
+the matching (III-C) and maps every frame's instances to the final tracks (III-D). Only
+compressed per-frame label images and downsampled instance clouds are kept, never frames.
+"""
+
+from __future__ import annotations
+
+import time
+import zlib
+from collections import defaultdict
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rf_annotate_core.matching import MatchConfig, MatchResult, build_match_inputs, get_matcher
+from rf_annotate_core.profiles import ProfileConfig
+from rf_annotate_core.registration import (
+    FrameInstance,
+    InstanceRegistrar,
+    RegistrationConfig,
+    Track,
+)
+from rf_annotate_core.reprojection import assign_instances_to_tracks, paint_labels
+from rf_annotate_core.segmentation import Segmenter, make_segmenter
+from rf_annotate_core.types import FloatArray, RGBDFrame, TagReads
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Every tuning knob of the pipeline, one frozen config per stage.
+
+    Attributes:
+        segmenter: Name in the segmenter registry (``classical``, ``onnx``).
+        segmenter_options: Keyword options for the segmenter (e.g. ``model`` for onnx).
+        matcher: Name in the matcher registry (``paper``, ``paper-unweighted``, ...).
+        registration: Instance registration (paper III-A).
+        profiles: Spatial profiles and w(t) (paper III-B).
+        match: Similarity matching (paper III-C).
+        reproject_max_distance_m: Largest Chamfer distance from a frame instance to the track
+            it is labelled with (paper III-D) (m).
+    """
+
+    segmenter: str = 'classical'
+    segmenter_options: Mapping[str, Any] = field(default_factory=dict)
+    matcher: str = 'paper'
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+    profiles: ProfileConfig = field(default_factory=ProfileConfig)
+    match: MatchConfig = field(default_factory=MatchConfig)
+    reproject_max_distance_m: float = 0.03
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    """What the annotator keeps of one frame.
+
+    Attributes:
+        index: Frame index in the sequence.
+        stamp_ns: Colour stamp (ns).
+        shape: (H, W) of the image.
+        labels_z: zlib-compressed (H, W) uint16 segmentation labels.
+        instances: Downsampled world clouds of the frame's instances.
+        t_world_camera: (4, 4) camera pose.
+        t_world_antenna: (4, 4) antenna pose.
+    """
+
+    index: int
+    stamp_ns: int
+    shape: tuple[int, int]
+    labels_z: bytes
+    instances: tuple[FrameInstance, ...]
+    t_world_camera: FloatArray
+    t_world_antenna: FloatArray
+
+    def labels(self) -> NDArray[np.uint16]:
+        """The (H, W) segmentation label image."""
+        raw = np.frombuffer(zlib.decompress(self.labels_z), dtype=np.uint16)
+        return raw.reshape(self.shape)
+
+
+@dataclass(frozen=True)
+class SceneResult:
+    """The scene's answer: tracks, the matching, and how labels map to tags.
+
+    Attributes:
+        tracks: Final tracks X (after pruning), ids >= 1.
+        epcs: Every tag seen, sorted; a tag's ``label`` is its position here + 1.
+        match: The matcher's result (indices into ``tracks`` and ``epcs``).
+        epc_of_track: Track id -> EPC for the matched tracks.
+        confidence_of_track: Track id -> assignment confidence in [0, 1].
+        frame_tracks: Per frame record, instance label -> track id (0 = none).
+        matcher: Name of the matcher used.
+    """
+
+    tracks: tuple[Track, ...]
+    epcs: tuple[str, ...]
+    match: MatchResult
+    epc_of_track: dict[int, str]
+    confidence_of_track: dict[int, float]
+    frame_tracks: tuple[dict[int, int], ...]
+    matcher: str
+
+    def label_of_epc(self, epc: str) -> int:
+        """Stable 16-bit label of a tag: its 1-based position in the sorted EPC list."""
+        return self.epcs.index(epc) + 1
+
+    @property
+    def label_of_track(self) -> dict[int, int]:
+        """Track id -> label for the matched tracks."""
+        return {tid: self.label_of_epc(epc) for tid, epc in self.epc_of_track.items()}
+
+
+class SceneAnnotator:
+    """Streaming RF-Annotate pipeline for one scene (see module docs)."""
+
+    def __init__(self, config: PipelineConfig | None = None,
+                 segmenter: Segmenter | None = None) -> None:
+        self.config = config or PipelineConfig()
+        self.segmenter = segmenter or make_segmenter(self.config.segmenter,
+                                                     **dict(self.config.segmenter_options))
+        self._matcher = get_matcher(self.config.matcher)
+        self.registrar = InstanceRegistrar(self.config.registration)
+        self.records: list[FrameRecord] = []
+        self._reads: list[TagReads] = []
+        self.timings: defaultdict[str, float] = defaultdict(float)
+        """Seconds spent per stage (segmentation, registration, matching, reprojection)."""
+
+    def add_frame(self, frame: RGBDFrame, labels: NDArray[np.integer] | None = None,
+                  ) -> FrameRecord:
+        """Segment (unless ``labels`` are given) and register one frame."""
+        t0 = time.perf_counter()
+        seg = self.segmenter.segment(frame) if labels is None else np.asarray(labels)
+        t1 = time.perf_counter()
+        matched = self.registrar.add_frame(frame, seg)
+        self.timings['segmentation'] += t1 - t0
+        self.timings['registration'] += time.perf_counter() - t1
+        record = FrameRecord(
+            index=len(self.records), stamp_ns=frame.stamp_ns, shape=seg.shape[:2],
+            labels_z=zlib.compress(np.ascontiguousarray(seg, dtype=np.uint16).tobytes(), 1),
+            instances=tuple(inst for inst, _cid in matched),
+            t_world_camera=frame.t_world_camera, t_world_antenna=frame.t_world_antenna)
+        self.records.append(record)
+        return record
+
+    def add_reads(self, reads: TagReads) -> None:
+        """Add tag reads (any batch size, any order)."""
+        if len(reads):
+            self._reads.append(reads)
+
+    @property
+    def reads(self) -> TagReads:
+        """All tag reads so far, sorted by stamp."""
+        if len(self._reads) > 1:
+            self._reads = [TagReads.concatenate(self._reads)]
+        return self._reads[0] if self._reads else TagReads.empty()
+
+    def solve(self) -> SceneResult:
+        """Tracks, matching and per-frame track maps from everything added so far."""
+        t0 = time.perf_counter()
+        tracks = tuple(self.registrar.tracks())
+        reads = self.reads
+        epcs = tuple(reads.epcs)
+        stamps = np.array([r.stamp_ns for r in self.records], dtype=np.int64)
+        antenna = np.array([r.t_world_antenna[:3, 3] for r in self.records]).reshape(-1, 3)
+        inputs = build_match_inputs(tracks=list(tracks), reads=reads, epcs=list(epcs),
+                                    frame_stamps_ns=stamps, antenna_positions=antenna,
+                                    config=self.config.profiles)
+        match = self._matcher.match(inputs, self.config.match)
+        epc_of_track = {tracks[a.track_index].track_id: epcs[a.tag_index] for a in match.pairs}
+        conf = {tracks[a.track_index].track_id: float(a.confidence) for a in match.pairs}
+        t1 = time.perf_counter()
+        frame_tracks = tuple(
+            assign_instances_to_tracks(list(r.instances), list(tracks),
+                                       max_distance_m=self.config.reproject_max_distance_m)
+            for r in self.records)
+        self.timings['profiles+matching'] += t1 - t0
+        self.timings['reprojection'] += time.perf_counter() - t1
+        return SceneResult(tracks, epcs, match, epc_of_track, conf, frame_tracks,
+                           self.config.matcher)
+
+    def track_mask(self, record: FrameRecord, result: SceneResult) -> NDArray[np.uint16]:
+        """(H, W) track ids of one frame (0 = no track)."""
+        return paint_labels(record.labels(), result.frame_tracks[record.index])
+
+    def labelled_mask(self, record: FrameRecord, result: SceneResult) -> NDArray[np.uint16]:
+        """(H, W) EPC labels of one frame (0 = unlabelled)."""
+        label_of_track = result.label_of_track
+        mapping = {inst: label_of_track.get(tid, 0)
+                   for inst, tid in result.frame_tracks[record.index].items()}
+        return paint_labels(record.labels(), mapping)
+

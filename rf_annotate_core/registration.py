@@ -1,0 +1,545 @@
+"""Instance registration (paper III-A): per-frame instances -> globally consistent object tracks.
+
+Each segmented frame I_t is back-projected with the intrinsics K into a point cloud P_t and moved
+into the world with the camera pose C_t; every labelled region of P_t is a frame instance. The
+registrar keeps the instance candidates X-hat: each is an aggregate, voxel-downsampled world
+cloud. A frame instance is matched to a candidate when their Chamfer distance is under a
+threshold, and then its points are added to the candidate; an instance that matches nothing
+starts a new candidate. Candidates seen in too small a fraction of the frames where they should
+have been visible are pruned (spurious segments caused by depth noise), candidates describing
+the same object are merged, and what remains is the final instance list X (the tracks). The
+union of the track clouds is the registered scene G.
+
+Partial views. A frame shows only the side of an object facing the camera while a candidate
+accumulates every side seen so far, so the plain symmetric Chamfer distance between them is
+dominated by the unseen sides. The registrar therefore measures both directions separately,
+each as a trimmed mean of nearest-neighbour distances (the largest ``chamfer_trim`` share is
+ignored, so segmentation bleeding and newly revealed surface do not dominate):
+
+* forward, instance -> candidate: every instance point should lie on the candidate's surface;
+* reverse, candidate -> instance, over only the candidate points that should be visible in this
+  frame (inside the image, in front of the camera, within the depth cut-off and not behind the
+  observed depth, which also removes the candidate's far side).
+
+An instance and a candidate *match* when both are under ``chamfer_threshold_m`` (one-to-one per
+frame, by the Hungarian method on the larger of the two). An instance that matches no candidate
+but whose forward distance is small is a *part* of a candidate (an object split by an occluder,
+or a partial segment) and is added to the closest such candidate. Anything else starts a new
+candidate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.geometry import apply, backproject, invert, project
+from rf_annotate_core.types import FloatArray, RGBDFrame
+
+_INF = float('inf')
+
+
+@dataclass(frozen=True)
+class RegistrationConfig:
+    """Parameters of instance registration (paper III-A); lengths in m.
+
+    Attributes:
+        depth_cutoff_m: Depth beyond this is not back-projected into P_t (the paper: 1.5 m).
+        voxel_size_m: Voxel edge of the downsampling of instance and candidate clouds.
+        max_points_per_instance: Cap on the points of one frame instance after downsampling.
+        max_track_points: Cap on the points of one candidate cloud in X-hat.
+        min_instance_pixels: Labelled regions with fewer pixels are not instances.
+        chamfer_threshold_m: A frame instance matches a candidate of X-hat when its Chamfer
+            distances to it (both directions, see the module docs) are below this.
+        chamfer_trim: Share of the largest nearest-neighbour distances left out of each
+            trimmed-mean Chamfer distance, in [0, 1).
+        min_visible_fraction: Candidates of X-hat seen in less than this share of the frames in
+            which they should have been visible are pruned from X.
+        min_seen_frames: Candidates seen in fewer frames are pruned from X.
+        visible_point_fraction: A candidate should have been visible in a frame when at least
+            this share of its points project into the image, in front of the camera, within
+            the depth cut-off and not behind the observed depth.
+        occlusion_margin_m: A candidate point more than this behind the observed depth at its
+            pixel is hidden (by another object or by its own near side).
+        merge_threshold_m: Two final candidates whose Chamfer distance (or, for a candidate
+            lying on another one's surface, one-sided distance) is below this are one object.
+        drop_after_frames: A candidate seen in fewer than ``min_seen_frames`` frames and missed
+            in this many frames where it should have been visible is forgotten while streaming
+            (it could no longer reach ``min_visible_fraction``); 0 keeps every candidate.
+        seed: Seed of the point sub-sampling.
+    """
+
+    depth_cutoff_m: float = 1.5
+    voxel_size_m: float = 0.005
+    max_points_per_instance: int = 1500
+    max_track_points: int = 6000
+    min_instance_pixels: int = 150
+    chamfer_threshold_m: float = 0.02
+    chamfer_trim: float = 0.1
+    min_visible_fraction: float = 0.3
+    min_seen_frames: int = 3
+    visible_point_fraction: float = 0.25
+    occlusion_margin_m: float = 0.03
+    merge_threshold_m: float = 0.015
+    drop_after_frames: int = 30
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        positive = ('depth_cutoff_m', 'voxel_size_m', 'max_points_per_instance',
+                    'max_track_points', 'chamfer_threshold_m', 'merge_threshold_m')
+        for name in positive:
+            if not getattr(self, name) > 0:
+                msg = f'RegistrationConfig.{name} must be > 0, got {getattr(self, name)!r}'
+                raise ConfigError(msg)
+        for name in ('chamfer_trim', 'min_visible_fraction', 'visible_point_fraction'):
+            value = getattr(self, name)
+            if not 0.0 <= value < 1.0 + (name != 'chamfer_trim'):
+                msg = f'RegistrationConfig.{name} must be a fraction in [0, 1], got {value!r}'
+                raise ConfigError(msg)
+        if self.min_seen_frames < 1 or self.drop_after_frames < 0 or self.min_instance_pixels < 1:
+            msg = ('RegistrationConfig: min_seen_frames and min_instance_pixels must be >= 1 '
+                   f'and drop_after_frames >= 0, got {self.min_seen_frames}, '
+                   f'{self.min_instance_pixels}, {self.drop_after_frames}')
+            raise ConfigError(msg)
+
+
+@dataclass(frozen=True)
+class FrameInstance:
+    """One labelled region of one frame, back-projected into the world (part of P_t).
+
+    Attributes:
+        frame_index: Index of the frame.
+        label: Id of the region in the frame's segmentation image.
+        points_world: (n, 3) voxel-downsampled world points (m).
+        centroid: (3,) mean of ``points_world`` (m).
+        pixel_count: Pixels carrying ``label`` in the segmentation image.
+    """
+
+    frame_index: int
+    label: int
+    points_world: FloatArray
+    centroid: FloatArray
+    pixel_count: int
+
+
+@dataclass(frozen=True)
+class Track:
+    """A registered object instance (an element of X).
+
+    Attributes:
+        track_id: Stable id (>= 1): the id its candidate got when it was started.
+        points: (n, 3) aggregate voxel-downsampled world cloud (m).
+        centroid: (3,) mean of ``points`` (m).
+        frame_indices: (k,) sorted indices of the frames where it was seen.
+        frame_centroids: (k, 3) centroid of its matched instance(s) in each of those frames.
+        seen_count: Frames where it was seen (k).
+        expected_count: Frames where it should have been visible (>= seen_count).
+    """
+
+    track_id: int
+    points: FloatArray
+    centroid: FloatArray
+    frame_indices: NDArray[np.int64]
+    frame_centroids: FloatArray
+    seen_count: int
+    expected_count: int
+
+    @property
+    def visible_fraction(self) -> float:
+        """seen_count / expected_count."""
+        return self.seen_count / max(self.expected_count, 1)
+
+
+def chamfer_distance(a: NDArray[np.floating], b: NDArray[np.floating], *,
+                     one_sided: bool = False) -> float:
+    """Chamfer distance between two point clouds (m).
+
+    Args:
+        a: (n, 3) points.
+        b: (m, 3) points.
+        one_sided: Only the mean distance from each point of ``a`` to its nearest point of ``b``.
+
+    Returns:
+        The mean nearest-neighbour distance a -> b, averaged with b -> a unless ``one_sided``
+        (so a cloud and its copy shifted by a small distance along its surface normal are that
+        distance apart); inf when a cloud is empty.
+    """
+    pa = _as_points(a, 'a')
+    pb = _as_points(b, 'b')
+    if pa.shape[0] == 0 or pb.shape[0] == 0:
+        return _INF
+    forward = float(np.mean(cKDTree(pb).query(pa)[0]))
+    if one_sided:
+        return forward
+    return 0.5 * (forward + float(np.mean(cKDTree(pa).query(pb)[0])))
+
+
+def trimmed_chamfer(points: FloatArray, tree: cKDTree, trim: float,
+                    upper_bound: float = _INF) -> float:
+    """Trimmed one-sided Chamfer distance from ``points`` to the cloud indexed by ``tree`` (m).
+
+    Args:
+        points: (n, 3) query points.
+        tree: KD-tree of the target cloud.
+        trim: Share of the largest nearest-neighbour distances left out, in [0, 1).
+        upper_bound: Distances are only resolved up to this (larger ones count as this),
+            which makes far clouds cheap.
+
+    Returns:
+        Mean of the smallest ``(1 - trim)`` share of the distances; inf with no points.
+    """
+    if points.shape[0] == 0 or tree.n == 0:
+        return _INF
+    dist = tree.query(points, distance_upper_bound=upper_bound)[0]
+    dist = np.minimum(dist, upper_bound)
+    keep = max(1, int(np.ceil((1.0 - trim) * dist.size)))
+    if keep < dist.size:
+        dist = np.partition(dist, keep - 1)[:keep]
+    return float(np.mean(dist))
+
+
+def voxel_downsample(points: NDArray[np.floating], voxel_size: float) -> FloatArray:
+    """Mean point of each occupied voxel.
+
+    Args:
+        points: (n, 3) points (m).
+        voxel_size: Voxel edge (m).
+
+    Returns:
+        (m, 3) points, one per occupied voxel, ordered by voxel key.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if p.shape[0] == 0:
+        return p
+    cells = np.floor(p / voxel_size).astype(np.int64)
+    cells -= cells.min(axis=0)
+    span = cells.max(axis=0) + 1
+    keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    sums = np.stack([np.bincount(inverse, weights=p[:, k], minlength=counts.size)
+                     for k in range(3)], axis=1)
+    return sums / counts[:, None]
+
+
+def backproject_instances(frame: RGBDFrame, labels: NDArray[np.integer],
+                          config: RegistrationConfig) -> list[FrameInstance]:
+    """Frame instances of a segmented frame, in world coordinates (the instances of P_t).
+
+    Args:
+        frame: The RGB-D frame (depth in m, pose ``t_world_camera``).
+        labels: (H, W) segmentation, 0 background, >0 instance ids.
+        config: Registration parameters (depth cut-off, voxel size, caps, minimum pixels).
+
+    Returns:
+        One instance per label with at least ``config.min_instance_pixels`` pixels and some
+        valid depth, sorted by label.
+    """
+    lab = np.asarray(labels)
+    depth = np.asarray(frame.depth)
+    if lab.shape != depth.shape:
+        msg = f'Frame {frame.index}: labels {lab.shape} and depth {depth.shape} differ in size'
+        raise ConfigError(msg)
+    lab = lab.astype(np.int64)
+    pixel_counts = np.bincount(np.clip(lab, 0, None).ravel())
+    usable = (lab > 0) & np.isfinite(depth) & (depth > 0) & (depth <= config.depth_cutoff_m)
+    pts = apply(frame.t_world_camera, backproject(depth, frame.intrinsics, mask=usable))
+    ids = lab[usable]
+    order = np.argsort(ids, kind='stable')
+    ids, pts = ids[order], pts[order]
+    bounds = np.flatnonzero(np.diff(ids)) + 1
+    rng = np.random.default_rng([config.seed, max(frame.index, 0)])
+    out = []
+    for chunk_ids, chunk in zip(np.split(ids, bounds), np.split(pts, bounds)):
+        if chunk.shape[0] == 0:
+            continue
+        label = int(chunk_ids[0])
+        if pixel_counts[label] < config.min_instance_pixels:
+            continue
+        cloud = _cap(voxel_downsample(chunk, config.voxel_size_m),
+                     config.max_points_per_instance, rng)
+        out.append(FrameInstance(frame.index, label, cloud, cloud.mean(axis=0),
+                                 int(pixel_counts[label])))
+    return out
+
+
+@dataclass
+class _Candidate:
+    track_id: int
+    points: FloatArray
+    tree: cKDTree
+    frames: list[int] = field(default_factory=list)
+    centroids: list[FloatArray] = field(default_factory=list)
+    expected: int = 0
+
+    @property
+    def seen(self) -> int:
+        return len(self.frames)
+
+    @property
+    def lo(self) -> FloatArray:
+        return np.asarray(self.tree.mins)
+
+    @property
+    def hi(self) -> FloatArray:
+        return np.asarray(self.tree.maxes)
+
+
+@dataclass
+class _View:
+    """What one candidate looks like from the current frame."""
+
+    visible_points: FloatArray
+    visible_fraction: float
+
+
+class InstanceRegistrar:
+    """Streaming instance registration: feed segmented frames in order, then read the tracks.
+
+    Memory is O(candidates): only the candidate clouds and per-frame centroids are kept, never
+    the frames themselves.
+    """
+
+    def __init__(self, config: RegistrationConfig | None = None) -> None:
+        self.config = config if config is not None else RegistrationConfig()
+        self._candidates: list[_Candidate] = []
+        self._next_id = 1
+        self._rng = np.random.default_rng(self.config.seed)
+
+    @property
+    def candidate_count(self) -> int:
+        """Instance candidates (X-hat) held now."""
+        return len(self._candidates)
+
+    def add_frame(self, frame: RGBDFrame, labels: NDArray[np.integer],
+                  ) -> list[tuple[FrameInstance, int]]:
+        """Register the instances of one segmented frame.
+
+        Args:
+            frame: The RGB-D frame with its camera pose.
+            labels: (H, W) segmentation of ``frame`` (0 background).
+
+        Returns:
+            Each frame instance with the candidate id it was matched to or started.
+        """
+        instances = backproject_instances(frame, labels, self.config)
+        views = [self._view(c, frame) for c in self._candidates]
+        assigned = self._match(instances, views)
+        for k, inst in enumerate(instances):
+            if assigned[k] < 0:
+                assigned[k] = self._start(inst)
+        self._update(instances, assigned, views)
+        return list(zip(instances, assigned))
+
+    def tracks(self) -> list[Track]:
+        """The final instance list X: candidates pruned and merged, sorted by ``track_id``.
+
+        Does not change the registrar: more frames may be added and the tracks read again.
+        """
+        cfg = self.config
+        kept = [_snapshot(c) for c in self._candidates
+                if c.seen >= cfg.min_seen_frames
+                and c.seen >= cfg.min_visible_fraction * max(c.expected, c.seen)]
+        kept = _merge_duplicates(kept, cfg)
+        kept = _resolve_parts(kept, cfg)
+        return sorted(kept, key=lambda t: t.track_id)
+
+    def _view(self, cand: _Candidate, frame: RGBDFrame) -> _View:
+        cfg = self.config
+        cam = apply(invert(frame.t_world_camera), cand.points)
+        uv, front = project(cam, frame.intrinsics)
+        h, w = frame.depth.shape
+        u = np.floor(uv[:, 0] + 0.5).astype(np.int64)
+        v = np.floor(uv[:, 1] + 0.5).astype(np.int64)
+        inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h) & (cam[:, 2] <= cfg.depth_cutoff_m)
+        observed = np.zeros(cam.shape[0])
+        observed[inside] = frame.depth[v[inside], u[inside]]
+        seen_depth = inside & np.isfinite(observed) & (observed > 0)
+        unhidden = seen_depth & (observed >= cam[:, 2] - cfg.occlusion_margin_m)
+        fraction = float(np.mean(unhidden)) if unhidden.size else 0.0
+        return _View(cand.points[unhidden], fraction)
+
+    def _match(self, instances: list[FrameInstance], views: list[_View]) -> list[int]:
+        """Candidate id per instance (-1: none) from full matches, then part matches."""
+        cfg = self.config
+        n, m = len(instances), len(self._candidates)
+        forward = np.full((n, m), _INF)
+        reverse = np.full((n, m), _INF)
+        trees = [cKDTree(inst.points_world) for inst in instances]
+        thr = cfg.chamfer_threshold_m
+        for i, inst in enumerate(instances):
+            lo, hi = inst.points_world.min(axis=0), inst.points_world.max(axis=0)
+            for j, cand in enumerate(self._candidates):
+                if _box_gap(lo, hi, cand.lo, cand.hi) > thr:
+                    continue
+                forward[i, j] = trimmed_chamfer(inst.points_world, cand.tree, cfg.chamfer_trim,
+                                                4 * thr)
+                if views[j].visible_points.shape[0] >= 10:
+                    reverse[i, j] = trimmed_chamfer(views[j].visible_points, trees[i],
+                                                    cfg.chamfer_trim, 4 * thr)
+        assigned = [-1] * n
+        full = np.maximum(forward, reverse)
+        if n and m:
+            cost = np.where(full < thr, full, 1e6)
+            rows, cols = linear_sum_assignment(cost)
+            for i, j in zip(rows, cols):
+                if cost[i, j] < thr:
+                    assigned[i] = self._candidates[j].track_id
+        for i in range(n):
+            if assigned[i] < 0 and m and float(forward[i].min()) < thr:
+                assigned[i] = self._candidates[int(np.argmin(forward[i]))].track_id
+        return assigned
+
+    def _start(self, inst: FrameInstance) -> int:
+        cand = _Candidate(self._next_id, inst.points_world, cKDTree(inst.points_world))
+        self._next_id += 1
+        self._candidates.append(cand)
+        return cand.track_id
+
+    def _update(self, instances: list[FrameInstance], assigned: list[int],
+                views: list[_View]) -> None:
+        cfg = self.config
+        frame_index = instances[0].frame_index if instances else None
+        matched: dict[int, list[FrameInstance]] = {}
+        for inst, tid in zip(instances, assigned):
+            matched.setdefault(tid, []).append(inst)
+        survivors = []
+        for j, cand in enumerate(self._candidates):
+            parts = matched.get(cand.track_id)
+            visible = j < len(views) and views[j].visible_fraction >= cfg.visible_point_fraction
+            if parts:
+                cand.expected += 1
+                self._absorb(cand, parts, frame_index)
+            elif visible:
+                cand.expected += 1
+            missed = cand.expected - cand.seen
+            if (cfg.drop_after_frames and cand.seen < cfg.min_seen_frames
+                    and missed >= cfg.drop_after_frames):
+                continue
+            survivors.append(cand)
+        self._candidates = survivors
+
+    def _absorb(self, cand: _Candidate, parts: list[FrameInstance],
+                frame_index: int | None) -> None:
+        cfg = self.config
+        new = np.concatenate([p.points_world for p in parts])
+        if cand.seen > 0:
+            merged = voxel_downsample(np.concatenate([cand.points, new]), cfg.voxel_size_m)
+            cand.points = _cap(merged, cfg.max_track_points, self._rng)
+            cand.tree = cKDTree(cand.points)
+        weights = np.array([p.points_world.shape[0] for p in parts], dtype=np.float64)
+        centroid = np.average(np.stack([p.centroid for p in parts]), axis=0, weights=weights)
+        cand.frames.append(int(frame_index) if frame_index is not None else cand.seen)
+        cand.centroids.append(centroid)
+
+
+def _as_points(a: NDArray[np.floating], name: str) -> FloatArray:
+    p = np.asarray(a, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        msg = f'chamfer_distance: {name} must be an (n, 3) array of points, got shape {p.shape}'
+        raise ConfigError(msg)
+    return p
+
+
+def _cap(points: FloatArray, n: int, rng: np.random.Generator) -> FloatArray:
+    if points.shape[0] <= n:
+        return points
+    return points[np.sort(rng.choice(points.shape[0], size=n, replace=False))]
+
+
+def _box_gap(lo_a: FloatArray, hi_a: FloatArray, lo_b: FloatArray, hi_b: FloatArray) -> float:
+    """Distance between two axis-aligned boxes (0 when they overlap)."""
+    gap = np.maximum(0.0, np.maximum(lo_a - hi_b, lo_b - hi_a))
+    return float(np.linalg.norm(gap))
+
+
+def _snapshot(c: _Candidate) -> Track:
+    return Track(c.track_id, c.points.copy(), c.points.mean(axis=0),
+                 np.asarray(c.frames, dtype=np.int64),
+                 np.asarray(c.centroids, dtype=np.float64).reshape(-1, 3),
+                 c.seen, max(c.expected, c.seen))
+
+
+def _combine(keep: Track, other: Track, cfg: RegistrationConfig) -> Track:
+    """One track from two descriptions of the same object (``keep`` gives the id)."""
+    points = voxel_downsample(np.concatenate([keep.points, other.points]), cfg.voxel_size_m)
+    points = _cap(points, cfg.max_track_points, np.random.default_rng(cfg.seed))
+    frames = np.concatenate([keep.frame_indices, other.frame_indices])
+    cents = np.concatenate([keep.frame_centroids, other.frame_centroids])
+    uniq, inverse = np.unique(frames, return_inverse=True)
+    inverse = inverse.ravel()
+    counts = np.bincount(inverse).astype(np.float64)
+    mean_cents = np.stack([np.bincount(inverse, weights=cents[:, k]) for k in range(3)],
+                          axis=1) / counts[:, None]
+    seen = int(uniq.size)
+    expected = max(keep.expected_count, other.expected_count, seen)
+    return Track(keep.track_id, points, points.mean(axis=0), uniq.astype(np.int64),
+                 mean_cents, seen, expected)
+
+
+def _merge_duplicates(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
+    """Merge pairs whose symmetric Chamfer distance is below the merge threshold."""
+    out = list(tracks)
+    merged = True
+    while merged:
+        merged = False
+        trees = [cKDTree(t.points) for t in out]
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                if _symmetric(out[i], out[j], trees[i], trees[j], cfg) < cfg.merge_threshold_m:
+                    first, second = sorted((out[i], out[j]), key=lambda t: -t.seen_count)
+                    out[i] = _combine(first, second, cfg)
+                    del out[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return out
+
+
+def _symmetric(a: Track, b: Track, tree_a: cKDTree, tree_b: cKDTree,
+               cfg: RegistrationConfig) -> float:
+    bound = 4 * cfg.merge_threshold_m
+    if _box_gap(a.points.min(0), a.points.max(0), b.points.min(0), b.points.max(0)) > bound:
+        return _INF
+    return 0.5 * (trimmed_chamfer(a.points, tree_b, cfg.chamfer_trim, bound)
+                  + trimmed_chamfer(b.points, tree_a, cfg.chamfer_trim, bound))
+
+
+def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
+    """Settle tracks lying on the surface of a larger one, by how often each was seen.
+
+    A track whose points all lie on a larger track's surface is either a fragment of that
+    object (the larger one was seen more often: merge the fragment into it) or the larger one
+    is several objects segmented as one (some part was seen on its own more often: drop it).
+    """
+    out = sorted(tracks, key=lambda t: -t.points.shape[0])
+    k = 0
+    while k < len(out):
+        big = out[k]
+        tree = cKDTree(big.points)
+        parts = [t for t in out[k + 1:] if _lies_on(t, big, tree, cfg)]
+        if not parts:
+            k += 1
+            continue
+        if big.seen_count >= max(p.seen_count for p in parts):
+            for p in parts:
+                big = _combine(big, p, cfg)
+            out = [big if t is out[k] else t for t in out if not any(t is p for p in parts)]
+            k += 1
+        else:
+            del out[k]
+    return out
+
+
+def _lies_on(part: Track, big: Track, tree: cKDTree, cfg: RegistrationConfig) -> bool:
+    bound = 4 * cfg.merge_threshold_m
+    if _box_gap(part.points.min(0), part.points.max(0), big.points.min(0),
+                big.points.max(0)) > bound:
+        return False
+    return trimmed_chamfer(part.points, tree, cfg.chamfer_trim, bound) < cfg.merge_threshold_m

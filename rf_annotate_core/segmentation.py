@@ -1,0 +1,534 @@
+"""Instance segmentation of RGB-D frames: a segmenter protocol, a registry and a classical default.
+
+Every segmenter turns one :class:`~rf_annotate_core.types.RGBDFrame` into an ``(H, W)`` int32
+label image: 0 is background (support surface, far or invalid depth), 1..N are object instances
+whose numbering is arbitrary per frame. Segmenters are looked up by name
+(:func:`make_segmenter`); a learned model (for example an ONNX one) plugs in with
+:func:`register_segmenter`.
+
+The ``classical`` segmenter needs no model weights. It works on a tabletop scene:
+
+1. depth beyond the cut-off (1.5 m, as in the paper's experiments) or missing is ignored;
+2. the support plane is found with RANSAC on a sub-sampled cloud (preferring planes whose normal
+   is close to the world's up axis) and removed together with everything below it;
+3. what stands on the plane is cut along depth jumps, concave creases (where the surface
+   normals of two nearby pixels converge, as at the seam between two touching objects or
+   between a stacked object and the top face it stands on) and colour edges (chromaticity
+   jumps, and brightness jumps across a surface whose normal does not change);
+4. the remaining pixels form 4-connected components; small ones are dropped, components larger
+   than any tabletop object (walls, furniture) are dropped, and cut pixels, small fragments,
+   the thin band just above the plane and pixels without depth are grown back into the
+   neighbouring instance whose colour (and depth, where known) they match, so masks are not
+   eroded.
+
+What it cannot do: it assumes the objects are convex pieces on one dominant plane. Two touching
+objects of the same colour whose visible faces are coplanar (two equal boxes side by side, seen
+from above) merge into one instance; a concave object (a bowl, a mug's handle) is split along
+its creases; an object that is thinner than about a centimetre above the plane is mistaken for
+the plane; with no visible support plane (a close-up of one object) the largest face is taken
+for the support.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
+
+LabelImage = NDArray[np.int32]
+
+
+@runtime_checkable
+class Segmenter(Protocol):
+    """Anything that labels object instances in an RGB-D frame."""
+
+    name: str
+
+    def segment(self, frame: RGBDFrame) -> LabelImage:
+        """Label image of ``frame``.
+
+        Args:
+            frame: One colour + depth frame.
+
+        Returns:
+            (H, W) int32 labels: 0 background/support/invalid, 1..N instances.
+        """
+        ...
+
+
+SegmenterFactory = Callable[..., Segmenter]
+SEGMENTERS: dict[str, SegmenterFactory] = {}
+"""Segmenter factories by name; each takes keyword options and returns a :class:`Segmenter`."""
+
+
+def register_segmenter(name: str, factory: SegmenterFactory | None = None,
+                       ) -> Callable[[SegmenterFactory], SegmenterFactory] | SegmenterFactory:
+    """Register a segmenter factory under ``name`` (directly or as a decorator).
+
+    Args:
+        name: Registry key, e.g. ``'classical'`` or ``'onnx'``.
+        factory: Callable taking keyword options and returning a :class:`Segmenter`; when
+            omitted, a decorator that registers the decorated callable is returned.
+
+    Returns:
+        The factory itself, or the decorator.
+    """
+    if not name or not name.isidentifier():
+        msg = f'Segmenter name {name!r} must be a non-empty identifier such as "classical"'
+        raise ConfigError(msg)
+
+    def _register(f: SegmenterFactory) -> SegmenterFactory:
+        SEGMENTERS[name] = f
+        return f
+
+    if factory is not None:
+        return _register(factory)
+    return _register
+
+
+def make_segmenter(name: str, **options: object) -> Segmenter:
+    """Build the segmenter registered as ``name`` with keyword ``options``.
+
+    Raises:
+        ConfigError: The name is unknown (the message lists the known ones) or an option is
+            not accepted by that segmenter.
+    """
+    factory = SEGMENTERS.get(name)
+    if factory is None:
+        msg = f'Unknown segmenter {name!r}; known segmenters: {", ".join(sorted(SEGMENTERS))}'
+        raise ConfigError(msg)
+    try:
+        return factory(**options)
+    except TypeError as err:
+        msg = f'Segmenter {name!r} does not accept options {sorted(options)}: {err}'
+        raise ConfigError(msg) from None
+
+
+@dataclass(frozen=True)
+class ClassicalConfig:
+    """Parameters of the classical RGB-D segmenter (lengths in m, sizes in px at 640x480).
+
+    Attributes:
+        depth_cutoff_m: Depth beyond this is ignored (the paper culls beyond 1.5 m).
+        depth_noise_m: Depth noise sigma at 1 m; it grows with z^2 (D435-like: 1.5 mm).
+        plane_distance_m: RANSAC inlier distance to the support plane.
+        plane_iterations: RANSAC plane hypotheses.
+        plane_max_points: Points sampled from the cloud for RANSAC.
+        up_world: The world's up axis; planes whose normal is within ``max_plane_tilt_deg`` of
+            it are preferred as the support. None: take the largest plane whatever its tilt.
+        max_plane_tilt_deg: Largest tilt of a preferred support plane from ``up_world`` (deg).
+        min_height_m: Points less than this (plus 2.5 noise sigmas) above the plane are support.
+        depth_edge_m: Depth jump between neighbouring pixels that cuts, at z = 0 ...
+        depth_edge_per_m2: ... plus this times z^2 (m per m^2).
+        normal_window_px: Box filter size for smoothing depth before normals are taken.
+        normal_step_px: Half baseline of the central differences giving the normals.
+        crease_step_px: Distance between the two pixels whose normals are compared.
+        crease_threshold: Concavity (n_q - n_p) . (X_q - X_p) / |X_q - X_p| below minus this
+            cuts; about 2 sin(theta / 2) for a crease of angle theta.
+        chroma_edge: Jump of normalised chromaticity (r, g) that cuts.
+        intensity_edge: Jump of log brightness that cuts where normals agree within 15 deg.
+        min_area_fraction: Components smaller than this fraction of the image are not
+            instances (their pixels may be grown into a neighbour).
+        max_object_extent_m: Components whose 3-D bounding box diagonal exceeds this are
+            background (walls, furniture), not objects.
+        regrow_radius_px: Cut, invalid and near-plane pixels this close to an instance may join
+            it.
+        regrow_colour_tolerance: Largest per-channel colour difference (0..255) of a grown pixel
+            to the instance pixel it joins.
+        regrow_depth_m: Largest depth difference of a grown pixel (with depth) to that pixel.
+        seed: Seed of the RANSAC sampling (each frame uses the same seed: deterministic).
+    """
+
+    depth_cutoff_m: float = 1.5
+    depth_noise_m: float = 0.0015
+    plane_distance_m: float = 0.01
+    plane_iterations: int = 200
+    plane_max_points: int = 2000
+    up_world: tuple[float, float, float] | None = (0.0, 0.0, 1.0)
+    max_plane_tilt_deg: float = 30.0
+    min_height_m: float = 0.007
+    depth_edge_m: float = 0.008
+    depth_edge_per_m2: float = 0.012
+    normal_window_px: int = 5
+    normal_step_px: int = 2
+    crease_step_px: int = 4
+    crease_threshold: float = 0.35
+    chroma_edge: float = 0.035
+    intensity_edge: float = 0.25
+    min_area_fraction: float = 6e-4
+    max_object_extent_m: float = 0.6
+    regrow_radius_px: int = 6
+    regrow_colour_tolerance: int = 40
+    regrow_depth_m: float = 0.03
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        positive = ('depth_cutoff_m', 'plane_distance_m', 'plane_iterations', 'plane_max_points',
+                    'normal_window_px', 'normal_step_px', 'crease_step_px', 'max_object_extent_m')
+        for name in positive:
+            if not getattr(self, name) > 0:
+                msg = f'ClassicalConfig.{name} must be > 0, got {getattr(self, name)!r}'
+                raise ConfigError(msg)
+        if not 0.0 <= self.min_area_fraction < 1.0:
+            msg = f'ClassicalConfig.min_area_fraction must be in [0, 1), got {self.min_area_fraction}'
+            raise ConfigError(msg)
+        if self.up_world is not None and len(self.up_world) != 3:
+            msg = f'ClassicalConfig.up_world must be 3 numbers or None, got {self.up_world!r}'
+            raise ConfigError(msg)
+
+
+@dataclass(frozen=True)
+class Plane:
+    """A plane n . x + d = 0 in the camera frame, n unit, oriented towards the camera (d > 0).
+
+    Attributes:
+        normal: (3,) unit normal.
+        offset: d (m), the camera's height above the plane.
+        inlier_fraction: Share of the sampled valid points within the RANSAC distance.
+    """
+
+    normal: NDArray[np.float64]
+    offset: float
+    inlier_fraction: float
+
+
+class ClassicalSegmenter:
+    """Geometric + colour instance segmenter for tabletop RGB-D frames (no model weights).
+
+    See the module docstring for the method and its limits.
+    """
+
+    name = 'classical'
+
+    def __init__(self, config: ClassicalConfig | None = None) -> None:
+        self.config = config if config is not None else ClassicalConfig()
+
+    def segment(self, frame: RGBDFrame) -> LabelImage:
+        """(H, W) int32 instance labels of ``frame`` (0 = background)."""
+        cfg = self.config
+        depth = np.asarray(frame.depth, dtype=np.float32)
+        color = np.asarray(frame.color)
+        if depth.ndim != 2 or color.shape != (*depth.shape, 3):
+            msg = (f'Frame {frame.index}: colour {color.shape} and depth {depth.shape} must be '
+                   '(H, W, 3) and (H, W) of the same size')
+            raise ConfigError(msg)
+        out = np.zeros(depth.shape, dtype=np.int32)
+        valid = np.isfinite(depth) & (depth > 0) & (depth <= cfg.depth_cutoff_m)
+        z = np.where(valid, depth, np.float32(0.0))
+        rays = _Rays.of(frame.intrinsics, depth.shape)
+        plane = fit_support_plane(z, valid, frame.intrinsics, frame.t_world_camera, cfg)
+        if plane is None:
+            return out
+        height = rays.height(z, plane)
+        above = valid & (height > cfg.min_height_m + 2.5 * cfg.depth_noise_m * z * z)
+        near_plane = valid & ~above & (height > -cfg.plane_distance_m)
+        box = _bounding_box(above, pad=cfg.regrow_radius_px + cfg.normal_window_px)
+        if box is None:
+            return out
+        crop = _Crop(z[box], valid[box], above[box], near_plane[box], color[box],
+                     rays.crop(box))
+        min_area = max(1, round(cfg.min_area_fraction * depth.size))
+        out[box] = _segment_crop(crop, cfg, min_area)
+        return out
+
+
+@dataclass(frozen=True)
+class _Rays:
+    """Per-column x/z and per-row y/z of the pixel rays: X = ru * Z, Y = rv * Z."""
+
+    ru: NDArray[np.float32]
+    rv: NDArray[np.float32]
+
+    @classmethod
+    def of(cls, intrinsics: CameraIntrinsics, shape: tuple[int, ...]) -> _Rays:
+        h, w = shape[:2]
+        ru = ((np.arange(w) - intrinsics.cx) / intrinsics.fx).astype(np.float32)[None, :]
+        rv = ((np.arange(h) - intrinsics.cy) / intrinsics.fy).astype(np.float32)[:, None]
+        return cls(ru, rv)
+
+    def crop(self, box: tuple[slice, slice]) -> _Rays:
+        return _Rays(self.ru[:, box[1]], self.rv[box[0], :])
+
+    def points(self, z: NDArray[np.float32]) -> NDArray[np.float32]:
+        """(3, h, w) camera-frame points of a depth image."""
+        return np.stack([self.ru * z, self.rv * z, z])
+
+    def height(self, z: NDArray[np.float32], plane: Plane) -> NDArray[np.float32]:
+        n = plane.normal.astype(np.float32)
+        return z * (n[0] * self.ru + n[1] * self.rv + n[2]) + np.float32(plane.offset)
+
+
+@dataclass(frozen=True)
+class _Crop:
+    z: NDArray[np.float32]
+    valid: NDArray[np.bool_]
+    above: NDArray[np.bool_]
+    near_plane: NDArray[np.bool_]
+    color: NDArray[np.uint8]
+    rays: _Rays
+
+
+def _segment_crop(c: _Crop, cfg: ClassicalConfig, min_area: int) -> LabelImage:
+    pts = c.rays.points(_smoothed_depth(c.z, c.above, cfg.normal_window_px))
+    normals = _normals(pts, cfg.normal_step_px)
+    cut = _depth_edges(c.z, c.above, cfg)
+    cut |= _crease_edges(pts, normals, c.above, cfg.crease_step_px, cfg.crease_threshold)
+    cut |= _colour_edges(c.color, normals, c.above, cfg.chroma_edge, cfg.intensity_edge)
+    seeds, _ = ndimage.label(c.above & ~cut)
+    seeds = _drop_small(seeds.astype(np.int32), min_area)
+    seeds = _drop_large(seeds, c.rays.points(c.z), cfg.max_object_extent_m)
+    grow = (c.above | c.near_plane | ~c.valid) & (seeds == 0)
+    labels = _regrow(seeds, grow, c.z, c.valid, c.color, cfg)
+    return _relabel(labels)
+
+
+def fit_support_plane(depth: NDArray[np.float32], valid: NDArray[np.bool_],
+                      intrinsics: CameraIntrinsics, t_world_camera: NDArray[np.float64],
+                      config: ClassicalConfig) -> Plane | None:
+    """Fit the supporting plane of a tabletop scene with RANSAC.
+
+    Hypotheses come from random point triplets of a sub-sample of the valid pixels; the one
+    with most inliers wins, preferring planes within ``config.max_plane_tilt_deg`` of
+    ``config.up_world`` (expressed in the camera with ``t_world_camera``); the winner is refined
+    by least squares on its inliers.
+
+    Args:
+        depth: (H, W) depth (m).
+        valid: (H, W) pixels with usable depth.
+        intrinsics: Camera intrinsics of the depth image.
+        t_world_camera: (4, 4) camera pose in the world.
+        config: Segmenter parameters.
+
+    Returns:
+        The plane in the camera frame, or None when there are fewer than 3 points.
+    """
+    rng = np.random.default_rng(config.seed)
+    idx = np.flatnonzero(valid)
+    if idx.size < 3:
+        return None
+    if idx.size > config.plane_max_points:
+        idx = idx[rng.integers(0, idx.size, size=config.plane_max_points)]
+    v, u = np.divmod(idx, depth.shape[1])
+    pts = backproject_pixels(u, v, depth.ravel()[idx], intrinsics)
+    normals, offsets = _plane_hypotheses(pts, config.plane_iterations, rng)
+    counts = (np.abs(pts @ normals.T + offsets) < config.plane_distance_m).sum(axis=0)
+    if config.up_world is not None:
+        up = np.asarray(t_world_camera, dtype=np.float64)[:3, :3].T @ np.asarray(config.up_world)
+        up /= max(float(np.linalg.norm(up)), 1e-12)
+        level = np.abs(normals @ up) >= np.cos(np.deg2rad(config.max_plane_tilt_deg))
+        if np.any(level & (counts >= 3)):
+            counts = np.where(level, counts, -1)
+    best = int(np.argmax(counts))
+    normal, offset = normals[best], float(offsets[best])
+    for _ in range(2):
+        inliers = pts[np.abs(pts @ normal + offset) < config.plane_distance_m]
+        if inliers.shape[0] < 3:
+            break
+        normal, offset = _least_squares_plane(inliers, normal)
+    fraction = float(np.mean(np.abs(pts @ normal + offset) < config.plane_distance_m))
+    return Plane(normal, offset, fraction)
+
+
+def backproject_pixels(u: NDArray[np.integer], v: NDArray[np.integer],
+                       z: NDArray[np.floating], intrinsics: CameraIntrinsics,
+                       ) -> NDArray[np.float64]:
+    """(N, 3) camera-frame points (m) of pixels (u, v) (px) at depths z (m)."""
+    zf = np.asarray(z, dtype=np.float64)
+    x = (np.asarray(u, dtype=np.float64) - intrinsics.cx) * zf / intrinsics.fx
+    y = (np.asarray(v, dtype=np.float64) - intrinsics.cy) * zf / intrinsics.fy
+    return np.stack([x, y, zf], axis=1)
+
+
+def _plane_hypotheses(pts: NDArray[np.float64], n: int, rng: np.random.Generator,
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    tri = pts[rng.integers(0, pts.shape[0], size=(n, 3))]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(normals, axis=1)
+    good = norm > 1e-12
+    if not np.any(good):
+        return np.array([[0.0, 0.0, -1.0]]), np.array([float(pts[:, 2].max())])
+    normals = normals[good] / norm[good, None]
+    offsets = -np.einsum('ij,ij->i', normals, tri[good, 0])
+    sign = np.where(offsets < 0, -1.0, 1.0)
+    return normals * sign[:, None], offsets * sign
+
+
+def _least_squares_plane(pts: NDArray[np.float64], hint: NDArray[np.float64],
+                         ) -> tuple[NDArray[np.float64], float]:
+    centre = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - centre, full_matrices=False)
+    normal = vt[2] if float(vt[2] @ hint) >= 0 else -vt[2]
+    offset = -float(normal @ centre)
+    if offset < 0:
+        normal, offset = -normal, -offset
+    return normal, offset
+
+
+def _bounding_box(mask: NDArray[np.bool_], pad: int) -> tuple[slice, slice] | None:
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    h, w = mask.shape
+    return (slice(max(0, rows[0] - pad), min(h, rows[-1] + pad + 1)),
+            slice(max(0, cols[0] - pad), min(w, cols[-1] + pad + 1)))
+
+
+def _smoothed_depth(z: NDArray[np.float32], mask: NDArray[np.bool_], window: int,
+                    ) -> NDArray[np.float32]:
+    """Box-filtered depth over ``mask`` only (normalised convolution), so noise averages out."""
+    m = mask.astype(np.float32)
+    weight = ndimage.uniform_filter(m, size=window, mode='nearest')
+    total = ndimage.uniform_filter(z * m, size=window, mode='nearest')
+    return np.where(weight > 0, total / np.maximum(weight, np.float32(1e-6)), z)
+
+
+def _normals(pts: NDArray[np.float32], step: int) -> NDArray[np.float32]:
+    """(3, h, w) unit normals from central differences of (3, h, w) points, facing the camera."""
+    du = np.zeros_like(pts)
+    dv = np.zeros_like(pts)
+    du[:, :, step:-step] = pts[:, :, 2 * step:] - pts[:, :, :-2 * step]
+    dv[:, step:-step] = pts[:, 2 * step:] - pts[:, :-2 * step]
+    n = np.stack([du[1] * dv[2] - du[2] * dv[1],
+                  du[2] * dv[0] - du[0] * dv[2],
+                  du[0] * dv[1] - du[1] * dv[0]])
+    norm = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+    facing = n[0] * pts[0] + n[1] * pts[1] + n[2] * pts[2]
+    n *= np.where(facing > 0, -1.0, 1.0).astype(np.float32) / np.maximum(norm, np.float32(1e-12))
+    return n
+
+
+def _pairs(a: NDArray[Any], step: int, axis: int) -> tuple[NDArray[Any], NDArray[Any]]:
+    """Views of ``a`` at p and at p + step along image ``axis`` (-2 rows, -1 columns)."""
+    if axis == -2:
+        return a[..., :-step, :], a[..., step:, :]
+    return a[..., :-step], a[..., step:]
+
+
+def _depth_edges(z: NDArray[np.float32], mask: NDArray[np.bool_], cfg: ClassicalConfig,
+                 ) -> NDArray[np.bool_]:
+    cut = np.zeros(z.shape, dtype=bool)
+    for axis in (-2, -1):
+        zp, zq = _pairs(z, 1, axis)
+        mp, mq = _pairs(mask, 1, axis)
+        zm = np.maximum(zp, zq)
+        jump = mp & mq & (np.abs(zp - zq) > cfg.depth_edge_m + cfg.depth_edge_per_m2 * zm * zm)
+        cp, cq = _pairs(cut, 1, axis)
+        cp |= jump
+        cq |= jump
+    return cut
+
+
+def _dot(a: NDArray[np.float32], b: NDArray[np.float32]) -> NDArray[np.float32]:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _crease_edges(pts: NDArray[np.float32], normals: NDArray[np.float32],
+                  mask: NDArray[np.bool_], step: int, threshold: float) -> NDArray[np.bool_]:
+    """Pixels p whose normal converges with that of p + step (a concave seam lies between)."""
+    cut = np.zeros(mask.shape, dtype=bool)
+    for axis in (-2, -1):
+        xp, xq = _pairs(pts, step, axis)
+        np_, nq = _pairs(normals, step, axis)
+        mp, mq = _pairs(mask, step, axis)
+        dx = xq - xp
+        length = np.sqrt(_dot(dx, dx))
+        concave = _dot(nq - np_, dx) < -threshold * length
+        cp, _ = _pairs(cut, step, axis)
+        cp |= mp & mq & concave
+    return cut
+
+
+def _colour_edges(color: NDArray[np.uint8], normals: NDArray[np.float32],
+                  mask: NDArray[np.bool_], chroma_edge: float, intensity_edge: float,
+                  ) -> NDArray[np.bool_]:
+    rgb = np.stack([ndimage.uniform_filter(color[..., k].astype(np.float32), size=3,
+                                           mode='nearest') for k in range(3)])
+    total = rgb[0] + rgb[1] + rgb[2] + np.float32(30.0)
+    chroma = rgb[:2] / total
+    log_i = np.log(total)
+    cut = np.zeros(mask.shape, dtype=bool)
+    cos_same = np.float32(np.cos(np.deg2rad(15.0)))
+    for axis in (-2, -1):
+        cp_, cq_ = _pairs(chroma, 1, axis)
+        lp, lq = _pairs(log_i, 1, axis)
+        np_, nq = _pairs(normals, 1, axis)
+        mp, mq = _pairs(mask, 1, axis)
+        dchroma = np.maximum(np.abs(cp_[0] - cq_[0]), np.abs(cp_[1] - cq_[1]))
+        same_normal = _dot(np_, nq) > cos_same
+        edge = (dchroma > chroma_edge) | (same_normal & (np.abs(lp - lq) > intensity_edge))
+        cp, _ = _pairs(cut, 1, axis)
+        cp |= mp & mq & edge
+    return cut
+
+
+def _drop_small(labels: LabelImage, min_area: int) -> LabelImage:
+    if labels.max() == 0:
+        return labels
+    area = np.bincount(labels.ravel())
+    keep = area >= min_area
+    keep[0] = False
+    return np.where(keep[labels], labels, 0).astype(np.int32)
+
+
+def _drop_large(labels: LabelImage, pts: NDArray[np.float32], max_extent: float,
+                max_samples: int = 2000) -> LabelImage:
+    """Remove components whose 3-D bounding box diagonal exceeds ``max_extent`` (m)."""
+    out = labels
+    for k, box in enumerate(ndimage.find_objects(labels), start=1):
+        if box is None:
+            continue
+        inside = np.flatnonzero(labels[box] == k)
+        inside = inside[::max(1, inside.size // max_samples)]
+        p = pts[(slice(None), *box)].reshape(3, -1)[:, inside]
+        if float(np.linalg.norm(p.max(axis=1) - p.min(axis=1))) > max_extent:
+            if out is labels:
+                out = labels.copy()
+            out[box][labels[box] == k] = 0
+    return out
+
+
+def _regrow(seeds: LabelImage, grow: NDArray[np.bool_], z: NDArray[np.float32],
+            valid: NDArray[np.bool_], color: NDArray[np.uint8], cfg: ClassicalConfig,
+            ) -> LabelImage:
+    """Give ``grow`` pixels the label of the nearest seed pixel they resemble."""
+    if seeds.max() == 0:
+        return seeds
+    dist, (iy, ix) = ndimage.distance_transform_cdt(seeds == 0, metric='chessboard',
+                                                    return_indices=True)
+    v, u = np.nonzero(grow & (dist <= cfg.regrow_radius_px))
+    sv, su = iy[v, u], ix[v, u]
+    diff = np.abs(color[v, u].astype(np.int16) - color[sv, su].astype(np.int16)).max(axis=-1)
+    ok = diff <= cfg.regrow_colour_tolerance
+    ok &= ~valid[v, u] | (np.abs(z[v, u] - z[sv, su]) <= cfg.regrow_depth_m)
+    out = seeds.copy()
+    out[v[ok], u[ok]] = seeds[sv[ok], su[ok]]
+    return out
+
+
+def _relabel(labels: LabelImage) -> LabelImage:
+    """Renumber the labels present as 1..N in order of their first appearance id."""
+    present = np.bincount(labels.ravel()) > 0
+    present[0] = False
+    lut = np.cumsum(present, dtype=np.int32) * present
+    return lut[labels].astype(np.int32)
+
+
+def _make_classical(**options: object) -> ClassicalSegmenter:
+    known = {f.name for f in fields(ClassicalConfig)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        msg = (f'Unknown classical segmenter options {unknown}; known options: '
+               f'{", ".join(sorted(known))}')
+        raise ConfigError(msg)
+    return ClassicalSegmenter(ClassicalConfig(**options))  # type: ignore[arg-type]
+
+
+register_segmenter('classical', _make_classical)

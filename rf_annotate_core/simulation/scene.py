@@ -1,0 +1,528 @@
+"""Tagged tabletop scenes: objects, their tags, distractor tags and the room around them.
+
+Objects are upright cuboids and cylinders standing on a table, arranged at one of the three
+clutter levels of the paper's experiments (after ARID): ``free`` (gaps of at least 4 cm),
+``touching`` (faces in contact with gaps of at most 3 mm, cuboids side by side) and
+``stacked`` (some objects resting on others, not perfectly aligned). Every tagged object
+carries one tag on a side face. Layout happens in a room frame (z up, floor at z = 0) and
+is then moved into the world (odometry) frame by one rigid transform.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.types import FloatArray
+
+CLUTTER_LEVELS = ('free', 'touching', 'stacked')
+KINDS = ('cuboid', 'cylinder')
+EPC_HEX_CHARS = 24
+
+_FREE_GAP_M = 0.04
+_TOUCH_GAP_M = (0.0005, 0.003)
+_CONTACT_CLEARANCE_M = 0.0003
+_CIRCLE_VERTICES = 64
+_MAX_ATTEMPTS = 400
+
+
+@dataclass(frozen=True)
+class LayoutConfig:
+    """How objects and tags are drawn.
+
+    Attributes:
+        cuboid_side_m: Range of cuboid side lengths (m).
+        cylinder_radius_m: Range of cylinder radii (m).
+        cylinder_height_m: Range of cylinder heights (m).
+        cylinder_share: Probability that an object is a cylinder.
+        table_height_m: Height of the table top above the floor (m).
+        table_size_m: Table top size (x, y) (m).
+        wall_distance_m: Range of the distance of the back wall from the scene centre (m).
+        stacked_share: Share of objects resting on other objects in ``stacked`` scenes.
+    """
+
+    cuboid_side_m: tuple[float, float] = (0.05, 0.20)
+    cylinder_radius_m: tuple[float, float] = (0.03, 0.05)
+    cylinder_height_m: tuple[float, float] = (0.08, 0.20)
+    cylinder_share: float = 0.4
+    table_height_m: float = 0.75
+    table_size_m: tuple[float, float] = (1.4, 0.9)
+    wall_distance_m: tuple[float, float] = (1.3, 1.8)
+    stacked_share: float = 0.4
+
+
+@dataclass(frozen=True)
+class SimObject:
+    """One object of the scene (world frame).
+
+    The object frame sits at the geometric centre with z up (the cylinder axis).
+
+    Attributes:
+        id: Object id >= 1 (the value in the ground-truth masks).
+        kind: ``cuboid`` or ``cylinder``.
+        size: Cuboid (x, y, z) extents or cylinder (radius, height) (m).
+        t_world_object: (4, 4) pose of the object frame in the world frame.
+        color: Albedo (r, g, b), 0-255.
+        epc: EPC of the object's tag, or None for an untagged object.
+        tag_position: (3,) tag position in the world frame (m), or None.
+        tag_normal: (3,) outward unit normal of the face carrying the tag, or None.
+    """
+
+    id: int
+    kind: str
+    size: tuple[float, ...]
+    t_world_object: FloatArray
+    color: tuple[int, int, int]
+    epc: str | None = None
+    tag_position: FloatArray | None = None
+    tag_normal: FloatArray | None = None
+
+    @property
+    def height(self) -> float:
+        """Vertical extent (m)."""
+        return float(self.size[2] if self.kind == 'cuboid' else self.size[1])
+
+
+@dataclass(frozen=True)
+class TagSpec:
+    """A tag as the reader model sees it (world frame).
+
+    Attributes:
+        epc: EPC, 24 upper-case hex characters.
+        position: (3,) position (m).
+        normal: (3,) unit normal of the surface the tag lies on.
+        extra_loss_db: One-way attenuation by material between antenna and tag (dB).
+        object_id: Id of the carrying object, 0 for a distractor tag.
+    """
+
+    epc: str
+    position: FloatArray
+    normal: FloatArray
+    extra_loss_db: float = 0.0
+    object_id: int = 0
+
+
+@dataclass(frozen=True)
+class Slab:
+    """A box of the surroundings (table top, table leg, floor, wall).
+
+    Attributes:
+        name: What it is (``table``, ``leg``, ``floor``, ``wall``).
+        size: (x, y, z) extents (m).
+        t_world_box: (4, 4) pose of the box centre in the world frame.
+        color: Albedo (r, g, b), 0-255.
+    """
+
+    name: str
+    size: tuple[float, float, float]
+    t_world_box: FloatArray
+    color: tuple[int, int, int]
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Objects, tags and surroundings of one scene, all in the world frame.
+
+    Attributes:
+        objects: The objects, ids 1..N in order.
+        distractor_tags: Tags carried by no visible object.
+        slabs: Table, legs, floor and wall.
+        centre: (3,) point the camera looks at (m).
+        table_normal: (3,) unit normal of the table top (world up).
+        t_world_room: (4, 4) pose of the room frame in the world frame.
+    """
+
+    objects: tuple[SimObject, ...]
+    distractor_tags: tuple[TagSpec, ...]
+    slabs: tuple[Slab, ...]
+    centre: FloatArray
+    table_normal: FloatArray
+    t_world_room: FloatArray = field(default_factory=lambda: np.eye(4))
+
+    @property
+    def tags(self) -> tuple[TagSpec, ...]:
+        """Every tag: those on objects (in id order), then the distractors."""
+        on_objects = tuple(
+            TagSpec(o.epc, o.tag_position, o.tag_normal, 0.0, o.id) for o in self.objects
+            if o.epc is not None and o.tag_position is not None and o.tag_normal is not None)
+        return on_objects + self.distractor_tags
+
+
+# --- 2-D footprints ----------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Placed:
+    kind: str
+    size: tuple[float, ...]
+    x: float
+    y: float
+    yaw: float
+    z_bottom: float
+
+    @property
+    def height(self) -> float:
+        return float(self.size[2] if self.kind == 'cuboid' else self.size[1])
+
+    @property
+    def z_top(self) -> float:
+        return self.z_bottom + self.height
+
+    def footprint(self) -> FloatArray:
+        """(K, 2) counter-clockwise polygon of the object seen from above (m)."""
+        if self.kind == 'cuboid':
+            hx, hy = self.size[0] / 2, self.size[1] / 2
+            local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+        else:
+            a = np.linspace(0.0, 2 * np.pi, _CIRCLE_VERTICES, endpoint=False)
+            local = self.size[0] * np.stack([np.cos(a), np.sin(a)], axis=1)
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        return local @ np.array([[c, s], [-s, c]]) + np.array([self.x, self.y])
+
+    def area(self) -> float:
+        if self.kind == 'cuboid':
+            return float(self.size[0] * self.size[1])
+        return float(np.pi * self.size[0] ** 2)
+
+
+def _overlap(a: FloatArray, b: FloatArray) -> bool:
+    """Separating-axis test of two convex polygons."""
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=0) - poly
+        normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+        pa, pb = a @ normals.T, b @ normals.T
+        if np.any((pa.max(axis=0) < pb.min(axis=0)) | (pb.max(axis=0) < pa.min(axis=0))):
+            return False
+    return True
+
+
+def _point_segment_distances(points: FloatArray, poly: FloatArray) -> FloatArray:
+    start, end = poly, np.roll(poly, -1, axis=0)
+    seg = end - start
+    rel = points[:, None, :] - start[None, :, :]
+    t = np.clip(np.einsum('nkd,kd->nk', rel, seg) / np.einsum('kd,kd->k', seg, seg), 0.0, 1.0)
+    closest = start[None] + t[..., None] * seg[None]
+    return np.linalg.norm(points[:, None, :] - closest, axis=2)
+
+
+def polygon_gap(a: FloatArray, b: FloatArray) -> float:
+    """Smallest distance between two convex polygons (m); negative when they overlap."""
+    if _overlap(a, b):
+        return -1.0
+    return float(min(_point_segment_distances(a, b).min(), _point_segment_distances(b, a).min()))
+
+
+def _point_in_convex(point: FloatArray, poly: FloatArray, margin: float) -> bool:
+    edges = np.roll(poly, -1, axis=0) - poly
+    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return bool(np.all(np.einsum('kd,kd->k', point[None] - poly, normals) <= -margin))
+
+
+def _vertical_overlap(a: _Placed, b: _Placed) -> bool:
+    return a.z_bottom < b.z_top - 1e-6 and b.z_bottom < a.z_top - 1e-6
+
+
+def _min_gap(cand: _Placed, placed: list[_Placed]) -> float:
+    gaps = [polygon_gap(cand.footprint(), p.footprint()) for p in placed
+            if _vertical_overlap(cand, p)]
+    return min(gaps, default=np.inf)
+
+
+# --- drawing objects -------------------------------------------------------------------------
+
+def _draw_shape(rng: np.random.Generator, cfg: LayoutConfig) -> tuple[str, tuple[float, ...]]:
+    if rng.random() < cfg.cylinder_share:
+        return 'cylinder', (float(rng.uniform(*cfg.cylinder_radius_m)),
+                            float(rng.uniform(*cfg.cylinder_height_m)))
+    return 'cuboid', tuple(float(v) for v in rng.uniform(*cfg.cuboid_side_m, size=3))
+
+
+def _random_color(rng: np.random.Generator) -> tuple[int, int, int]:
+    """A random colour in HSV (hue uniform, saturation 0.25-0.9, value 0.3-0.95)."""
+    h, s, v = rng.random(), rng.uniform(0.25, 0.9), rng.uniform(0.3, 0.95)
+    i = int(h * 6) % 6
+    f = h * 6 - int(h * 6)
+    p, q, t = v * (1 - s), v * (1 - f * s), v * (1 - (1 - f) * s)
+    rgb = [(v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q)][i]
+    r, g, b = (int(round(255 * c)) for c in rgb)
+    return r, g, b
+
+
+def random_epc(rng: np.random.Generator) -> str:
+    """A 96-bit EPC as 24 upper-case hex characters (SGTIN-96 header 0x30)."""
+    return '30' + ''.join(f'{int(x):X}' for x in rng.integers(0, 16, EPC_HEX_CHARS - 2))
+
+
+def _layout_free(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.Generator,
+                 *, min_gap: float, z0: float) -> list[_Placed]:
+    placed: list[_Placed] = []
+    radius = 0.10 + 0.05 * len(shapes)
+    for kind, size in shapes:
+        for _ in range(_MAX_ATTEMPTS):
+            r, a = radius * np.sqrt(rng.random()), rng.uniform(0, 2 * np.pi)
+            cand = _Placed(kind, size, r * np.cos(a), r * np.sin(a), rng.uniform(0, 2 * np.pi), z0)
+            if _min_gap(cand, placed) >= min_gap:
+                placed.append(cand)
+                break
+            radius *= 1.003
+        else:
+            msg = f'Cannot place {len(shapes)} objects with gaps of {min_gap} m; use fewer objects'
+            raise ConfigError(msg)
+    return placed
+
+
+def _slide(anchor: _Placed, cand: _Placed, direction: FloatArray, gap: float) -> _Placed | None:
+    """Move ``cand`` from the anchor's centre along ``direction`` until its gap is ``gap``."""
+    def at(s: float) -> _Placed:
+        return replace(cand, x=cand.x + direction[0] * s, y=cand.y + direction[1] * s)
+
+    anchor_fp = anchor.footprint()
+    if polygon_gap(anchor_fp, at(0.0).footprint()) >= 0:
+        return None
+    lo, hi = 0.0, 0.6
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        if polygon_gap(anchor_fp, at(mid).footprint()) < gap:
+            lo = mid
+        else:
+            hi = mid
+    return at(hi)
+
+
+def _touching_candidate(anchor: _Placed, kind: str, size: tuple[float, ...],
+                        rng: np.random.Generator, gap: float) -> _Placed | None:
+    if anchor.kind == 'cuboid' and kind == 'cuboid' and rng.random() < 0.75:
+        yaw = anchor.yaw + rng.integers(0, 4) * np.pi / 2
+        face = int(rng.integers(0, 4))
+        normal_angle = anchor.yaw + face * np.pi / 2
+        normal = np.array([np.cos(normal_angle), np.sin(normal_angle)])
+        tangent = np.array([-normal[1], normal[0]])
+        along = anchor.size[1] if face % 2 == 0 else anchor.size[0]
+        offset = rng.uniform(-0.35, 0.35) * along
+        cand = _Placed(kind, size, anchor.x + tangent[0] * offset,
+                       anchor.y + tangent[1] * offset, float(yaw), anchor.z_bottom)
+        return _slide(anchor, cand, normal, gap)
+    a = rng.uniform(0, 2 * np.pi)
+    cand = _Placed(kind, size, anchor.x, anchor.y, rng.uniform(0, 2 * np.pi), anchor.z_bottom)
+    return _slide(anchor, cand, np.array([np.cos(a), np.sin(a)]), gap)
+
+
+def _layout_touching(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.Generator,
+                     *, z0: float) -> list[_Placed]:
+    kind, size = shapes[0]
+    placed = [_Placed(kind, size, 0.0, 0.0, rng.uniform(0, 2 * np.pi), z0)]
+    for kind, size in shapes[1:]:
+        for _ in range(_MAX_ATTEMPTS):
+            anchor = placed[int(rng.integers(0, len(placed)))]
+            cand = _touching_candidate(anchor, kind, size, rng, rng.uniform(*_TOUCH_GAP_M))
+            others = [p for p in placed if p is not anchor]
+            if cand is not None and _min_gap(cand, others) >= _CONTACT_CLEARANCE_M:
+                placed.append(cand)
+                break
+        else:
+            msg = f'Cannot place {len(shapes)} touching objects; use fewer objects'
+            raise ConfigError(msg)
+    return placed
+
+
+def _stack_on(support: _Placed, kind: str, size: tuple[float, ...],
+              rng: np.random.Generator) -> _Placed:
+    c, s = np.cos(support.yaw), np.sin(support.yaw)
+    half = (np.array(support.size[:2]) / 2 if support.kind == 'cuboid'
+            else np.array([support.size[0], support.size[0]]) / np.sqrt(2))
+    local = rng.uniform(-0.45, 0.45, size=2) * half
+    x = support.x + c * local[0] - s * local[1]
+    y = support.y + s * local[0] + c * local[1]
+    yaw = support.yaw + rng.choice([-1.0, 1.0]) * rng.uniform(np.radians(6), np.radians(40))
+    return _Placed(kind, size, float(x), float(y), float(yaw), support.z_top)
+
+
+def _layout_stacked(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.Generator,
+                    *, z0: float, share: float) -> list[_Placed]:
+    if len(shapes) < 2:
+        msg = 'Clutter level stacked needs at least 2 objects; use --objects 2 or more'
+        raise ConfigError(msg)
+    n_top = max(1, int(round(share * len(shapes))))
+    order = np.argsort([-(s[0] * s[1] if k == 'cuboid' else np.pi * s[0] ** 2)
+                        for k, s in shapes])
+    base = [shapes[i] for i in order[: len(shapes) - n_top]]
+    tops = [shapes[i] for i in order[len(shapes) - n_top:]]
+    placed = _layout_free(base, rng, min_gap=0.01, z0=z0)
+    for kind, size in tops:
+        for _ in range(_MAX_ATTEMPTS):
+            support = placed[int(rng.integers(0, len(placed)))]
+            cand = _stack_on(support, kind, size, rng)
+            centre_ok = _point_in_convex(np.array([cand.x, cand.y]), support.footprint(), 0.01)
+            if (centre_ok and cand.z_top - z0 <= 0.45
+                    and _min_gap(cand, placed) >= 0.002):
+                placed.append(cand)
+                break
+        else:
+            msg = f'Cannot stack {len(tops)} objects on {len(base)}; use fewer objects'
+            raise ConfigError(msg)
+    return placed
+
+
+# --- tags, surroundings ---------------------------------------------------------------------
+
+def _object_pose(p: _Placed) -> FloatArray:
+    c, s = np.cos(p.yaw), np.sin(p.yaw)
+    t = np.eye(4)
+    t[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    t[:3, 3] = [p.x, p.y, p.z_bottom + p.height / 2]
+    return t
+
+
+def _tag_on_side(kind: str, size: tuple[float, ...], rng: np.random.Generator,
+                 ) -> tuple[FloatArray, FloatArray]:
+    """Tag point and outward normal on a side face, in the object frame."""
+    if kind == 'cuboid':
+        face = int(rng.integers(0, 4))
+        axis, sign = face % 2, (1.0 if face < 2 else -1.0)
+        normal = np.zeros(3)
+        normal[axis] = sign
+        point = np.zeros(3)
+        point[axis] = sign * size[axis] / 2
+        point[1 - axis] = rng.uniform(-0.3, 0.3) * size[1 - axis]
+        point[2] = rng.uniform(-0.2, 0.2) * size[2]
+        return point, normal
+    a = rng.uniform(0, 2 * np.pi)
+    normal = np.array([np.cos(a), np.sin(a), 0.0])
+    point = normal * size[0]
+    point[2] = rng.uniform(-0.2, 0.2) * size[1]
+    return point, normal
+
+
+def _rgb(values: NDArray[np.floating]) -> tuple[int, int, int]:
+    r, g, b = (int(round(float(v))) for v in np.clip(values, 0, 255))
+    return r, g, b
+
+
+def _slab(name: str, size: tuple[float, float, float], centre: tuple[float, float, float],
+          color: tuple[int, int, int]) -> Slab:
+    t = np.eye(4)
+    t[:3, 3] = centre
+    return Slab(name, size, t, color)
+
+
+def _surroundings(cfg: LayoutConfig, rng: np.random.Generator) -> list[Slab]:
+    top, (sx, sy) = cfg.table_height_m, cfg.table_size_m
+    ox, oy = rng.uniform(-0.08, 0.08, size=2)
+    wood = _rgb(np.array([150.0, 105.0, 70.0]) * rng.uniform(0.6, 1.3) + rng.normal(0, 6, 3))
+    wall = _rgb(225 - rng.uniform(0, 40) + rng.normal(0, 6, 3))
+    floor = _rgb(np.clip(110 + rng.normal(0, 15, 3), 30, 200))
+    thick = 0.03
+    slabs = [_slab('table', (sx, sy, thick), (ox, oy, top - thick / 2), wood)]
+    for dx in (-1, 1):
+        for dy in (-1, 1):
+            centre = (ox + dx * (sx / 2 - 0.05), oy + dy * (sy / 2 - 0.05), (top - thick) / 2)
+            slabs.append(_slab('leg', (0.05, 0.05, top - thick), centre, wood))
+    slabs.append(_slab('floor', (8.0, 8.0, 0.02), (0.0, 0.0, -0.01), floor))
+    wall_x = float(rng.uniform(*cfg.wall_distance_m))
+    slabs.append(_slab('wall', (0.02, 8.0, 3.0), (wall_x, 0.0, 1.5), wall))
+    return slabs
+
+
+def _distractors(n: int, cfg: LayoutConfig, rng: np.random.Generator, epcs: list[str],
+                 ) -> list[TagSpec]:
+    tags = []
+    for i in range(n):
+        if i % 2 == 0:
+            position = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.25, 0.25),
+                                 cfg.table_height_m - 0.03 - rng.uniform(0.01, 0.15)])
+            loss = 4.0
+        else:
+            a = np.pi + rng.choice([-1.0, 1.0]) * rng.uniform(np.radians(80), np.radians(130))
+            r = rng.uniform(1.0, 1.8)
+            position = np.array([r * np.cos(a), r * np.sin(a),
+                                 cfg.table_height_m + rng.uniform(-0.4, 0.6)])
+            loss = 0.0
+        normal = rng.normal(size=3)
+        tags.append(TagSpec(epcs[i], position, normal / np.linalg.norm(normal), loss, 0))
+    return tags
+
+
+def _unique_epcs(n: int, rng: np.random.Generator) -> list[str]:
+    epcs: list[str] = []
+    while len(epcs) < n:
+        epc = random_epc(rng)
+        if epc not in epcs:
+            epcs.append(epc)
+    return epcs
+
+
+def to_world(layout: Layout, t_world_room: FloatArray) -> Layout:
+    """The layout moved by ``t_world_room`` (a layout built in the room frame)."""
+    r = t_world_room[:3, :3]
+
+    def point(p: FloatArray | None) -> FloatArray | None:
+        return None if p is None else r @ p + t_world_room[:3, 3]
+
+    def vec(v: FloatArray | None) -> FloatArray | None:
+        return None if v is None else r @ v
+
+    objects = tuple(replace(o, t_world_object=t_world_room @ o.t_world_object,
+                            tag_position=point(o.tag_position), tag_normal=vec(o.tag_normal))
+                    for o in layout.objects)
+    tags = tuple(replace(t, position=r @ t.position + t_world_room[:3, 3], normal=r @ t.normal)
+                 for t in layout.distractor_tags)
+    slabs = tuple(replace(s, t_world_box=t_world_room @ s.t_world_box) for s in layout.slabs)
+    centre = r @ layout.centre + t_world_room[:3, 3]
+    return Layout(objects, tags, slabs, centre, r @ layout.table_normal, t_world_room)
+
+
+def make_layout(*, clutter: str, n_objects: int, n_untagged: int, n_distractor_tags: int,
+                t_world_room: FloatArray, rng: np.random.Generator,
+                config: LayoutConfig = LayoutConfig()) -> Layout:
+    """Draw a scene: objects on the table, one tag per tagged object, distractors, room.
+
+    Args:
+        clutter: ``free``, ``touching`` or ``stacked``.
+        n_objects: Number of tagged objects (>= 1).
+        n_untagged: Number of objects without a tag.
+        n_distractor_tags: Number of tags on no visible object (under the table, or beside
+            and behind the camera's path).
+        t_world_room: (4, 4) pose of the room frame in the world frame (z stays up).
+        rng: Random generator (fixes the layout).
+        config: Size ranges and the room.
+
+    Returns:
+        The layout in the world frame.
+    """
+    if clutter not in CLUTTER_LEVELS:
+        msg = f'Unknown clutter level {clutter!r}; use one of {", ".join(CLUTTER_LEVELS)}'
+        raise ConfigError(msg)
+    n_total = n_objects + n_untagged
+    shapes = [_draw_shape(rng, config) for _ in range(n_total)]
+    z0 = config.table_height_m
+    if clutter == 'free':
+        placed = _layout_free(shapes, rng, min_gap=_FREE_GAP_M, z0=z0)
+    elif clutter == 'touching':
+        placed = _layout_touching(shapes, rng, z0=z0)
+    else:
+        placed = _layout_stacked(shapes, rng, z0=z0, share=config.stacked_share)
+    shift = np.mean([[p.x, p.y] for p in placed], axis=0)
+    placed = [replace(p, x=p.x - shift[0], y=p.y - shift[1]) for p in placed]
+    tagged = set(rng.permutation(n_total)[:n_objects].tolist())
+    epcs = _unique_epcs(n_objects + n_distractor_tags, rng)
+    objects = []
+    for i, p in enumerate(placed):
+        t = _object_pose(p)
+        epc = pos = nrm = None
+        if i in tagged:
+            local_p, local_n = _tag_on_side(p.kind, p.size, rng)
+            epc, pos, nrm = epcs.pop(0), t[:3, :3] @ local_p + t[:3, 3], t[:3, :3] @ local_n
+        objects.append(SimObject(i + 1, p.kind, p.size, t, _random_color(rng), epc, pos, nrm))
+    heights = [p.z_bottom + p.height / 2 for p in placed]
+    centre = np.array([0.0, 0.0, float(np.mean(heights)) * 0.5 + z0 * 0.5])
+    room = Layout(tuple(objects), tuple(_distractors(n_distractor_tags, config, rng, epcs)),
+                  tuple(_surroundings(config, rng)), centre, np.array([0.0, 0.0, 1.0]))
+    return to_world(room, np.asarray(t_world_room, dtype=np.float64))
+
+
+def color_array(colors: list[tuple[int, int, int]]) -> NDArray[np.float64]:
+    """(N, 3) albedos in [0, 1] from 0-255 tuples."""
+    return np.asarray(colors, dtype=np.float64).reshape(-1, 3) / 255.0

@@ -1,0 +1,280 @@
+"""Helpers shared by the RF-Annotate nodes, so that each node stays thin.
+
+- :func:`declare_config`: ROS parameters declared from a frozen config dataclass (defaults,
+  descriptions from its docstring) and read back into an instance of it.
+- :class:`DropCounter`: counts what a node dropped and warns, throttled per topic and reason.
+- :func:`run_node`: ``main()`` of every node (quiet on Ctrl-C and external shutdown).
+- Conversions of the rf_annotate_msgs messages that ``rf_annotate_core.conversions`` does
+  not have yet (RGBDFrame); they take a message factory, like the core module.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, TypeVar
+
+from rf_annotate_core import conversions as cv
+from rf_annotate_core.errors import ConfigError, MessageError, RFAnnotateError
+from rf_annotate_core.types import FloatArray, RGBDFrame
+
+C = TypeVar('C')
+
+_SCALARS = (bool, int, float, str)
+
+
+# --- parameters --------------------------------------------------------------------------
+
+def attribute_docs(cls: type) -> dict[str, str]:
+    """Field name -> description, from the ``Attributes:`` section of a class docstring."""
+    doc = cls.__doc__ or ''
+    if 'Attributes:' not in doc:
+        return {}
+    out: dict[str, str] = {}
+    current = ''
+    for line in doc.split('Attributes:', 1)[1].splitlines():
+        m = re.match(r'^\s{4,8}(\w+):\s*(.*)$', line)
+        if m:
+            current = m.group(1)
+            out[current] = m.group(2).strip()
+        elif current and line.strip():
+            out[current] += ' ' + line.strip()
+        elif not line.strip() and out:
+            current = ''
+    return out
+
+
+def _default_of(f: dataclasses.Field[Any]) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    msg = f'Config field {f.name!r} has no default; give every config field a default'
+    raise ConfigError(msg)
+
+
+def _declare(node: Any, name: str, default: Any, description: str) -> Any:
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    descriptor = ParameterDescriptor(description=description, dynamic_typing=True)
+    return node.declare_parameter(name, default, descriptor).value
+
+
+def _coerce(name: str, value: Any, default: Any) -> Any:
+    """Value of parameter ``name`` in the type of its default, or ConfigError."""
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+    elif isinstance(default, int):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif isinstance(default, float):
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+    elif isinstance(default, str):
+        if isinstance(value, str):
+            return value
+    elif isinstance(default, tuple | list):
+        if isinstance(value, Sequence) and not isinstance(value, str):
+            items = [_coerce(name, v, default[0]) for v in value] if default else list(value)
+            return type(default)(items)
+    msg = (f'Parameter {name!r} = {value!r} has the wrong type; give a '
+           f'{type(default).__name__} like its default {default!r}')
+    raise ConfigError(msg)
+
+
+def declare_config(node: Any, cls: type[C], prefix: str = '') -> C:
+    """Declare one ROS parameter per field of the frozen dataclass ``cls`` and build it.
+
+    Nested dataclass fields become dotted parameters (``registration.voxel_size``), mapping
+    fields a JSON string and empty sequences a JSON list; everything else keeps its type.
+
+    Args:
+        node: The rclpy node.
+        cls: Frozen dataclass whose fields all have defaults.
+        prefix: Parameter name prefix, ending in '.' when given.
+
+    Returns:
+        An instance of ``cls`` holding the parameter values.
+
+    Raises:
+        ConfigError: A value has the wrong type or the config rejects it.
+    """
+    docs = attribute_docs(cls)
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        default = _default_of(f)
+        name = f'{prefix}{f.name}'
+        if dataclasses.is_dataclass(default) and not isinstance(default, type):
+            values[f.name] = declare_config(node, type(default), f'{name}.')
+        elif isinstance(default, Mapping) or (isinstance(default, tuple | list) and not default):
+            text = _declare(node, name, json.dumps(default if isinstance(default, Mapping)
+                                                   else list(default)), docs.get(f.name, ''))
+            values[f.name] = _json_value(name, text, default)
+        elif isinstance(default, _SCALARS) or isinstance(default, tuple | list):
+            raw = _declare(node, name, list(default) if isinstance(default, tuple) else default,
+                           docs.get(f.name, ''))
+            values[f.name] = _coerce(name, raw, default)
+        else:
+            msg = f'Config field {name!r} of type {type(default).__name__} cannot be a parameter'
+            raise ConfigError(msg)
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as err:
+        msg = f'Parameters {prefix or cls.__name__}: {err}'
+        raise ConfigError(msg) from None
+
+
+def _json_value(name: str, text: Any, default: Any) -> Any:
+    try:
+        value = json.loads(text) if isinstance(text, str) else text
+    except json.JSONDecodeError as err:
+        msg = f'Parameter {name!r} = {text!r} is not JSON ({err}); give e.g. {json.dumps(default)}'
+        raise ConfigError(msg) from None
+    if isinstance(default, Mapping) and isinstance(value, dict):
+        return value
+    if isinstance(default, tuple | list) and isinstance(value, list):
+        return type(default)(value)
+    msg = f'Parameter {name!r} = {text!r} must be a JSON {type(default).__name__}'
+    raise ConfigError(msg)
+
+
+# --- dropped input -----------------------------------------------------------------------
+
+class DropCounter:
+    """Counts dropped input per (topic, reason) and warns at most once per period and key.
+
+    Args:
+        logger: An rclpy logger (anything with ``warning`` and ``info``).
+        period_s: Least time between two warnings of the same topic and reason (s).
+    """
+
+    def __init__(self, logger: Any, period_s: float = 5.0) -> None:
+        self.logger = logger
+        self.period_s = period_s
+        self.counts: Counter[tuple[str, str]] = Counter()
+        self._last: dict[tuple[str, str], float] = {}
+
+    def drop(self, topic: str, stamp_ns: int | None, reason: str) -> None:
+        """Count one dropped message of ``topic`` (header stamp in ns, if known)."""
+        key = (topic, reason)
+        self.counts[key] += 1
+        now = time.monotonic()
+        if now - self._last.get(key, -1e18) >= self.period_s:
+            self._last[key] = now
+            at = f' at {stamp_ns / 1e9:.6f} s' if stamp_ns is not None else ''
+            self.logger.warning(f'dropped {topic}{at}: {reason} '
+                                f'({self.counts[key]} dropped for this reason so far)')
+
+    @property
+    def total(self) -> int:
+        """Messages dropped so far."""
+        return sum(self.counts.values())
+
+    def summary(self) -> str:
+        """One line: 'dropped N: topic: reason xK, ...' or 'dropped 0'."""
+        if not self.counts:
+            return 'dropped 0'
+        parts = [f'{t}: {r} x{n}' for (t, r), n in sorted(self.counts.items())]
+        return f'dropped {self.total}: ' + '; '.join(parts)
+
+
+# --- main --------------------------------------------------------------------------------
+
+def run_node(factory: Callable[[], Any], args: list[str] | None = None) -> None:
+    """Init rclpy, build the node with ``factory``, spin until shut down, clean up.
+
+    Ctrl-C and an external shutdown end quietly. A node's ``close()`` (if it has one) is
+    called once on the way out, while logging still works, to log its drop counters. A
+    configuration error is logged and ends the process with status 2.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args)
+    node = None
+    status = 0
+    try:
+        node = factory()
+        closer = _once(getattr(node, 'close', None))
+        rclpy.get_default_context().on_shutdown(closer)
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RFAnnotateError as err:
+        print(f'ERROR: {err}', file=sys.stderr)
+        status = 2
+    finally:
+        if node is not None:
+            closer()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if status:
+        raise SystemExit(status)
+
+
+def _once(func: Callable[[], Any] | None) -> Callable[[], None]:
+    done = False
+
+    def call() -> None:
+        nonlocal done
+        if not done and func is not None:
+            done = True
+            func()
+    return call
+
+
+# --- rf_annotate_msgs conversions ----------------------------------------------------------
+
+RGBD_FRAME = 'rf_annotate_msgs/msg/RGBDFrame'
+
+
+def rgbd_frame_msg(*, color: Any, depth: Any, camera_info: Any, t_world_camera: FloatArray,
+                   t_world_antenna: FloatArray, world_frame: str, frame_index: int,
+                   factory: cv.MessageFactory) -> Any:
+    """rf_annotate_msgs/RGBDFrame from the synchronised sensor messages and world poses.
+
+    ``color`` must already be rgb8 (see :func:`as_rgb8`); its header becomes the frame's.
+    """
+    return factory(RGBD_FRAME)(
+        header=color.header, color=color, depth=depth, camera_info=camera_info,
+        world_frame=world_frame, camera_pose=cv.matrix_to_pose(t_world_camera, factory),
+        antenna_pose=cv.matrix_to_pose(t_world_antenna, factory), frame_index=int(frame_index))
+
+
+def as_rgb8(color: Any, topic: str, factory: cv.MessageFactory) -> Any:
+    """The colour message itself when it is tightly packed rgb8, else an rgb8 copy of it.
+
+    Raises:
+        MessageError: Unknown encoding or data size not matching height * step.
+    """
+    rgb = cv.image_to_rgb(color, topic)
+    if str(color.encoding) == 'rgb8' and int(color.step) == int(color.width) * 3:
+        return color
+    return cv.rgb_to_image(rgb, cv.stamp_to_ns(color.header.stamp), str(color.header.frame_id),
+                           factory)
+
+
+def rgbd_frame_from_msg(msg: Any, topic: str = '/rf_annotate/frame') -> RGBDFrame:
+    """rf_annotate_msgs/RGBDFrame to the core :class:`RGBDFrame`.
+
+    Raises:
+        MessageError: An image cannot be decoded or the sizes of colour, depth and
+            camera_info differ.
+    """
+    color = cv.image_to_rgb(msg.color, f'{topic} color')
+    depth = cv.image_to_depth(msg.depth, f'{topic} depth')
+    intr = cv.camera_info_to_intrinsics(msg.camera_info, f'{topic} camera_info')
+    if color.shape[:2] != depth.shape or (intr.height, intr.width) != depth.shape:
+        msg_ = (f'{topic}: colour {color.shape[:2]}, depth {depth.shape} and camera_info '
+                f'{(intr.height, intr.width)} sizes differ')
+        raise MessageError(msg_)
+    return RGBDFrame(index=int(msg.frame_index), stamp_ns=cv.stamp_to_ns(msg.header.stamp),
+                     color=color, depth=depth, intrinsics=intr,
+                     t_world_camera=cv.pose_to_matrix(msg.camera_pose),
+                     t_world_antenna=cv.pose_to_matrix(msg.antenna_pose))

@@ -1,0 +1,59 @@
+"""Pinhole back-projection and projection, rigid transforms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.geometry import (
+    apply,
+    backproject,
+    invert,
+    look_at,
+    project,
+    transform_from,
+    xyz_image,
+)
+from rf_annotate_core.types import CameraIntrinsics
+
+INTR = CameraIntrinsics(fx=300.0, fy=310.0, cx=160.0, cy=120.0, width=320, height=240)
+
+
+def test_backprojection_of_a_fronto_parallel_plane_keeps_its_depth_and_extent():
+    depth = np.full((240, 320), 0.8, dtype=np.float32)
+    pts = backproject(depth, INTR)
+    assert pts.shape == (240 * 320, 3)
+    np.testing.assert_allclose(pts[:, 2], 0.8)
+    assert pts[:, 0].min() == pytest.approx(-160 * 0.8 / 300)
+    assert pts[:, 1].max() == pytest.approx(119 * 0.8 / 310)
+
+
+def test_projection_inverts_backprojection():
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.3, 2.0, (240, 320)).astype(np.float32)
+    depth[rng.random((240, 320)) < 0.1] = 0.0
+    pts = backproject(depth, INTR)
+    uv, front = project(pts, INTR)
+    v, u = np.nonzero(depth > 0)
+    assert front.all()
+    np.testing.assert_allclose(uv, np.stack([u, v], 1), atol=1e-4)
+    np.testing.assert_allclose(xyz_image(depth, INTR)[v, u], pts, atol=1e-5)
+
+
+def test_transform_inverse_and_apply_agree():
+    t = transform_from([0.1, -0.2, 0.3], [0.1, 0.2, 0.3, 0.9])
+    p = np.array([[1.0, 2.0, 3.0], [-1.0, 0.5, 0.0]])
+    np.testing.assert_allclose(apply(invert(t), apply(t, p)), p, atol=1e-12)
+
+
+def test_look_at_points_the_optical_axis_at_the_target():
+    t = look_at([1.0, 0.0, 0.5], [0.0, 0.0, 0.0])
+    z = t[:3, 2]
+    np.testing.assert_allclose(z, -np.array([1.0, 0.0, 0.5]) / np.linalg.norm([1.0, 0.0, 0.5]))
+    assert t[2, 1] < 0  # image y (down) points down in a z-up world
+
+
+def test_zero_quaternion_is_rejected():
+    with pytest.raises(ConfigError, match='no rotation'):
+        transform_from([0, 0, 0], [0, 0, 0, 0])
