@@ -242,11 +242,12 @@ class M6eReader:
         self._backlog: deque[Reply] = deque()
         self._pending: deque[M6eTagRead] = deque()
         self._streaming = False
-        self._stale_stream = False
+        self._stale_frames = 0
         self._rebooted = False
         self._stopping = False
         self._cycle_base_ns = 0
         self._last_io = 0.0
+        self._last_frame = 0.0
         self._counts = {'tags': 0, 'reconnects': 0, 'status_errors': 0, 'decode_errors': 0}
 
     # --- public ---------------------------------------------------------------------------
@@ -289,7 +290,7 @@ class M6eReader:
             self.close()
             raise
         self.version = version
-        log.info('%s: %s, firmware %s', self.port, version.model, version.firmware)
+        log.debug('%s: %s, firmware %s', self.port, version.model, version.firmware)
         return version
 
     def start(self) -> None:
@@ -304,6 +305,7 @@ class M6eReader:
             log.debug('%s: start acknowledged with data %s', self.port, reply.data.hex())
         self._streaming = True
         self._cycle_base_ns = self._clock_ns()
+        self._last_frame = time.monotonic()
 
     def reads(self, duration_s: float | None = None) -> Iterator[M6eTagRead]:
         """Tag reads as they arrive; starts reading when needed.
@@ -323,7 +325,6 @@ class M6eReader:
         if not self._streaming:
             self.start()
         deadline = None if duration_s is None else time.monotonic() + duration_s
-        last_frame = time.monotonic()
         while True:
             while self._pending:
                 yield self._pending.popleft()
@@ -334,19 +335,14 @@ class M6eReader:
                 replies = self._poll()
             except PortError as err:
                 self._recover(str(err))
-                last_frame = time.monotonic()
                 continue
-            if replies:
-                last_frame = now
-            elif now - last_frame > self.settings.stall_s:
-                self._recover(f'no data for {now - last_frame:.1f} s')
-                last_frame = time.monotonic()
+            if not replies and now - self._last_frame > self.settings.stall_s:
+                self._recover(f'no data for {now - self._last_frame:.1f} s')
                 continue
             for reply in replies:
                 self._on_stream(reply)
             if self._rebooted:
                 self._recover('the module rebooted')
-                last_frame = time.monotonic()
             elif not self._streaming:
                 log.warning('%s: the module ended the stream; restarting it', self.port)
                 self.start()
@@ -440,14 +436,24 @@ class M6eReader:
                'port is the reader, the cable, and that the module is powered')
         raise ReaderNotFoundError(msg)
 
+    def _stop_stale_stream(self) -> None:
+        """Stop a stream that a previous session may have left running.
+
+        A stop is sent whatever the state: the reply (or its absence) is not an error, and tag
+        records that arrive before it are dropped.
+        """
+        self._stale_frames = 0
+        self._write(proto.stop_continuous())
+        wait_s = max(0.3, 2.0 * self.settings.on_time_ms / 1000.0)
+        self._await(_opcode_is(Opcode.MULTI_PROTOCOL_TAG_OP), wait_s)
+        if self._stale_frames:
+            log.info('%s: stopped a stream left running (%d frames dropped)', self.port,
+                     self._stale_frames)
+
     def _boot_if_needed(self, version: proto.VersionInfo) -> proto.VersionInfo:
-        if self._stale_stream:
-            log.info('%s: module was still streaming; stopping it', self.port)
-            self._write(proto.stop_continuous())
-            self._await(self._is_stop_done, self.settings.timeout_s)
-            self._stale_stream = False
         reply = self._transact(proto.get_current_program(), Opcode.GET_CURRENT_PROGRAM)
         if not proto.in_bootloader(reply.data):
+            self._stop_stale_stream()
             return version
         log.info('%s: module is in its bootloader; booting the firmware', self.port)
         self._transact(proto.boot_firmware(), Opcode.BOOT_FIRMWARE,
@@ -527,10 +533,12 @@ class M6eReader:
         except (serial.SerialException, OSError) as err:
             msg = f'Reading from {self.port} failed: {err} (unplugged?)'
             raise PortError(msg) from None
-        if not chunk:
-            return self._parser.flush()
-        self._last_io = time.monotonic()
-        return self._parser.feed(chunk)
+        replies = self._parser.feed(chunk) if chunk else self._parser.flush()
+        if chunk:
+            self._last_io = time.monotonic()
+        if replies:
+            self._last_frame = time.monotonic()
+        return replies
 
     def _await(self, wanted: Callable[[Reply], bool], timeout_s: float) -> Reply | None:
         """The first reply ``wanted`` accepts within ``timeout_s``; others are handled."""
@@ -573,7 +581,7 @@ class M6eReader:
         if self._streaming:
             self._on_stream(reply)
         elif reply.opcode == Opcode.READ_TAG_MULTIPLE:
-            self._stale_stream = True
+            self._stale_frames += 1
         else:
             log.debug('%s: ignoring reply to opcode 0x%02X', self.port, reply.opcode)
 

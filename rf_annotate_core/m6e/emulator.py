@@ -6,7 +6,7 @@ termios speed equals its :attr:`M6eEmulator.baud` (a real module cannot decode b
 another rate). Faults can be injected: garbage, CRC errors, a reboot mid-stream, an unplug,
 error statuses.
 
-POSIX only (``os.openpty``, ``termios``).
+POSIX only (``os.openpty``, ``termios``); importing the module works everywhere.
 """
 
 from __future__ import annotations
@@ -16,13 +16,12 @@ import logging
 import os
 import select
 import struct
-import termios
 import threading
 import time
-import tty
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from types import TracebackType
 from typing import TypeVar
@@ -41,10 +40,17 @@ OUTBOX_LIMIT = 1 << 16
 NA_CHANNELS_KHZ = tuple(range(902_750, 927_251, 500))
 """The 50 FCC channels (kHz)."""
 EU3_CHANNELS_KHZ = (865_700, 866_300, 866_900, 867_500)
+"""The four ETSI (EU3) channels (kHz)."""
 
-_SPEEDS = {getattr(termios, f'B{b}'): b for b in (
-    1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
-    if hasattr(termios, f'B{b}')}
+
+@lru_cache(maxsize=1)
+def _speeds() -> dict[int, int]:
+    """termios speed constants -> baud rates."""
+    import termios
+
+    return {getattr(termios, f'B{b}'): b for b in (
+        1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
+        if hasattr(termios, f'B{b}')}
 
 
 @dataclass(frozen=True)
@@ -297,13 +303,15 @@ class M6eEmulator:
             self._handle(command)
 
     def _listening_speed(self) -> int:
+        import termios
+
         if self._slave is None:
             return 0
         try:
             attrs = termios.tcgetattr(self._slave)
         except termios.error:
             return 0
-        return _SPEEDS.get(attrs[4], 0)
+        return _speeds().get(attrs[4], 0)
 
     def _send_raw(self, data: bytes) -> None:
         if self._master is None:
@@ -333,6 +341,8 @@ class M6eEmulator:
     # --- pty ------------------------------------------------------------------------------
 
     def _plug(self) -> None:
+        import tty
+
         if self._master is not None:
             return
         master, slave = os.openpty()
@@ -506,7 +516,7 @@ class M6eEmulator:
         record = proto.TagRecord(
             epc=bytes.fromhex(tag.epc), read_count=1, rssi_dbm=tag.rssi_dbm, tx_port=tx,
             rx_port=rx, frequency_khz=tag.frequency_khz or self._channel_khz(),
-            timestamp_ms=int(offset_s * 1000.0),
+            timestamp_ms=round(offset_s * 1000.0),
             phase_raw=round(tag.phase_deg + n * tag.phase_step_deg) & 0xFFFF,
             protocol_id=proto.PROTOCOL_GEN2)
         return proto.encode_stream_tag(record, self.state.metadata, multiselect=self.multiselect,

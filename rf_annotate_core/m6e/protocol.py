@@ -368,6 +368,7 @@ def encode_reply(opcode: int, status: int = STATUS_OK, data: bytes = b'', *,
     return bytes((SOF,)) + body + tail
 
 
+_Bytes = bytes | bytearray | memoryview
 _Found = tuple[int, int, bool]
 """A frame found in a buffer: start index, end of its body, whether it carried a CRC."""
 
@@ -486,7 +487,7 @@ class _Scanner:
             pos = start + 1
         return found, n
 
-    def _consume(self, data: bytes | bytearray, idle: bool) -> tuple[bytes, list[_Found]]:
+    def _consume(self, data: _Bytes, idle: bool) -> tuple[bytes, list[_Found]]:
         buf = self._buf + bytes(data) if self._buf else bytes(data)
         found, used = self._scan(buf, idle)
         self._buf = buf[used:]
@@ -507,7 +508,7 @@ class FrameParser(_Scanner):
 
     _HEADER = 5
 
-    def feed(self, data: bytes | bytearray) -> list[Reply]:
+    def feed(self, data: _Bytes) -> list[Reply]:
         """Add received bytes; return the replies they complete, in order."""
         return _replies(*self._consume(data, idle=False))
 
@@ -529,7 +530,7 @@ class CommandParser(_Scanner):
     def __init__(self) -> None:
         super().__init__(crc=True)
 
-    def feed(self, data: bytes | bytearray) -> list[Command]:
+    def feed(self, data: _Bytes) -> list[Command]:
         """Add received bytes; return the commands they complete, in order."""
         buf, found = self._consume(data, idle=False)
         return [Command(buf[s + 2], buf[s + 3:e]) for s, e, _ in found]
@@ -622,9 +623,8 @@ def decode_stream_header(data: bytes) -> StreamHeader:
     return StreamHeader(option, search_flags, metadata, data[shift + 5], shift + 6, bool(shift))
 
 
-@dataclass(frozen=True)
-class TagRecord:
-    """One tag record; a metadata field is None when its flag was not requested.
+class TagRecord(NamedTuple):
+    """One tag record (immutable); a metadata field is None when its flag was not requested.
 
     Attributes:
         epc: EPC bytes.
@@ -738,32 +738,36 @@ def decode_tag_record(data: bytes, offset: int, metadata: int) -> tuple[TagRecor
 
 
 def _decode_tag_record(data: bytes, offset: int, metadata: int) -> tuple[TagRecord, int]:
-    pre, pre_names, _, _ = _layout(metadata, True)
-    fields: dict[str, object] = dict(zip(pre_names, pre.unpack_from(data, offset), strict=True))
+    pre, pre_names, post, post_names = _layout(metadata, True)
+    fields = dict(zip(pre_names, pre.unpack_from(data, offset), strict=True))
     pos = offset + pre.size
-    gen2 = fields.get('protocol_id', PROTOCOL_GEN2) == PROTOCOL_GEN2
     if metadata & Meta.DATA:
         (bits,) = struct.unpack_from('>H', data, pos)
         nbytes = (bits + 7) // 8
         fields['data'] = _take(data, pos + 2, nbytes)
         pos += 2 + nbytes
-    _, _, post, post_names = _layout(metadata, gen2)
+    if fields.get('protocol_id', PROTOCOL_GEN2) != PROTOCOL_GEN2:
+        _, _, post, post_names = _layout(metadata, False)
     fields.update(zip(post_names, post.unpack_from(data, pos), strict=True))
     pos += post.size
-    _split_fields(fields)
-    (epc_bits,) = struct.unpack_from('>H', data, pos)
-    total = epc_bits // 8
-    pc = _take(data, pos + 2, 2)
-    xpc = _xpc(data, pos + 4, pc)
-    epc_len = total - 4 - len(xpc)
+    antenna = fields.pop('antenna', None)
+    if antenna is not None:
+        fields['tx_port'] = antenna >> 4
+        fields['rx_port'] = antenna & 0x0F
+    freq = fields.get('frequency_khz')
+    if freq is not None:
+        fields['frequency_khz'] = int.from_bytes(freq, 'big')
+    epc_bits, pc = struct.unpack_from('>H2s', data, pos)
+    xpc = _xpc(data, pos + 4, pc) if pc[0] & 0x02 else b''
+    epc_len = epc_bits // 8 - 4 - len(xpc)
     if epc_len < 0:
         msg = f'EPC length of {epc_bits} bits leaves no room for PC, XPC and CRC'
         raise FrameError(msg)
     start = pos + 4 + len(xpc)
-    epc = _take(data, start, epc_len)
-    (tag_crc,) = struct.unpack_from('>H', data, start + epc_len)
-    record = TagRecord(epc=epc, pc=pc, xpc=xpc, tag_crc=tag_crc, **fields)  # type: ignore[arg-type]
-    return record, start + epc_len + 2
+    end = start + epc_len
+    (tag_crc,) = struct.unpack_from('>H', data, end)
+    record = TagRecord(epc=bytes(data[start:end]), pc=pc, xpc=xpc, tag_crc=tag_crc, **fields)
+    return record, end + 2
 
 
 def _take(data: bytes, start: int, count: int) -> bytes:
@@ -774,20 +778,8 @@ def _take(data: bytes, start: int, count: int) -> bytes:
 
 
 def _xpc(data: bytes, pos: int, pc: bytes) -> bytes:
-    if not pc[0] & 0x02:
-        return b''
     w1 = _take(data, pos, 2)
     return w1 + _take(data, pos + 2, 2) if w1[0] & 0x80 else w1
-
-
-def _split_fields(fields: dict[str, object]) -> None:
-    antenna = fields.pop('antenna', None)
-    if isinstance(antenna, int):
-        fields['tx_port'] = antenna >> 4
-        fields['rx_port'] = antenna & 0x0F
-    freq = fields.get('frequency_khz')
-    if isinstance(freq, bytes):
-        fields['frequency_khz'] = int.from_bytes(freq, 'big')
 
 
 def encode_tag_record(record: TagRecord, metadata: int) -> bytes:
