@@ -91,7 +91,8 @@ class AnnotateSummary:
         if self.unmatched_tracks:
             out.append(f'  unmatched tracks: {", ".join(map(str, self.unmatched_tracks))}')
         if self.skipped:
-            out.append('  skipped: ' + ', '.join(f'{k} x{v}' for k, v in sorted(self.skipped.items())))
+            skipped = sorted(self.skipped.items())
+            out.append('  skipped: ' + ', '.join(f'{k} x{v}' for k, v in skipped))
         return out
 
 
@@ -211,7 +212,7 @@ def _short_name(epc: str, label_map: LabelMap) -> str:
 def _annotations(image_id: int, labels: NDArray[np.uint16], result: SceneResult,
                  category_id: dict[str, int], label_map: LabelMap, track_of_epc: dict[str, int],
                  first_id: int) -> list[dict[str, Any]]:
-    anns = []
+    anns: list[dict[str, Any]] = []
     for value in np.unique(labels):
         if value == 0:
             continue
@@ -274,7 +275,7 @@ def _assignments_json(bag: Path, annotator: SceneAnnotator, result: SceneResult,
                   'reads': t.reads} for t in tags],
         'tracks': [{'track_id': tr.track_id, 'epc': result.epc_of_track.get(tr.track_id),
                     'centroid': [round(float(v), 4) for v in tr.centroid],
-                    'points': int(len(tr.points)), 'seen_frames': int(tr.seen_count),
+                    'points': len(tr.points), 'seen_frames': int(tr.seen_count),
                     'expected_frames': int(tr.expected_count)} for tr in result.tracks],
         'unmatched_tags': [{'epc': t.epc, 'reason': t.reason} for t in tags if t.track_id is None],
         'unmatched_tracks': [tr.track_id for tr in result.tracks
@@ -296,5 +297,6 @@ def _write_report(path: Path, annotator: SceneAnnotator, result: SceneResult) ->
     dsy = getattr(m, 'delta_s_y', getattr(inputs, 'delta_s_y', None))
     writer: Callable[..., Any] = write_scene_report
     writer(path, frame_stamps_ns=stamps, delta_s_x=dsx, delta_s_y=dsy, w=m.weights,
+           normalised=m.normalised_matrix,
            reward=m.reward_matrix, pairs=m.pairs, track_ids=[t.track_id for t in result.tracks],
            epcs=list(result.epcs))

@@ -21,6 +21,7 @@ quantile of the differences instead so that thresholds keep their meaning.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -41,6 +42,10 @@ from rf_annotate_core.types import FloatArray, IntArray, TagReads
 
 INELIGIBLE = -1.0
 """Reward given to pairs with too little overlap before the assignment (below any real one)."""
+
+_TINY = 1e-12
+CONFIDENCE_BLOCK = 5
+"""Consecutive instants (frames) summed into one sample of the confidence's paired test."""
 
 REASON_NO_TRACKS = 'no tracks'
 REASON_NO_TAGS = 'no tags'
@@ -215,12 +220,16 @@ class RewardMatrices:
         normalised: (K, M) r / overlap, 0 where the overlap is 0.
         overlap: (K, M) weight of the instants where both profiles have data.
         scale: The F used (m); NaN when no pair has data.
+        terms: (K, M, T-1) the reward's terms w(t) (1 - min(1, |.| / F)), 0 without data.
+        valid: (K, M, T-1) where a term counts: both profiles have data and w(t) > 0.
     """
 
     reward: FloatArray
     normalised: FloatArray
     overlap: FloatArray
     scale: float
+    terms: FloatArray
+    valid: NDArray[np.bool_]
 
 
 class Matcher(Protocol):
@@ -300,31 +309,66 @@ def reward_matrices(delta_s_x: ArrayLike, delta_s_y: ArrayLike, w: ArrayLike, *,
     overlap = np.where(finite, weights, 0.0).sum(axis=2)
     total = terms.sum(axis=2)
     normalised = np.divide(total, overlap, out=np.zeros_like(total), where=overlap > 0)
-    return RewardMatrices(total, normalised, overlap, float(f))
+    return RewardMatrices(total, normalised, overlap, float(f), terms,
+                          finite & (weights > 0)[None, None, :])
 
 
-def assignment_confidence(normalised: ArrayLike, track_index: int, tag_index: int) -> float:
-    """Confidence in [0, 1] of one assignment, from its margin over the best alternative.
+def _eligible(rewards: RewardMatrices, config: MatchConfig) -> NDArray[np.bool_]:
+    return np.asarray(rewards.overlap >= max(config.min_overlap, 1e-12), dtype=bool)
 
-    With r the pair's normalised reward and r_alt the best normalised reward among the other
-    tags of its track and the other tracks of its tag (0 when there is none),
 
-        confidence = clip((r - r_alt) / (1 - r_alt), 0, 1).
+def _assign(score: FloatArray, eligible: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    rows, cols = linear_sum_assignment(score, maximize=True)
+    return [(i, j) for i, j in zip(rows.tolist(), cols.tolist(), strict=True) if eligible[i, j]]
 
-    For a fixed alternative it grows with the margin r - r_alt. Without clipping by
-    min(1, .), 1 - r is the pair's weighted mean |Delta s_x - Delta s_y| in units of F, so the
-    confidence is 1 - e / e_alt: 0.5 means the chosen pair fits twice as well as the best
-    rival, 0 that a rival fits as well, 1 that the fit is exact. It does not depend on F.
+
+def assignment_confidence(rewards: RewardMatrices, eligible: NDArray[np.bool_],
+                          chosen: Sequence[tuple[int, int]], pair: tuple[int, int]) -> float:
+    """Confidence in [0, 1] of one pair of the chosen assignment.
+
+    The rival is the best assignment that does not contain ``pair`` (the Hungarian solution
+    with that pair forbidden): it gives the tag another track, the track another tag, or
+    neither. Per informative instant t, the margin m(t) is the chosen assignment's reward
+    terms minus the rival's (pairs both share cancel). The margin is summed over blocks of
+    ``CONFIDENCE_BLOCK`` consecutive instants, since multipath and noise persist over a few
+    frames, and with z = mean / (standard deviation / sqrt(blocks)) of the block sums,
+
+        confidence = erf(z / sqrt(2)) for z > 0, else 0,
+
+    the probability mass by which the chosen assignment beats its rival in a paired test:
+    0 when the rival fits as well, near 1 when the chosen pair fits better consistently over
+    the sequence. It grows with the margin for a fixed spread, and does not depend on F.
+
+    Args:
+        rewards: Reward matrices with per-instant terms.
+        eligible: (K, M) pairs that may be assigned.
+        chosen: The chosen assignment (eligible pairs only).
+        pair: The (track_index, tag_index) to rate, one of ``chosen``.
     """
-    r = np.asarray(normalised, dtype=np.float64)
-    chosen = float(r[track_index, tag_index])
-    row = np.delete(r[track_index, :], tag_index)
-    col = np.delete(r[:, tag_index], track_index)
-    rivals = np.concatenate([row, col])
-    alt = float(max(rivals.max(), 0.0)) if rivals.size else 0.0
-    if alt >= 1.0:
+    score = np.where(eligible, rewards.reward, INELIGIBLE)
+    score[pair] = 2.0 * INELIGIBLE
+    rival = [p for p in _assign(score, eligible) if p != pair]
+    ours, theirs = set(chosen) - set(rival), set(rival) - set(chosen)
+    n = rewards.terms.shape[2]
+    margin, used = np.zeros(n), np.zeros(n, dtype=bool)
+    for sign, pairs in ((1.0, ours), (-1.0, theirs)):
+        for p in pairs:
+            margin += sign * rewards.terms[p]
+            used |= rewards.valid[p]
+    return _paired_confidence(margin[used])
+
+
+def _paired_confidence(margin: FloatArray) -> float:
+    blocks = np.add.reduceat(margin, np.arange(0, margin.size, CONFIDENCE_BLOCK)) \
+        if margin.size else margin
+    if blocks.size == 0:
         return 0.0
-    return float(np.clip((chosen - alt) / (1.0 - alt), 0.0, 1.0))
+    mean = float(blocks.mean())
+    spread = float(blocks.std(ddof=1)) if blocks.size > 1 else 0.0
+    if spread <= _TINY:
+        return 1.0 if mean > _TINY else 0.0
+    z = mean / (spread / math.sqrt(blocks.size))
+    return float(math.erf(z / math.sqrt(2.0))) if z > 0 else 0.0
 
 
 def _empty_result(inputs: MatchInputs, weights: FloatArray, name: str) -> MatchResult:
@@ -354,23 +398,23 @@ def solve_assignment(rewards: RewardMatrices, config: MatchConfig,
                      ) -> tuple[list[Assignment], dict[tuple[int, int], str]]:
     """Hungarian assignment maximising the reward, then the min_overlap/min_reward checks.
 
+    Pairs with less than ``config.min_overlap`` weighted instants of data are never
+    assigned; assigned pairs whose normalised reward is below ``config.min_reward`` are
+    dropped.
+
     Returns:
         The kept assignments, and the reason for each pair the assignment chose but dropped.
     """
-    eligible = rewards.overlap >= max(config.min_overlap, 1e-12)
-    score = np.where(eligible, rewards.reward, INELIGIBLE)
-    rows, cols = linear_sum_assignment(score, maximize=True)
-    conf_matrix = np.where(eligible, rewards.normalised, 0.0)
+    eligible = _eligible(rewards, config)
+    chosen = _assign(np.where(eligible, rewards.reward, INELIGIBLE), eligible)
     kept, dropped = [], {}
-    for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
-        if not eligible[i, j]:
-            continue
+    for i, j in chosen:
         if rewards.normalised[i, j] < config.min_reward:
             dropped[(i, j)] = REASON_BELOW
             continue
         kept.append(Assignment(i, j, float(rewards.reward[i, j]),
                                float(rewards.normalised[i, j]),
-                               assignment_confidence(conf_matrix, i, j)))
+                               assignment_confidence(rewards, eligible, chosen, (i, j))))
     return kept, dropped
 
 
@@ -402,7 +446,7 @@ class RewardMatcher:
         quantile = config.robust_quantile if self.robust else 1.0
         rewards = reward_matrices(inputs.delta_s_x, inputs.delta_s_y, w, quantile=quantile)
         kept, dropped = solve_assignment(rewards, config)
-        eligible = rewards.overlap >= max(config.min_overlap, 1e-12)
+        eligible = _eligible(rewards, config)
         tracks = {p.track_index for p in kept}
         tags = {p.tag_index for p in kept}
         track_reasons = {i: _track_reason(inputs, eligible, i)
@@ -429,8 +473,32 @@ MATCHERS: dict[str, Matcher] = {
 w(t) = 1) and ``robust`` (the paper's reward with F a quantile; not in the paper)."""
 
 
+PLUGIN_MODULES: tuple[str, ...] = ('rf_annotate_core.coherence',)
+"""Modules that add matchers with :func:`register_matcher` when imported; imported on
+demand by :func:`get_matcher` (they import this module, so this one cannot import them)."""
+
+
+def register_matcher(matcher: Matcher) -> Matcher:
+    """Add a matcher to :data:`MATCHERS` under its name (replacing one of the same name)."""
+    MATCHERS[matcher.name] = matcher
+    return matcher
+
+
+def _load_plugins() -> None:
+    import importlib
+
+    for module in PLUGIN_MODULES:
+        try:
+            importlib.import_module(module)
+        except ModuleNotFoundError as err:
+            if err.name != module:
+                raise
+
+
 def get_matcher(name: str) -> Matcher:
     """The registered matcher called ``name``."""
+    if name not in MATCHERS:
+        _load_plugins()
     try:
         return MATCHERS[name]
     except KeyError:

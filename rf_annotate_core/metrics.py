@@ -99,6 +99,23 @@ def boundary(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
     return np.asarray(m & ~inner, dtype=bool)
 
 
+def _crop_to_content(a: NDArray[np.bool_], b: NDArray[np.bool_], margin: int,
+                     ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Both masks cut to the bounding box of their union plus ``margin`` px (within the image).
+
+    Boundaries and the distances between them do not change: every boundary pixel lies in
+    the box, and the box edge is either the image border or a margin of background.
+    """
+    union = a | b
+    rows = np.flatnonzero(union.any(axis=1))
+    cols = np.flatnonzero(union.any(axis=0))
+    if rows.size == 0:
+        return a, b
+    r0, r1 = max(rows[0] - margin, 0), min(rows[-1] + margin + 1, a.shape[0])
+    c0, c1 = max(cols[0] - margin, 0), min(cols[-1] + margin + 1, a.shape[1])
+    return a[r0:r1, c0:c1], b[r0:r1, c0:c1]
+
+
 def _within(points: NDArray[np.bool_], targets: NDArray[np.bool_], tolerance: float) -> int:
     """How many ``points`` lie within ``tolerance`` px (Euclidean) of a ``targets`` pixel."""
     if not points.any() or not targets.any():
@@ -128,6 +145,7 @@ def boundary_prf(pred: NDArray[np.bool_], gt: NDArray[np.bool_],
     if tol < 0:
         msg = f'tolerance_px must be >= 0, got {tolerance_px}'
         raise ConfigError(msg)
+    p, g = _crop_to_content(p, g, margin=2)
     bp, bg = boundary(p), boundary(g)
     return _prf_from_counts(_within(bp, bg, tol), int(bp.sum()),
                             _within(bg, bp, tol), int(bg.sum()))

@@ -29,6 +29,7 @@ from rf_annotate_core.types import FloatArray, IntArray, TagReads, wavelength
 NS_PER_S = 1e9
 _MIN_FIT_READS = 3
 _MIN_FIT_SPREAD = 0.2
+_OUTLIER_REACH = 3
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,9 @@ class ProfileConfig:
         smoothing_s: Width (s) of the window of a run's reads around each query time that a
             local straight line is fitted to (it averages phase noise down while leaving
             linear motion exact); 0 interpolates linearly between neighbouring reads.
+        outlier_m: A read whose unwrapped distance is further than this (m) from the median
+            of its 3 neighbours on either side in its run is dropped (corrupted replies);
+            0 keeps every read.
     """
 
     sigma: float = 0.1
@@ -56,6 +60,7 @@ class ProfileConfig:
     min_reads_per_run: int = 2
     min_coverage: float = 0.5
     smoothing_s: float = 0.1
+    outlier_m: float = 0.015
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.sigma < 1.0:
@@ -72,6 +77,9 @@ class ProfileConfig:
             raise ConfigError(msg)
         if not self.smoothing_s >= 0.0:
             msg = f'ProfileConfig.smoothing_s must be >= 0 (s), got {self.smoothing_s}'
+            raise ConfigError(msg)
+        if not self.outlier_m >= 0.0:
+            msg = f'ProfileConfig.outlier_m must be >= 0 (m), got {self.outlier_m}'
             raise ConfigError(msg)
 
 
@@ -167,13 +175,65 @@ def _run_bounds(reads: TagReads, order: IntArray, max_gap_ns: float) -> list[tup
     return [(int(a), int(b)) for a, b in itertools.pairwise(edges.tolist())]
 
 
+def _neighbour_median(values: FloatArray, reach: int) -> FloatArray:
+    """Median of the up to ``2 * reach`` neighbours of each value (itself excluded)."""
+    padded = np.concatenate([np.full(reach, np.nan), values, np.full(reach, np.nan)])
+    n = values.size
+    shifts = [k for k in range(-reach, reach + 1) if k != 0]
+    stack = np.stack([padded[reach + k:reach + k + n] for k in shifts])
+    return np.asarray(np.nanmedian(stack, axis=0), dtype=np.float64)
+
+
+def robust_unwrap(wrapped: ArrayLike, period: float, *, reach: int = 3) -> FloatArray:
+    """Unwrap a sequence towards the median of the last ``reach`` unwrapped values.
+
+    ``np.unwrap`` takes the branch nearest the previous value, so one wrong value can shift
+    everything after it by a whole period. Here each value takes the branch nearest the
+    median of up to ``reach`` values before it, which one wrong value cannot move.
+
+    Args:
+        wrapped: (n,) values modulo ``period`` (any unit).
+        period: The period (same unit).
+        reach: How many previous values the reference is the median of.
+
+    Returns:
+        (n,) unwrapped values.
+    """
+    w = np.asarray(wrapped, dtype=np.float64)
+    out = w.copy()
+    for i in range(1, w.size):
+        ref = float(np.median(out[max(0, i - reach):i]))
+        out[i] = w[i] + period * np.round((ref - w[i]) / period)
+    return out
+
+
+def _unwrapped_distance(reads: TagReads, idx: IntArray, outlier_m: float,
+                        ) -> tuple[IntArray, FloatArray]:
+    """Robustly unwrapped distances (m) of one run (positions ``idx``), outliers dropped.
+
+    A read further than ``outlier_m`` from the median of its up to 3 neighbours on either
+    side is dropped; with at least 4 reads every read has 3 neighbours, so one wrong read
+    cannot drag the median. Shorter runs are kept whole.
+    """
+    freq = reads.frequency_khz[idx]
+    wrapped = phase_to_distance(reads.phase[idx], freq)
+    period = float(distance_period(reads.phase_period[idx[0]], freq[0]))
+    d = robust_unwrap(wrapped, period, reach=_OUTLIER_REACH)
+    if outlier_m <= 0.0 or idx.size < _OUTLIER_REACH + 1:
+        return idx, d
+    keep = np.abs(d - _neighbour_median(d, _OUTLIER_REACH)) <= outlier_m
+    return idx[keep], d[keep]
+
+
 def phase_runs(reads: TagReads, config: ProfileConfig = ProfileConfig()) -> list[PhaseRun]:
     """Split reads into same-channel runs and unwrap each into a relative distance.
 
     A run is a maximal sequence of consecutive reads (in time) of one EPC on one antenna port,
-    one frequency and one phase period, with gaps <= ``config.max_gap_s``. Inside a run the
-    phase is unwrapped modulo its phase period (pi or 2 pi) and converted with the run's own
-    wavelength. Nothing is unwrapped or differenced across a run boundary.
+    one frequency and one phase period, with gaps <= ``config.max_gap_s``. Inside a run each
+    read's phase is converted to distance with its own wavelength and unwrapped modulo the
+    phase period (pi or 2 pi) by :func:`robust_unwrap`, and reads that do not fit their
+    neighbours are dropped (``config.outlier_m``). Nothing is unwrapped or differenced
+    across a run boundary.
 
     Args:
         reads: Tag reads of a sequence (any order).
@@ -191,14 +251,13 @@ def phase_runs(reads: TagReads, config: ProfileConfig = ProfileConfig()) -> list
     for start, stop in _run_bounds(reads, order, config.max_gap_s * NS_PER_S):
         if stop - start < config.min_reads_per_run:
             continue
-        idx = order[start:stop]
-        period = float(reads.phase_period[idx[0]])
-        unwrapped = np.unwrap(reads.phase[idx], period=period)
+        idx, distance = _unwrapped_distance(reads, order[start:stop], config.outlier_m)
+        if idx.size < config.min_reads_per_run:
+            continue
         runs.append(PhaseRun(
             epc=str(reads.epc[idx[0]]), antenna=int(reads.antenna[idx[0]]),
             frequency_khz=int(reads.frequency_khz[idx[0]]),
-            stamp_ns=np.asarray(reads.stamp_ns[idx], dtype=np.int64),
-            distance=phase_to_distance(unwrapped, reads.frequency_khz[idx])))
+            stamp_ns=np.asarray(reads.stamp_ns[idx], dtype=np.int64), distance=distance))
     return runs
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 import pytest
@@ -67,7 +68,9 @@ def hopping_reads(rng, tag_positions, frame_stamps, antenna, *, rate_hz=50.0, no
     return TagReads.concatenate(parts)
 
 
+@cache
 def synthetic_scene(seed, n_tracks=4, distractor=False, n_frames=150):
+    """Match inputs of tracks at random centroids and their tags (cached: treat as read-only)."""
     rng = np.random.default_rng(seed)
     stamps = T0 + np.arange(n_frames, dtype=np.int64) * FRAME_NS
     antenna = antenna_path(n_frames)
@@ -82,10 +85,23 @@ def synthetic_scene(seed, n_tracks=4, distractor=False, n_frames=150):
     return inputs
 
 
-def matrices(normalised, overlap=10.0):
+def matrices(normalised, overlap=10):
+    """Reward matrices whose every instant scores the pair's normalised reward."""
     n = np.asarray(normalised, dtype=np.float64)
-    o = np.full(n.shape, overlap)
-    return RewardMatrices(reward=n * o, normalised=n, overlap=o, scale=1.0)
+    terms = np.repeat(n[:, :, None], overlap, axis=2)
+    return RewardMatrices(reward=terms.sum(axis=2), normalised=n,
+                          overlap=np.full(n.shape, float(overlap)), scale=1.0, terms=terms,
+                          valid=np.ones(terms.shape, dtype=bool))
+
+
+def noisy_matrices(diagonal_margin, seed=0, n=60):
+    """2 x 2 rewards: each instant scores 0.8 + noise, the diagonal ``diagonal_margin`` more."""
+    rng = np.random.default_rng(seed)
+    terms = 0.8 + rng.normal(0.0, 0.05, size=(2, 2, n))
+    terms[[0, 1], [0, 1]] += diagonal_margin
+    return RewardMatrices(reward=terms.sum(axis=2), normalised=terms.mean(axis=2),
+                          overlap=np.full((2, 2), float(n)), scale=1.0, terms=terms,
+                          valid=np.ones(terms.shape, dtype=bool))
 
 
 def test_reward_follows_the_paper_equation_and_skips_missing_tag_values():
@@ -132,19 +148,33 @@ def test_hungarian_maximises_the_total_not_each_row():
 
 def test_pairs_with_too_little_overlap_are_never_assigned():
     m = matrices([[0.9, 0.5]])
-    m = RewardMatrices(m.reward, m.normalised, np.array([[2.0, 10.0]]), 1.0)
+    m = RewardMatrices(m.reward, m.normalised, np.array([[2.0, 10.0]]), 1.0, m.terms, m.valid)
     kept, _ = solve_assignment(m, MatchConfig(min_overlap=5.0, min_reward=0.0))
     assert [(a.track_index, a.tag_index) for a in kept] == [(0, 1)]
 
 
-def test_confidence_is_the_margin_over_the_best_rival_in_units_of_its_misfit():
-    r = np.array([[0.9, 0.5], [0.5, 0.8]])
-    assert assignment_confidence(r, 0, 0) == pytest.approx((0.9 - 0.5) / 0.5)
-    assert assignment_confidence(r, 0, 1) == 0.0
-    assert assignment_confidence(np.array([[0.7]]), 0, 0) == pytest.approx(0.7)
-    margins = [assignment_confidence(np.array([[0.6 + m, 0.6]]), 0, 0) for m in (0.1, 0.2, 0.3)]
-    assert margins == sorted(margins)
-    assert margins[0] > 0.0
+def test_confidence_is_near_one_for_a_consistent_margin_and_zero_without_one():
+    eligible = np.ones((2, 2), dtype=bool)
+    clear = noisy_matrices(0.2)
+    assert assignment_confidence(clear, eligible, [(0, 0), (1, 1)], (0, 0)) > 0.999
+    tie = noisy_matrices(0.0)
+    tie.terms[[0, 1], [0, 1]] = tie.terms[[0, 1], [1, 0]]
+    assert assignment_confidence(tie, eligible, [(0, 0), (1, 1)], (0, 0)) == 0.0
+    worse = noisy_matrices(-0.2)
+    assert assignment_confidence(worse, eligible, [(0, 0), (1, 1)], (0, 0)) == 0.0
+
+
+def test_confidence_grows_with_the_margin_for_a_fixed_spread():
+    eligible = np.ones((2, 2), dtype=bool)
+    values = [assignment_confidence(noisy_matrices(m, seed=5), eligible, [(0, 0), (1, 1)],
+                                    (1, 1)) for m in (0.005, 0.01, 0.02, 0.04)]
+    assert values == sorted(values)
+    assert 0.0 < values[0] < 0.9 < values[-1]
+
+
+def test_a_lone_pair_is_confident_against_leaving_it_unassigned():
+    lone = matrices([[0.7]])
+    assert assignment_confidence(lone, np.ones((1, 1), dtype=bool), [(0, 0)], (0, 0)) == 1.0
 
 
 @pytest.mark.parametrize('seed', [0, 1, 2])
@@ -271,3 +301,45 @@ def test_registry_holds_the_paper_matchers_and_names_them_on_a_typo():
 def test_match_config_rejects_bad_values(kwargs, pattern):
     with pytest.raises(ConfigError, match=pattern):
         MatchConfig(**kwargs)
+
+
+def test_scene_report_is_a_150_dpi_png_and_checks_shapes(tmp_path):
+    from PIL import Image
+
+    from rf_annotate_core.report import write_scene_report
+
+    inputs = synthetic_scene(4, distractor=True)
+    result = get_matcher('paper').match(inputs, MatchConfig())
+    common = {'frame_stamps_ns': inputs.frame_stamps_ns, 'delta_s_x': result.delta_s_x,
+              'delta_s_y': result.delta_s_y, 'w': result.weights,
+              'reward': result.reward_matrix, 'track_ids': inputs.track_ids,
+              'epcs': inputs.epcs}
+    path = write_scene_report(tmp_path / 'sub' / 'report.png', pairs=result.pairs,
+                              normalised=result.normalised_matrix, **common)
+    with Image.open(path) as img:
+        assert img.size == (2250, 1275)
+        assert round(img.info['dpi'][0]) == 150
+    with pytest.raises(ConfigError, match=r'reward has shape \(4, 4\), expected \(4, 5\)'):
+        write_scene_report(tmp_path / 'bad.png', pairs=[(0, 0)],
+                           **{**common, 'reward': result.reward_matrix[:, :4]})
+    empty = write_scene_report(tmp_path / 'empty.png', pairs=[], frame_stamps_ns=[0, 1, 2],
+                               delta_s_x=np.zeros((0, 2)), delta_s_y=np.zeros((0, 2)),
+                               w=[1.0, 1.0], reward=np.zeros((0, 0)), track_ids=[], epcs=[])
+    assert empty.stat().st_size > 0
+
+
+def test_registered_matchers_are_found_by_name(monkeypatch):
+    @dataclass(frozen=True)
+    class Echo:
+        name: str = 'echo'
+
+        def match(self, inputs, config):
+            return get_matcher('paper').match(inputs, config)
+
+    monkeypatch.setattr('rf_annotate_core.matching.MATCHERS', dict(MATCHERS))
+    from rf_annotate_core.matching import register_matcher
+
+    register_matcher(Echo())
+    assert get_matcher('echo').name == 'echo'
+    with pytest.raises(ConfigError, match=r'echo'):
+        get_matcher('nothing-like-it')

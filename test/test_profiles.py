@@ -15,6 +15,7 @@ from rf_annotate_core.profiles import (
     instance_profiles,
     phase_runs,
     phase_to_distance,
+    robust_unwrap,
     tag_differential_profiles,
 )
 from rf_annotate_core.types import TagReads, wavelength
@@ -73,6 +74,33 @@ def test_runs_unwrap_several_wraps_and_break_at_the_channel_change(period):
     assert wraps > 2
     for run, part in zip(runs, (t < 0.5, t >= 0.5), strict=True):
         assert_allclose(run.distance - run.distance[0], d[part] - d[part][0], atol=1e-9)
+
+
+def test_robust_unwrap_does_not_slip_after_an_isolated_wrong_value():
+    truth = 0.1 * np.arange(30)
+    wrapped = np.mod(truth, 1.0)
+    wrapped[10] = np.mod(truth[10] - 0.45, 1.0)
+    plain = np.unwrap(wrapped, period=1.0)
+    assert np.abs(plain[12:] - truth[12:]).max() == pytest.approx(1.0)
+    robust = robust_unwrap(wrapped, 1.0)
+    keep = np.arange(30) != 10
+    assert_allclose(robust[keep] - robust[0], truth[keep], atol=1e-9)
+
+
+def test_a_corrupted_read_is_dropped_and_the_run_stays_exact():
+    t = np.arange(0.0, 0.5, 0.01)
+    d = 0.5 + 0.3 * t
+    reads = reads_of(t, d, F_LOW, 0.4)
+    phase = reads.phase.copy()
+    phase[20] = np.mod(phase[20] - 1.3, np.pi)
+    corrupted = TagReads(reads.stamp_ns, reads.epc, reads.antenna, reads.rssi, phase,
+                         reads.phase_period, reads.frequency_khz)
+    (run,) = phase_runs(corrupted, ProfileConfig())
+    assert run.stamp_ns.size == t.size - 1
+    keep = np.arange(t.size) != 20
+    assert_allclose(run.distance - run.distance[0], d[keep] - d[0], atol=1e-9)
+    (whole,) = phase_runs(corrupted, ProfileConfig(outlier_m=0.0))
+    assert whole.stamp_ns.size == t.size
 
 
 def test_a_gap_longer_than_max_gap_starts_a_new_run_and_single_reads_are_dropped():
@@ -176,7 +204,8 @@ def test_weights_ignore_nan_instances():
     ({'sigma': 1.5}, 'sigma must be in'), ({'max_gap_s': 0.0}, 'max_gap_s must be positive'),
     ({'min_reads_per_run': 1}, 'min_reads_per_run must be >= 2'),
     ({'min_coverage': 0.0}, 'min_coverage must be in'),
-    ({'smoothing_s': -1.0}, 'smoothing_s must be >= 0')])
+    ({'smoothing_s': -1.0}, 'smoothing_s must be >= 0'),
+    ({'outlier_m': -0.1}, 'outlier_m must be >= 0')])
 def test_profile_config_rejects_bad_values(kwargs, pattern):
     with pytest.raises(ConfigError, match=pattern):
         ProfileConfig(**kwargs)

@@ -1,0 +1,204 @@
+"""The per-scene matching report: the figure to look at when a match goes wrong.
+
+Top left: every track's differential profile Delta s_x(t); bottom left: every tag's
+Delta s_y(t) (paper III-B), matched pairs in the same colour and unmatched ones in grey, with
+the informative instants (w(t) = 1) shaded. Right: the reward matrix r (paper eq. reward),
+or its normalised form when given, as a heat map with the chosen assignment outlined. Drawn
+with matplotlib's Agg canvas only (no pyplot, no window).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rf_annotate_core.errors import ConfigError, OutputError
+
+DPI = 150
+_GREY = '#9a9a9a'
+_SHADE = '#ffe9a8'
+_MM_PER_M = 1000.0
+_MAX_ANNOTATED_CELLS = 120
+
+
+def _pair_indices(pairs: Sequence[Any]) -> list[tuple[int, int]]:
+    out = []
+    for p in pairs:
+        if hasattr(p, 'track_index'):
+            out.append((int(p.track_index), int(p.tag_index)))
+        else:
+            out.append((int(p[0]), int(p[1])))
+    return out
+
+
+def short_epc(epc: str, keep: int = 6) -> str:
+    """An EPC shortened to its last ``keep`` characters for labels."""
+    return epc if len(epc) <= keep + 2 else f'..{epc[-keep:]}'
+
+
+def _check(dsx: NDArray[np.float64], dsy: NDArray[np.float64], w: NDArray[np.float64],
+           r: NDArray[np.float64], stamps: NDArray[np.int64], n_tracks: int, n_tags: int,
+           ) -> None:
+    n = max(stamps.size - 1, 0)
+    expected = {'delta_s_x': (dsx.shape, (n_tracks, n)), 'delta_s_y': (dsy.shape, (n_tags, n)),
+                'w': (w.shape, (n,)), 'reward': (r.shape, (n_tracks, n_tags))}
+    for name, (got, want) in expected.items():
+        if tuple(got) != want:
+            msg = f'write_scene_report: {name} has shape {tuple(got)}, expected {want}'
+            raise ConfigError(msg)
+
+
+def _as_2d(a: ArrayLike, rows: int, cols: int) -> NDArray[np.float64]:
+    arr = np.asarray(a, dtype=np.float64)
+    return np.zeros((rows, cols)) if arr.size == 0 else arr
+
+
+def _shade_weights(ax: Any, t_edges: NDArray[np.float64], w: NDArray[np.float64]) -> None:
+    on = np.concatenate([[False], w > 0, [False]])
+    starts = np.flatnonzero(on[1:] & ~on[:-1])
+    stops = np.flatnonzero(~on[1:] & on[:-1])
+    for k, (a, b) in enumerate(zip(starts.tolist(), stops.tolist(), strict=True)):
+        ax.axvspan(t_edges[a], t_edges[b], color=_SHADE, lw=0, zorder=0,
+                   label='w(t) = 1' if k == 0 else None)
+
+
+def _colours(n: int) -> list[Any]:
+    from matplotlib import colormaps
+
+    cmap = colormaps['tab10' if n <= 10 else 'tab20']
+    return [cmap(i % cmap.N) for i in range(n)]
+
+
+def _profile_axes(ax: Any, t_mid: NDArray[np.float64], profiles: NDArray[np.float64],
+                  names: list[str], colour_of: dict[int, Any], marker: str) -> None:
+    for i, name in enumerate(names):
+        matched = i in colour_of
+        ax.plot(t_mid, profiles[i] * _MM_PER_M, marker + '-', ms=2.5,
+                lw=1.4 if matched else 0.8, color=colour_of.get(i, _GREY),
+                alpha=1.0 if matched else 0.6, label=name, zorder=3 if matched else 2)
+    ax.axhline(0.0, color='black', lw=0.5, zorder=1)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc='upper right', fontsize=7, framealpha=0.85,
+              ncol=max(1, int(np.ceil((len(names) + 1) / 10))))
+
+
+def _cell_text(raw: float, norm: float | None) -> str:
+    return f'{raw:.3g}' if norm is None else f'{norm:.2f}\n({raw:.3g})'
+
+
+def _heat_map(fig: Any, ax: Any, r: NDArray[np.float64], norm: NDArray[np.float64] | None,
+              pairs: list[tuple[int, int]], track_names: list[str], tag_names: list[str],
+              ) -> None:
+    from matplotlib.patches import Rectangle
+
+    if r.size == 0:
+        ax.text(0.5, 0.5, 'no tracks or no tags:\nnothing to match', ha='center', va='center',
+                transform=ax.transAxes)
+        ax.set_axis_off()
+        return
+    shown = r if norm is None else norm
+    image = ax.imshow(shown, cmap='viridis', aspect='auto', interpolation='nearest')
+    label = ('reward r (sum of w(t) over instants)' if norm is None else
+             'normalised reward r / W (W: weight of the instants with data)')
+    fig.colorbar(image, ax=ax, fraction=0.05, pad=0.02, label=label)
+    ax.set_xticks(range(len(tag_names)), tag_names, rotation=60, ha='right', fontsize=7)
+    ax.set_yticks(range(len(track_names)), track_names, fontsize=7)
+    ax.set_xlabel('tag (EPC)')
+    ax.set_ylabel('track')
+    if r.size <= _MAX_ANNOTATED_CELLS:
+        mid = float(np.nanmin(shown) + np.nanmax(shown)) / 2
+        for (i, j), v in np.ndenumerate(shown):
+            text = _cell_text(float(r[i, j]), None if norm is None else float(v))
+            ax.text(j, i, text, ha='center', va='center', fontsize=8 if r.size <= 30 else 6,
+                    color='white' if v < mid else 'black')
+    for i, j in pairs:
+        ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec='red', lw=2.0))
+    what = 'reward' if norm is None else 'normalised reward (raw reward r)'
+    ax.set_title(f'{what}; chosen assignment outlined in red', fontsize=9)
+
+
+def write_scene_report(path_png: str | Path, *, frame_stamps_ns: ArrayLike,
+                       delta_s_x: ArrayLike, delta_s_y: ArrayLike, w: ArrayLike,
+                       reward: ArrayLike, pairs: Sequence[Any], track_ids: Sequence[int],
+                       epcs: Sequence[str], normalised: ArrayLike | None = None,
+                       title: str = '') -> Path:
+    """Draw the matching report of one scene into a PNG (150 dpi).
+
+    Args:
+        path_png: Where to write (parent directories are created).
+        frame_stamps_ns: (T,) frame stamps (ns).
+        delta_s_x: (K, T-1) differential track profiles (m).
+        delta_s_y: (M, T-1) differential tag profiles (m), NaN where missing.
+        w: (T-1,) weights w(t).
+        reward: (K, M) reward matrix.
+        pairs: Chosen assignments: objects with ``track_index`` and ``tag_index`` (e.g.
+            :class:`rf_annotate_core.matching.Assignment`) or (track_index, tag_index) pairs.
+        track_ids: K track ids, for labels.
+        epcs: M EPCs, for labels.
+        normalised: Optional (K, M) normalised rewards (e.g.
+            ``MatchResult.normalised_matrix``); when given, the heat map shows them (they
+            compare tags with different amounts of data) with the raw reward in brackets.
+        title: Optional heading (e.g. the recording's name).
+
+    Returns:
+        The written path.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    stamps = np.asarray(frame_stamps_ns, dtype=np.int64)
+    n = max(stamps.size - 1, 0)
+    dsx = _as_2d(delta_s_x, len(track_ids), n)
+    dsy = _as_2d(delta_s_y, len(epcs), n)
+    weights = np.asarray(w, dtype=np.float64)
+    r = _as_2d(reward, len(track_ids), len(epcs))
+    norm = None if normalised is None else _as_2d(normalised, len(track_ids), len(epcs))
+    _check(dsx, dsy, weights, r, stamps, len(track_ids), len(epcs))
+    if norm is not None and norm.shape != r.shape:
+        msg = f'write_scene_report: normalised has shape {norm.shape}, expected {r.shape}'
+        raise ConfigError(msg)
+    chosen = _pair_indices(pairs)
+    colours = _colours(len(chosen))
+    track_colour = {i: colours[k] for k, (i, _j) in enumerate(chosen)}
+    tag_colour = {j: colours[k] for k, (_i, j) in enumerate(chosen)}
+    partner_of_track = dict(chosen)
+    partner_of_tag = {j: i for i, j in chosen}
+    track_names = [f'track {tid}' + (f' -> {short_epc(epcs[partner_of_track[i]])}'
+                                     if i in partner_of_track else ' (unmatched)')
+                   for i, tid in enumerate(track_ids)]
+    tag_names = [short_epc(e) + (f' -> track {track_ids[partner_of_tag[j]]}'
+                                 if j in partner_of_tag else ' (unmatched)')
+                 for j, e in enumerate(epcs)]
+    t_edges = (stamps - (stamps[0] if stamps.size else 0)).astype(np.float64) / 1e9
+    t_mid = (t_edges[:-1] + t_edges[1:]) / 2
+
+    fig = Figure(figsize=(15.0, 8.5), dpi=DPI, layout='constrained')
+    FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(2, 2, width_ratios=(2.1, 1.0))
+    ax_x = fig.add_subplot(grid[0, 0])
+    ax_y = fig.add_subplot(grid[1, 0], sharex=ax_x, sharey=ax_x)
+    for ax in (ax_x, ax_y):
+        _shade_weights(ax, t_edges, weights)
+    _profile_axes(ax_x, t_mid, dsx, track_names, track_colour, '')
+    _profile_axes(ax_y, t_mid, dsy, tag_names, tag_colour, '.')
+    ax_x.set_ylabel('track change of distance\nto antenna per frame (mm)')
+    ax_y.set_ylabel('tag change of distance\nfrom phase per frame (mm)')
+    ax_y.set_xlabel('time since first frame (s)')
+    ax_x.set_title(f'differential spatial profiles; w(t) = 1 on {weights.mean():.0%} '
+                   'of the instants (shaded)' if weights.size else 'no frame intervals',
+                   fontsize=9)
+    _heat_map(fig, fig.add_subplot(grid[:, 1]), r, norm, chosen,
+              [f'track {t}' for t in track_ids], [short_epc(e) for e in epcs])
+    fig.suptitle(title or 'RF-Annotate matching report', fontsize=11)
+    out = Path(path_png)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=DPI)
+    except OSError as err:
+        msg = f'Report {out} cannot be written ({err.strerror})'
+        raise OutputError(msg) from err
+    return out
