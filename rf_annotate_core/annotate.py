@@ -125,7 +125,7 @@ def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None
             raise BagError(msg)
         result = annotator.solve()
         t_write = time.perf_counter()
-        tags = _write(out, bag, annotator, result, options, thumbs, static.reads.epc)
+        tags = write_output(out, bag, annotator, result, options, thumbs)
         timings = {'bag decode': max(0.0, decode_s - sum(annotator.timings.values())),
                    **annotator.timings, 'output writing': time.perf_counter() - t_write}
         matched_ids = set(result.epc_of_track)
@@ -153,9 +153,21 @@ def _progress(items: Any, total: int, enabled: bool, name: str) -> Any:
     return tqdm(items, total=total, desc=f'annotate {name}', unit='frame', leave=False)
 
 
-def _write(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneResult,
-           options: AnnotateOptions, thumbs: dict[int, bytes],
-           read_epcs: NDArray[np.str_]) -> tuple[TagSummary, ...]:
+def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneResult,
+                 options: AnnotateOptions, thumbs: dict[int, bytes] | None = None,
+                 ) -> tuple[TagSummary, ...]:
+    """Write the output directory of one solved scene (whole or not at all).
+
+    Args:
+        out: Output directory (must not exist).
+        bag: The recording (recorded in assignments.json).
+        annotator: The annotator holding the frame records.
+        result: Its solved scene.
+        options: Label map, overlays, report.
+        thumbs: JPEG colour frames by frame index, for the overlays.
+    """
+    thumbs = thumbs or {}
+    read_epcs = annotator.reads.epc
     label_map = options.label_map or LabelMap({})
     category_names = sorted({label_map.category_of(e) for e in result.epcs})
     category_id = {name: i + 1 for i, name in enumerate(category_names)}

@@ -159,8 +159,15 @@ class SceneAnnotator:
             self._reads = [TagReads.concatenate(self._reads)]
         return self._reads[0] if self._reads else TagReads.empty()
 
-    def solve(self) -> SceneResult:
-        """Tracks, matching and per-frame track maps from everything added so far."""
+    def solve(self, matcher: str | None = None) -> SceneResult:
+        """Tracks, matching and per-frame track maps from everything added so far.
+
+        Args:
+            matcher: Matcher name to use instead of the configured one (e.g. to compare
+                matchers on one registration).
+        """
+        name = matcher or self.config.matcher
+        chosen = self._matcher if matcher is None else get_matcher(matcher)
         t0 = time.perf_counter()
         tracks = tuple(self.registrar.tracks())
         reads = self.reads
@@ -170,7 +177,7 @@ class SceneAnnotator:
         inputs = build_match_inputs(tracks=list(tracks), reads=reads, epcs=list(epcs),
                                     frame_stamps_ns=stamps, antenna_positions=antenna,
                                     config=self.config.profiles)
-        match = self._matcher.match(inputs, self.config.match)
+        match = chosen.match(inputs, self.config.match)
         epc_of_track = {tracks[a.track_index].track_id: epcs[a.tag_index] for a in match.pairs}
         conf = {tracks[a.track_index].track_id: float(a.confidence) for a in match.pairs}
         t1 = time.perf_counter()
@@ -180,8 +187,7 @@ class SceneAnnotator:
             for r in self.records)
         self.timings['profiles+matching'] += t1 - t0
         self.timings['reprojection'] += time.perf_counter() - t1
-        return SceneResult(tracks, epcs, match, epc_of_track, conf, frame_tracks,
-                           self.config.matcher)
+        return SceneResult(tracks, epcs, match, epc_of_track, conf, frame_tracks, name)
 
     def track_mask(self, record: FrameRecord, result: SceneResult) -> NDArray[np.uint16]:
         """(H, W) track ids of one frame (0 = no track)."""

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import signal
+import threading
+from types import FrameType
 
 HELP = 'simulate a tagged tabletop scene and write a rosbag2 recording with ground truth'
 
@@ -26,15 +29,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
+def _terminate(signum: int, frame: FrameType | None) -> None:
+    raise SystemExit(128 + signum)
+
+
 def run(args: argparse.Namespace) -> int:
-    """Simulate and write the recording; print a one-line summary."""
+    """Simulate and write the recording; print a one-line summary.
+
+    SIGTERM ends the command like Ctrl-C does: the partial bag directory is removed.
+    """
     from rf_annotate_core.simulation import SceneConfig, write_recording
 
     config = SceneConfig(clutter=args.clutter, n_objects=args.objects, n_untagged=args.untagged,
                          n_distractor_tags=args.distractors, n_frames=args.frames, fps=args.fps,
                          width=args.width, height=args.height, hopping=not args.fixed_channel,
                          seed=args.seed)
-    summary = write_recording(config, args.out, storage=args.storage,
-                              progress=not args.no_progress)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
+    try:
+        summary = write_recording(config, args.out, storage=args.storage,
+                                  progress=not args.no_progress)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
     print(summary.line())
     return 0

@@ -11,7 +11,12 @@ from rf_annotate_core.simulation.recording import (
     scene_ground_truth,
     write_recording,
 )
-from rf_annotate_core.simulation.render import ColorConfig, DepthNoiseConfig, RenderedFrame, Renderer
+from rf_annotate_core.simulation.render import (
+    ColorConfig,
+    DepthNoiseConfig,
+    RenderedFrame,
+    Renderer,
+)
 from rf_annotate_core.simulation.rfid import ReaderConfig, phase_model, read_probability
 from rf_annotate_core.simulation.scene import CLUTTER_LEVELS, LayoutConfig, SimObject
 from rf_annotate_core.simulation.sequence import Scene, SceneConfig, simulate_scene

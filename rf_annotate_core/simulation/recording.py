@@ -127,10 +127,10 @@ def _qos(*, latched: bool) -> list[Any]:
         QosTime,
     )
 
-    never = QosTime(0x7FFFFFFF, 0xFFFFFFFF)
+    default = QosTime(0, 0)
     return [Qos(QosHistory.KEEP_LAST, 1 if latched else 10, QosReliability.RELIABLE,
                 QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
-                never, never, QosLiveliness.AUTOMATIC, never, False)]
+                default, default, QosLiveliness.AUTOMATIC, default, False)]
 
 
 @dataclass(frozen=True)
@@ -146,12 +146,17 @@ def _delays(n: int, topic: str, rng: np.random.Generator) -> NDArray[np.int64]:
     return np.round(rng.uniform(lo, hi, n) * 1e6).astype(np.int64)
 
 
+def _tf_static_stamp(scene: Scene) -> int:
+    """The static transforms are stamped (and recorded) before every other message."""
+    return scene.first_ns - _TF_STATIC_LEAD_NS
+
+
 def _schedule(scene: Scene) -> list[_Event]:
     """Every message of the bag as (bag time, topic, index), sorted by bag time."""
     rng = stream(scene.config.seed, STREAM_TRANSPORT)
     frames, poses, batches = scene.frame_stamps_ns, scene.pose_stamps_ns, scene.batch_stamps_ns
     color_ns = frames + _delays(frames.size, TOPIC_COLOR, rng)
-    events = [_Event(scene.first_ns - _TF_STATIC_LEAD_NS, 0, TOPIC_TF_STATIC, 0)]
+    events = [_Event(_tf_static_stamp(scene) + 50_000, 0, TOPIC_TF_STATIC, 0)]
     events += [_Event(int(t), 1, TOPIC_POSE, i)
                for i, t in enumerate(poses + _delays(poses.size, TOPIC_POSE, rng))]
     events += [_Event(int(t), 2, TOPIC_TAG_READS, i)
@@ -202,7 +207,7 @@ class _BagWriter:
         """Build the message of an event (``frame``: the rendered frame of image events)."""
         f, s, i = self.factory, self.scene, event.index
         if event.topic == TOPIC_TF_STATIC:
-            return tf_message(s.rig.static_edges(), s.first_ns, f)
+            return tf_message(s.rig.static_edges(), _tf_static_stamp(s), f)
         if event.topic == TOPIC_POSE:
             return odometry_msg(self.tracker[i], int(s.pose_stamps_ns[i]), WORLD_FRAME,
                                 TRACKER_FRAME, f)

@@ -79,7 +79,7 @@ class ReaderConfig:
     margin_at_1m_db: float = 10.0
     beam_exponent: float = 3.5
     back_lobe_db: float = -20.0
-    tag_back_gain: float = 0.06
+    tag_back_gain: float = 0.02
     transition_db: float = 1.5
     max_read_probability: float = 0.97
     fading_sigma_db: float = 2.0

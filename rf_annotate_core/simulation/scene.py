@@ -247,7 +247,7 @@ def _random_color(rng: np.random.Generator) -> tuple[int, int, int]:
     f = h * 6 - int(h * 6)
     p, q, t = v * (1 - s), v * (1 - f * s), v * (1 - (1 - f) * s)
     rgb = [(v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q)][i]
-    r, g, b = (int(round(255 * c)) for c in rgb)
+    r, g, b = (int(np.rint(255 * c)) for c in rgb)
     return r, g, b
 
 
@@ -316,7 +316,9 @@ def _layout_touching(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random
     placed = [_Placed(kind, size, 0.0, 0.0, rng.uniform(0, 2 * np.pi), z0)]
     for kind, size in shapes[1:]:
         for _ in range(_MAX_ATTEMPTS):
-            anchor = placed[int(rng.integers(0, len(placed)))]
+            cuboids = [p for p in placed if p.kind == 'cuboid']
+            pool = cuboids if kind == 'cuboid' and cuboids and rng.random() < 0.8 else placed
+            anchor = pool[int(rng.integers(0, len(pool)))]
             cand = _touching_candidate(anchor, kind, size, rng, rng.uniform(*_TOUCH_GAP_M))
             others = [p for p in placed if p is not anchor]
             if cand is not None and _min_gap(cand, others) >= _CONTACT_CLEARANCE_M:
@@ -345,7 +347,7 @@ def _layout_stacked(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.
     if len(shapes) < 2:
         msg = 'Clutter level stacked needs at least 2 objects; use --objects 2 or more'
         raise ConfigError(msg)
-    n_top = max(1, int(round(share * len(shapes))))
+    n_top = max(1, int(np.rint(share * len(shapes))))
     order = np.argsort([-(s[0] * s[1] if k == 'cuboid' else np.pi * s[0] ** 2)
                         for k, s in shapes])
     base = [shapes[i] for i in order[: len(shapes) - n_top]]
@@ -397,7 +399,7 @@ def _tag_on_side(kind: str, size: tuple[float, ...], rng: np.random.Generator,
 
 
 def _rgb(values: NDArray[np.floating]) -> tuple[int, int, int]:
-    r, g, b = (int(round(float(v))) for v in np.clip(values, 0, 255))
+    r, g, b = (int(np.rint(v)) for v in np.clip(values, 0, 255))
     return r, g, b
 
 

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.geometry import invert
 from rf_annotate_core.simulation.render import ColorConfig, DepthNoiseConfig
 from rf_annotate_core.simulation.rfid import HopSchedule, ReaderConfig, simulate_reads
 from rf_annotate_core.simulation.scene import (
@@ -218,11 +219,11 @@ def simulate_scene(config: SceneConfig) -> Scene:
     room_path = make_path(start_ns=config.start_ns, centre=room.centre, t_world_room=np.eye(4),
                           rng=stream(config.seed, _STREAM_PATH), config=config.path)
     t_room_odom = _odometry_origin(RigMotion(room_path, rig), int(poses[0]))
-    t_world_room = np.linalg.inv(t_room_odom)
+    t_world_room = invert(t_room_odom)
     layout = to_world(room, t_world_room)
     path = _moved_path(room_path, layout.centre, t_world_room)
     motion = RigMotion(path, rig)
-    period = int(round(NS_PER_S / config.tag_batch_rate_hz))
+    period = int(np.rint(NS_PER_S / config.tag_batch_rate_hz))
     batches = np.arange(int(poses[0]) + period, int(poses[-1]) + 1, period, dtype=np.int64)
     reads, hops = simulate_reads(layout.tags, int(poses[0]), int(batches[-1]),
                                  motion.antenna_poses, hopping=config.hopping,

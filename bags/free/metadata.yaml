@@ -3,109 +3,109 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 6441226626
+    nanoseconds: 8441073888
   files:
   - duration:
-      nanoseconds: 6441226626
-    message_count: 1666
-    path: _draft_touching.mcap
+      nanoseconds: 8441073888
+    message_count: 2196
+    path: free.mcap
     starting_time:
-      nanoseconds_since_epoch: 1699999999696120146
-  message_count: 1666
+      nanoseconds_since_epoch: 1699999999697412068
+  message_count: 2196
   relative_file_paths:
-  - _draft_touching.mcap
+  - free.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1699999999696120146
+    nanoseconds_since_epoch: 1699999999697412068
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 90
+  - message_count: 120
     topic_metadata:
       name: /camera/camera/color/image_raw
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         depth: 10
         durability: volatile
         history: keep_last
         lifespan:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         liveliness: automatic
         liveliness_lease_duration:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         reliability: reliable
       serialization_format: cdr
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 90
+  - message_count: 120
     topic_metadata:
       name: /camera/camera/aligned_depth_to_color/image_raw
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         depth: 10
         durability: volatile
         history: keep_last
         lifespan:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         liveliness: automatic
         liveliness_lease_duration:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         reliability: reliable
       serialization_format: cdr
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 90
+  - message_count: 120
     topic_metadata:
       name: /camera/camera/aligned_depth_to_color/camera_info
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         depth: 10
         durability: volatile
         history: keep_last
         lifespan:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         liveliness: automatic
         liveliness_lease_duration:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         reliability: reliable
       serialization_format: cdr
       type: sensor_msgs/msg/CameraInfo
       type_description_hash: 
         RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
-  - message_count: 1269
+  - message_count: 1669
     topic_metadata:
       name: /camera/odom/sample
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         depth: 10
         durability: volatile
         history: keep_last
         lifespan:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         liveliness: automatic
         liveliness_lease_duration:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         reliability: reliable
       serialization_format: cdr
       type: nav_msgs/msg/Odometry
@@ -117,41 +117,41 @@ rosbag2_bagfile_information:
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         depth: 1
         durability: transient_local
         history: keep_last
         lifespan:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         liveliness: automatic
         liveliness_lease_duration:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         reliability: reliable
       serialization_format: cdr
       type: tf2_msgs/msg/TFMessage
       type_description_hash: 
         RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087
-  - message_count: 126
+  - message_count: 166
     topic_metadata:
       name: /rfid/tag_reads
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         depth: 10
         durability: volatile
         history: keep_last
         lifespan:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         liveliness: automatic
         liveliness_lease_duration:
-          nsec: 4294967295
-          sec: 2147483647
+          nsec: 0
+          sec: 0
         reliability: reliable
       serialization_format: cdr
       type: rf_annotate_msgs/msg/TagReadArray
