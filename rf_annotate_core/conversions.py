@@ -10,15 +10,20 @@ from __future__ import annotations
 
 import array
 import importlib
-from collections.abc import Callable, Iterable
-from typing import Any, Protocol
+import zlib
+from collections.abc import Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from rf_annotate_core.errors import MessageError
 from rf_annotate_core.geometry import quaternion_of, transform_from
-from rf_annotate_core.types import CameraIntrinsics, FloatArray, TagReads
+from rf_annotate_core.types import CameraIntrinsics, FloatArray, RGBDFrame, TagReads
+
+if TYPE_CHECKING:
+    from rf_annotate_core.pipeline import FrameRecord
+    from rf_annotate_core.registration import FrameInstance, Track
 
 NS_PER_S = 1_000_000_000
 
@@ -271,3 +276,189 @@ def reads_to_tag_read_array(reads: TagReads, stamp_ns: int, frame_id: str,
                  frequency=int(reads.frequency_khz[i])) for i in range(len(reads))]
     return factory('rf_annotate_msgs/msg/TagReadArray')(
         header=make_header(stamp_ns, frame_id, factory), reads=items)
+
+
+# --- rf_annotate_msgs graph messages ----------------------------------------------------------
+
+RGBD_FRAME = 'rf_annotate_msgs/msg/RGBDFrame'
+
+
+def rgbd_frame_msg(*, color: Any, depth: Any, camera_info: Any, t_world_camera: FloatArray,
+                   t_world_antenna: FloatArray, world_frame: str, frame_index: int,
+                   factory: MessageFactory) -> Any:
+    """rf_annotate_msgs/RGBDFrame from the synchronised sensor messages and world poses.
+
+    ``color`` must already be rgb8 (see :func:`as_rgb8`); its header becomes the frame's.
+    """
+    return factory(RGBD_FRAME)(
+        header=color.header, color=color, depth=depth, camera_info=camera_info,
+        world_frame=world_frame, camera_pose=matrix_to_pose(t_world_camera, factory),
+        antenna_pose=matrix_to_pose(t_world_antenna, factory), frame_index=int(frame_index))
+
+
+def as_rgb8(color: Any, topic: str, factory: MessageFactory) -> Any:
+    """The colour message itself when it is tightly packed rgb8, else an rgb8 copy of it.
+
+    Raises:
+        MessageError: Unknown encoding or data size not matching height * step.
+    """
+    rgb = image_to_rgb(color, topic)
+    if str(color.encoding) == 'rgb8' and int(color.step) == int(color.width) * 3:
+        return color
+    return rgb_to_image(rgb, stamp_to_ns(color.header.stamp), str(color.header.frame_id),
+                           factory)
+
+
+def rgbd_frame_from_msg(msg: Any, topic: str = '/rf_annotate/frame') -> RGBDFrame:
+    """rf_annotate_msgs/RGBDFrame to the core :class:`RGBDFrame`.
+
+    Raises:
+        MessageError: An image cannot be decoded or the sizes of colour, depth and
+            camera_info differ.
+    """
+    color = image_to_rgb(msg.color, f'{topic} color')
+    depth = image_to_depth(msg.depth, f'{topic} depth')
+    intr = camera_info_to_intrinsics(msg.camera_info, f'{topic} camera_info')
+    if color.shape[:2] != depth.shape or (intr.height, intr.width) != depth.shape:
+        msg_ = (f'{topic}: colour {color.shape[:2]}, depth {depth.shape} and camera_info '
+                f'{(intr.height, intr.width)} sizes differ')
+        raise MessageError(msg_)
+    return RGBDFrame(index=int(msg.frame_index), stamp_ns=stamp_to_ns(msg.header.stamp),
+                     color=color, depth=depth, intrinsics=intr,
+                     t_world_camera=pose_to_matrix(msg.camera_pose),
+                     t_world_antenna=pose_to_matrix(msg.antenna_pose))
+
+
+FRAME_INSTANCES = 'rf_annotate_msgs/msg/FrameInstances'
+TRACK_ARRAY = 'rf_annotate_msgs/msg/TrackArray'
+LABEL_ENCODINGS = ('16UC1', 'mono16')
+
+
+def image_to_labels(msg: Any, topic: str) -> NDArray[np.uint16]:
+    """sensor_msgs/Image 16UC1 to an (H, W) uint16 array.
+
+    Raises:
+        MessageError: Another encoding, or data size not matching height * step.
+    """
+    enc = str(msg.encoding)
+    if enc not in LABEL_ENCODINGS:
+        msg_ = f'{topic}: label encoding {enc!r} is not supported; use 16UC1'
+        raise MessageError(msg_)
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    data = np.frombuffer(msg.data, dtype=np.uint8)
+    if h <= 0 or w <= 0 or step < 2 * w or data.size != h * step:
+        msg_ = (f'{topic}: label image {w}x{h} with step {step} does not match its '
+                f'{data.size} bytes of data')
+        raise MessageError(msg_)
+    rows = data.reshape(h, step)[:, : 2 * w].copy()
+    return rows.view('>u2' if msg.is_bigendian else '<u2').reshape(h, w).astype(np.uint16)
+
+
+def _cloud(points: NDArray[np.floating]) -> NDArray[np.float64]:
+    return np.ascontiguousarray(points, dtype=np.float64).reshape(-1)
+
+
+def _points(flat: Any, where: str) -> NDArray[np.float64]:
+    arr = np.frombuffer(flat, dtype=np.float64) if len(flat) else np.zeros(0)
+    if arr.size % 3:
+        msg = f'{where}: {arr.size} coordinates is not a whole number of x y z points'
+        raise MessageError(msg)
+    return arr.reshape(-1, 3).copy()
+
+
+def _point_msg(p: NDArray[np.floating], factory: MessageFactory) -> Any:
+    return factory('geometry_msgs/msg/Point')(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+def frame_instances_msg(*, header: Any, frame_index: int, world_frame: str, frame: RGBDFrame,
+                        labels: NDArray[np.integer],
+                        matched: Sequence[tuple[FrameInstance, int]],
+                        factory: MessageFactory) -> Any:
+    """rf_annotate_msgs/FrameInstances of one registered frame.
+
+    Args:
+        header: The colour image's header.
+        frame_index: Position of the frame in the sequence.
+        world_frame: Frame of poses and points.
+        frame: The frame (for its poses).
+        labels: (H, W) segmentation (0 background).
+        matched: Each frame instance with the candidate id it was registered to.
+        factory: Message classes.
+    """
+    from rf_annotate_core.reprojection import paint_labels
+
+    stamp, frame_id = stamp_to_ns(header.stamp), str(header.frame_id)
+    inst_cls = factory('rf_annotate_msgs/msg/FrameInstance')
+    instances = [inst_cls(label=int(inst.label), candidate_id=int(cid),
+                          pixel_count=int(inst.pixel_count),
+                          centroid=_point_msg(inst.centroid, factory),
+                          points=_cloud(inst.points_world)) for inst, cid in matched]
+    track_mask = paint_labels(labels, {int(inst.label): int(cid) for inst, cid in matched})
+    return factory(FRAME_INSTANCES)(
+        header=header, frame_index=int(frame_index), world_frame=world_frame,
+        camera_pose=matrix_to_pose(frame.t_world_camera, factory),
+        antenna_pose=matrix_to_pose(frame.t_world_antenna, factory),
+        labels=labels_to_image(labels, stamp, frame_id, factory),
+        track_mask=labels_to_image(track_mask, stamp, frame_id, factory),
+        instances=instances)
+
+
+def frame_record_from_msg(msg: Any, index: int,
+                          topic: str = '/rf_annotate/frame_instances') -> FrameRecord:
+    """rf_annotate_msgs/FrameInstances to the pipeline's :class:`FrameRecord`.
+
+    Args:
+        msg: The message.
+        index: Position of the record in the scene (the record list's length).
+        topic: For error messages.
+
+    Raises:
+        MessageError: The label image or a cloud is malformed.
+    """
+    from rf_annotate_core.pipeline import FrameRecord
+    from rf_annotate_core.registration import FrameInstance
+
+    labels = image_to_labels(msg.labels, f'{topic} labels')
+    instances = tuple(
+        FrameInstance(frame_index=int(msg.frame_index), label=int(m.label),
+                      points_world=_points(m.points, f'{topic} instance {m.label}'),
+                      centroid=np.array([m.centroid.x, m.centroid.y, m.centroid.z]),
+                      pixel_count=int(m.pixel_count)) for m in msg.instances)
+    return FrameRecord(index=index, stamp_ns=stamp_to_ns(msg.header.stamp),
+                       shape=(int(labels.shape[0]), int(labels.shape[1])),
+                       labels_z=zlib.compress(labels.tobytes(), 1), instances=instances,
+                       t_world_camera=pose_to_matrix(msg.camera_pose),
+                       t_world_antenna=pose_to_matrix(msg.antenna_pose))
+
+
+def tracks_msg(tracks: Sequence[Track], *, stamp_ns: int, world_frame: str, frames: int,
+               candidates: int, factory: MessageFactory) -> Any:
+    """rf_annotate_msgs/TrackArray of the registrar's current tracks (exact float64 clouds)."""
+    track_cls = factory('rf_annotate_msgs/msg/Track')
+    items = [track_cls(track_id=int(t.track_id), centroid=_point_msg(t.centroid, factory),
+                       point_count=len(t.points), seen_count=int(t.seen_count),
+                       expected_count=int(t.expected_count),
+                       frame_indices=np.asarray(t.frame_indices, dtype=np.uint32),
+                       frame_centroids=_cloud(t.frame_centroids), points=_cloud(t.points))
+             for t in tracks]
+    return factory(TRACK_ARRAY)(header=make_header(stamp_ns, world_frame, factory),
+                                frames=int(frames), candidates=int(candidates), tracks=items)
+
+
+def tracks_from_msg(msg: Any, topic: str = '/rf_annotate/tracks') -> list[Track]:
+    """rf_annotate_msgs/TrackArray to the registrar's :class:`Track` list.
+
+    Raises:
+        MessageError: A cloud is malformed.
+    """
+    from rf_annotate_core.registration import Track
+
+    out = []
+    for m in msg.tracks:
+        where = f'{topic} track {m.track_id}'
+        out.append(Track(track_id=int(m.track_id), points=_points(m.points, where),
+                         centroid=np.array([m.centroid.x, m.centroid.y, m.centroid.z]),
+                         frame_indices=np.asarray(m.frame_indices, dtype=np.int64),
+                         frame_centroids=_points(m.frame_centroids, where),
+                         seen_count=int(m.seen_count), expected_count=int(m.expected_count)))
+    return out

@@ -4,8 +4,6 @@
   descriptions from its docstring) and read back into an instance of it.
 - :class:`DropCounter`: counts what a node dropped and warns, throttled per topic and reason.
 - :func:`run_node`: ``main()`` of every node (quiet on Ctrl-C and external shutdown).
-- Conversions of the rf_annotate_msgs messages that ``rf_annotate_core.conversions`` does
-  not have yet (RGBDFrame); they take a message factory, like the core module.
 """
 
 from __future__ import annotations
@@ -14,18 +12,19 @@ import dataclasses
 import json
 import re
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, TypeVar
 
-from rf_annotate_core import conversions as cv
-from rf_annotate_core.errors import ConfigError, MessageError, RFAnnotateError
-from rf_annotate_core.types import FloatArray, RGBDFrame
+from rf_annotate_core.errors import ConfigError, RFAnnotateError
 
 C = TypeVar('C')
 
 _SCALARS = (bool, int, float, str)
+SPIN_TIMEOUT_S = 0.1
+"""Longest time a signal waits to be noticed by :func:`run_node` (s)."""
 
 
 # --- parameters --------------------------------------------------------------------------
@@ -67,22 +66,20 @@ def _declare(node: Any, name: str, default: Any, description: str) -> Any:
 
 def _coerce(name: str, value: Any, default: Any) -> Any:
     """Value of parameter ``name`` in the type of its default, or ConfigError."""
-    if isinstance(default, bool):
-        if isinstance(value, bool):
-            return value
-    elif isinstance(default, int):
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-    elif isinstance(default, float):
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            return float(value)
-    elif isinstance(default, str):
-        if isinstance(value, str):
-            return value
-    elif isinstance(default, tuple | list):
-        if isinstance(value, Sequence) and not isinstance(value, str):
-            items = [_coerce(name, v, default[0]) for v in value] if default else list(value)
-            return type(default)(items)
+    is_number = isinstance(value, int | float) and not isinstance(value, bool)
+    if isinstance(default, bool) and isinstance(value, bool):
+        return value
+    if isinstance(default, int) and not isinstance(default, bool) and is_number \
+            and float(value).is_integer():
+        return int(value)
+    if isinstance(default, float) and is_number:
+        return float(value)
+    if isinstance(default, str) and isinstance(value, str):
+        return value
+    if isinstance(default, tuple | list) and isinstance(value, Sequence) \
+            and not isinstance(value, str):
+        items = [_coerce(name, v, default[0]) for v in value] if default else list(value)
+        return type(default)(items)
     msg = (f'Parameter {name!r} = {value!r} has the wrong type; give a '
            f'{type(default).__name__} like its default {default!r}')
     raise ConfigError(msg)
@@ -116,7 +113,7 @@ def declare_config(node: Any, cls: type[C], prefix: str = '') -> C:
             text = _declare(node, name, json.dumps(default if isinstance(default, Mapping)
                                                    else list(default)), docs.get(f.name, ''))
             values[f.name] = _json_value(name, text, default)
-        elif isinstance(default, _SCALARS) or isinstance(default, tuple | list):
+        elif isinstance(default, (*_SCALARS, tuple, list)):
             raw = _declare(node, name, list(default) if isinstance(default, tuple) else default,
                            docs.get(f.name, ''))
             values[f.name] = _coerce(name, raw, default)
@@ -189,21 +186,28 @@ class DropCounter:
 def run_node(factory: Callable[[], Any], args: list[str] | None = None) -> None:
     """Init rclpy, build the node with ``factory``, spin until shut down, clean up.
 
-    Ctrl-C and an external shutdown end quietly. A node's ``close()`` (if it has one) is
-    called once on the way out, while logging still works, to log its drop counters. A
-    configuration error is logged and ends the process with status 2.
+    SIGINT (Ctrl-C) and SIGTERM end the spin quietly; the node's ``close()`` (if it has one)
+    is then called once while the context is still valid, so that its drop counters reach
+    the log and /rosout. A configuration error is logged and ends the process with status 2.
     """
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+    import signal
 
-    rclpy.init(args=args)
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    stop = threading.Event()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     node = None
     status = 0
+    executor = SingleThreadedExecutor()
     try:
         node = factory()
-        closer = _once(getattr(node, 'close', None))
-        rclpy.get_default_context().on_shutdown(closer)
-        rclpy.spin(node)
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RFAnnotateError as err:
@@ -211,70 +215,12 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None) -> None:
         status = 2
     finally:
         if node is not None:
-            closer()
+            close = getattr(node, 'close', None)
+            if close is not None:
+                close()
+            executor.remove_node(node)
             node.destroy_node()
+        executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
     if status:
         raise SystemExit(status)
-
-
-def _once(func: Callable[[], Any] | None) -> Callable[[], None]:
-    done = False
-
-    def call() -> None:
-        nonlocal done
-        if not done and func is not None:
-            done = True
-            func()
-    return call
-
-
-# --- rf_annotate_msgs conversions ----------------------------------------------------------
-
-RGBD_FRAME = 'rf_annotate_msgs/msg/RGBDFrame'
-
-
-def rgbd_frame_msg(*, color: Any, depth: Any, camera_info: Any, t_world_camera: FloatArray,
-                   t_world_antenna: FloatArray, world_frame: str, frame_index: int,
-                   factory: cv.MessageFactory) -> Any:
-    """rf_annotate_msgs/RGBDFrame from the synchronised sensor messages and world poses.
-
-    ``color`` must already be rgb8 (see :func:`as_rgb8`); its header becomes the frame's.
-    """
-    return factory(RGBD_FRAME)(
-        header=color.header, color=color, depth=depth, camera_info=camera_info,
-        world_frame=world_frame, camera_pose=cv.matrix_to_pose(t_world_camera, factory),
-        antenna_pose=cv.matrix_to_pose(t_world_antenna, factory), frame_index=int(frame_index))
-
-
-def as_rgb8(color: Any, topic: str, factory: cv.MessageFactory) -> Any:
-    """The colour message itself when it is tightly packed rgb8, else an rgb8 copy of it.
-
-    Raises:
-        MessageError: Unknown encoding or data size not matching height * step.
-    """
-    rgb = cv.image_to_rgb(color, topic)
-    if str(color.encoding) == 'rgb8' and int(color.step) == int(color.width) * 3:
-        return color
-    return cv.rgb_to_image(rgb, cv.stamp_to_ns(color.header.stamp), str(color.header.frame_id),
-                           factory)
-
-
-def rgbd_frame_from_msg(msg: Any, topic: str = '/rf_annotate/frame') -> RGBDFrame:
-    """rf_annotate_msgs/RGBDFrame to the core :class:`RGBDFrame`.
-
-    Raises:
-        MessageError: An image cannot be decoded or the sizes of colour, depth and
-            camera_info differ.
-    """
-    color = cv.image_to_rgb(msg.color, f'{topic} color')
-    depth = cv.image_to_depth(msg.depth, f'{topic} depth')
-    intr = cv.camera_info_to_intrinsics(msg.camera_info, f'{topic} camera_info')
-    if color.shape[:2] != depth.shape or (intr.height, intr.width) != depth.shape:
-        msg_ = (f'{topic}: colour {color.shape[:2]}, depth {depth.shape} and camera_info '
-                f'{(intr.height, intr.width)} sizes differ')
-        raise MessageError(msg_)
-    return RGBDFrame(index=int(msg.frame_index), stamp_ns=cv.stamp_to_ns(msg.header.stamp),
-                     color=color, depth=depth, intrinsics=intr,
-                     t_world_camera=cv.pose_to_matrix(msg.camera_pose),
-                     t_world_antenna=cv.pose_to_matrix(msg.antenna_pose))

@@ -6,7 +6,9 @@
 # --with-msgs to build msg_defs as well. Where the prefix has no tf2_msgs (a ROS installed
 # from PyPI), a tf2_msgs package holding only TFMessage is generated under build/ and built
 # too, so that /tf_static can be published and subscribed to; on a robot the real one is used.
-# Nothing is rebuilt when the inputs are unchanged (the hash is kept in install/).
+# The install links to the sources (--symlink-install), so edits need no rebuild; the build
+# runs again only when the package files or the set of source files change (the hash is
+# kept in install/), or with --force.
 #
 # Usage: scripts/build_ros.sh [--with-msgs] [--force]
 # Environment: RF_ANNOTATE_VENV (default .venv in the repository), COLCON_JOBS (default 2).
@@ -21,7 +23,7 @@ for arg in "$@"; do
   case "$arg" in
     --with-msgs) with_msgs=1 ;;
     --force) force=1 ;;
-    -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
     *) echo "build_ros.sh: unknown argument $arg (use --with-msgs, --force)" >&2; exit 2 ;;
   esac
 done

@@ -1,0 +1,124 @@
+"""Latency of the ROS node graph: a colour frame's publication -> its labelled mask.
+
+Simulates a 640x480 recording with ``rf-annotate simulate`` (kept in build/bench/), then for
+each rate plays it with ``rf-annotate play`` into the four installed nodes (rfid_reader
+replays the tag reads) and measures, per colour frame, the time from its publication to the
+arrival of the labelled mask with the same stamp. Publication time is when a probe on the
+same host receives the colour image over shared memory (well under a millisecond later).
+Prints the median, 95th percentile and largest latency, the colour frames that got no mask
+(dropped), and the time the colour frames took to arrive (the playback's span).
+
+    .venv/bin/python benchmarks/bench_ros_latency.py [--frames 60] [--rates 1 2]
+
+Every process runs in a private network namespace with only loopback (the script re-runs
+itself inside ``unshare -n`` when needed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / 'test'))
+
+import numpy as np  # noqa: E402
+import ros_harness as rh  # noqa: E402
+
+COLOR = '/camera/camera/color/image_raw'
+MASK = '/rf_annotate/labelled_mask'
+
+
+def simulate(frames: int, width: int, height: int) -> Path:
+    """A cached simulated recording of ``frames`` colour frames at ``width`` x ``height``."""
+    bag = REPO / 'build' / 'bench' / f'touching_{width}x{height}_{frames}'
+    if not (bag / 'metadata.yaml').exists():
+        bag.parent.mkdir(parents=True, exist_ok=True)
+        print(f'simulating {bag.name} ...', flush=True)
+        subprocess.run([str(rh.VENV / 'bin' / 'rf-annotate'), 'simulate', '--out', str(bag),
+                        '--clutter', 'touching', '--seed', '2', '--frames', str(frames),
+                        '--width', str(width), '--height', str(height), '--no-progress'],
+                       check=True)
+    return bag
+
+
+def run_rate(bag: Path, rate: float, tmp: Path) -> dict[str, float]:
+    """Play ``bag`` at ``rate`` through the graph; latency figures (s) and drop counts."""
+    from rf_annotate_ros import qos
+
+    with rh.graph(tmp / f'rate{rate:g}', f'bench{rate:g}', print_logs=False) as g:
+        from sensor_msgs.msg import Image
+
+        colours = g.collect(Image, COLOR, qos.sensor())
+        masks = g.collect(Image, MASK, qos.output())
+        g.start_node('matcher', {'finalize_after_idle_s': 0.0})
+        g.start_node('instance_registrar')
+        g.start_node('camera_pose_bridge')
+        g.start_node('rfid_reader', {'source': 'replay', 'bag': str(bag), 'rate': rate,
+                                     'wait_for_subscribers': 2})
+        g.wait_for_publishers(MASK)
+        play = g.start_command('play', [str(rh.VENV / 'bin' / 'rf-annotate'), 'play', str(bag),
+                                        '--rate', str(rate), '--exclude', '/rfid/tag_reads',
+                                        '--wait-for-subscribers', '--quiet'])
+        if play.wait(600) != 0:
+            g.fail('rf-annotate play failed')
+        while len(masks.messages) < len(colours.messages):
+            before = len(masks.messages)
+            masks.wait_for(before + 1, 30.0)
+            if len(masks.messages) == before:
+                break
+        sent = {_stamp(m): t for m, t in zip(colours.messages, colours.stamps)}
+        got = {_stamp(m): t for m, t in zip(masks.messages, masks.stamps)}
+    lat = np.array([got[s] - sent[s] for s in sent if s in got])
+    played_s = colours.stamps[-1] - colours.stamps[0] if colours.stamps else float('nan')
+    return {'frames': len(sent), 'masks': len(lat), 'dropped': len(sent) - len(lat),
+            'played_s': played_s,
+            'median_s': float(np.median(lat)) if lat.size else float('nan'),
+            'p95_s': float(np.percentile(lat, 95)) if lat.size else float('nan'),
+            'max_s': float(lat.max()) if lat.size else float('nan')}
+
+
+def _stamp(msg: object) -> int:
+    header = msg.header  # type: ignore[attr-defined]
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--frames', type=int, default=60, help='colour frames to simulate')
+    parser.add_argument('--width', type=int, default=640)
+    parser.add_argument('--height', type=int, default=480)
+    parser.add_argument('--rates', type=float, nargs='+', default=[1.0, 2.0])
+    args = parser.parse_args()
+    if not rh.private_netns():
+        reason = rh.unshare_problem()
+        if reason:
+            print(f'cannot run: {reason}', file=sys.stderr)
+            return 2
+        inner = 'ip link set lo up && exec "$0" "$@"'
+        return subprocess.call(['unshare', '-n', 'sh', '-c', inner, sys.executable,
+                                *sys.argv], env=dict(os.environ))
+    rh.ensure_built()
+    bag = simulate(args.frames, args.width, args.height)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for rate in args.rates:
+            print(f'playing {bag.name} at {rate:g}x ...', flush=True)
+            rows.append((rate, run_rate(bag, rate, Path(tmp))))
+    load = ', '.join(f'{x:.1f}' for x in os.getloadavg())
+    print(f'\nlatency colour -> labelled mask, {args.width}x{args.height}, {args.frames} frames '
+          f'at 15 Hz; {os.cpu_count()} cores, load average {load}')
+    print(f'{"rate":>5} {"colour s":>9} {"masks":>7} {"dropped":>8} {"median s":>9} '
+          f'{"p95 s":>8} {"max s":>8}')
+    for rate, r in rows:
+        print(f'{rate:>4g}x {r["played_s"]:>9.1f} {r["masks"]:>3}/{r["frames"]:<3} '
+              f'{r["dropped"]:>8} {r["median_s"]:>9.3f} {r["p95_s"]:>8.3f} {r["max_s"]:>8.3f}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

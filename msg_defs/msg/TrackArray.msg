@@ -1,0 +1,5 @@
+# TrackArray.msg: the registered tracks after the newest frame (pruned and merged)
+std_msgs/Header header        # stamp of the newest frame registered; frame_id: the world frame
+uint32 frames                 # frames registered so far
+uint32 candidates             # instance candidates held before pruning
+Track[] tracks                # sorted by track_id

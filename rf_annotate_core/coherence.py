@@ -1,0 +1,632 @@
+"""Phase-coherence matching: a likelihood of each tag's phase against each track's geometry.
+
+The paper's matcher compares differentiated, unwrapped profiles; unwrapping fails across
+channel hops and dropouts, and differencing amplifies noise. Geometry instead gives the
+distance d_p(t) from the antenna to any point p of a track to millimetres, so the phase a
+tag at p would report is known up to one unknown offset per channel (design.md):
+
+    theta(t) = (4 pi d_p(t) / lambda(f) + offset(f)) mod P.
+
+Read i of a tag is mapped onto the circle, a_i = 2 pi theta_i / P, and its residual against
+a hypothesised position p is r_i(p) = a_i - k_i d_p(t_i) - o_s, with k_i = 8 pi^2 / (lambda P)
+(rad/m) and o_s the offset of the read's stretch s (one channel, no gap longer than
+``max_gap_s``, at most ``segment_s`` long so that slow drifts stay bounded). The model of a
+read is a mixture of a von Mises density of concentration kappa (phase noise) and a uniform
+share ``outlier_share`` (random-phase reads, multipath), so that
+
+    LL(p) = sum_i log((1 - eps) vM(r_i(p); kappa) + eps / (2 pi)),
+
+with each o_s profiled out by a robust circular mean. The sum (not a mean) lets stretches
+with more reads and more motion count more: a stretch through which the rig hardly moved
+gives every hypothesis the same value. kappa is estimated per tag from the residual spread
+at its best position.
+
+Per tag, the free maximum-likelihood position p* is found by Gauss-Newton from the best
+candidates on every track, with its Fisher information I. A track's value LL_k is the best
+LL over positions within ``surface_tolerance_m`` of its cloud (the tag lies on the object's
+surface): points of the cloud are ranked by the quadratic drop (q - p*)^T I (q - p*) / 2 and
+the best few evaluated exactly. The score of a pair is the log-likelihood ratio
+LLR_kj = LL_k - LL(p*) <= 0, a model comparison against "the tag is somewhere else". The
+assignment maximises the sum of LLRs with the Hungarian algorithm over the tracks plus one
+"on no track" option per tag at ``-distractor_llr``: a distractor tag, whose reads fit a
+place no track reaches far better than any track, stays unmatched instead of stealing a
+track. The confidence of a pair is the posterior probability of the chosen assignment
+against its best rival without that pair (another track, another tag, or none), from
+their log-likelihood difference divided by ``temperature`` (the likelihood counts every
+read as independent; multipath is correlated over a few hundred reads, which the
+temperature allows for).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.interpolate import CubicSpline
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+from scipy.special import i0e
+
+from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.matching import (
+    REASON_BELOW,
+    REASON_LOST,
+    REASON_NO_OVERLAP,
+    REASON_NO_READS,
+    Assignment,
+    MatchConfig,
+    MatchInputs,
+    MatchResult,
+    Unmatched,
+    register_matcher,
+)
+from rf_annotate_core.registration import voxel_downsample
+from rf_annotate_core.types import FloatArray, IntArray, wavelength
+
+REASON_NO_TRACK = 'fits a place on no track (distractor tag)'
+_NONE_SCORE_MARGIN = 1e-6
+_KAPPA_RANGE = (2.0, 400.0)
+_KAPPA_START = 25.0
+_COARSE_KEPT = 4
+_ROBUST_PASSES = 2
+
+
+@dataclass(frozen=True)
+class CoherenceConfig:
+    """Parameters of the phase-coherence matcher.
+
+    Attributes:
+        candidate_voxel_m: Spacing of the coarse candidate tag positions on a track's cloud (m).
+        max_candidates: Most coarse candidates per track (a fixed-seed subset beyond).
+        segment_s: Longest stretch of reads that shares one phase offset (s).
+        max_gap_s: Largest gap between two reads of one stretch (s).
+        min_reads: Fewest reads for a stretch to count.
+        outlier_share: Prior share of reads with a random phase in the read model.
+        surface_tolerance_m: How far from its track's cloud a tag may lie (m): cloud noise,
+            sampling and registration error.
+        refine_iterations: Gauss-Newton iterations of the free tag position.
+        max_step_m: Largest Gauss-Newton step (m).
+        top_points: Cloud points per track evaluated exactly near the free position.
+        free_grid_m: Spacing of the grid of starting points of the free position search (m).
+        free_margin_m: How far beyond the tracks' bounding box that grid reaches (m).
+        free_starts: Best grid points refined by Gauss-Newton.
+        normal_neighbours: Cloud points per local plane fit of the surface normals.
+        back_floor: Least relative read rate of a tag seen from behind its face: a read taken
+            while a hypothesised position faces away from the antenna costs
+            log(max(gain(c) / gain(0), back_floor)), gain(c) = ((1 + c) / 2)^2 the tag's
+            power gain at facing cosine c. 1 (the default) disables the term: the simulated
+            reader still reads tags at facing cosines down to -0.6 with a high rate, so
+            the cue only helps a reader whose rate falls off sharply behind a tag.
+        distractor_llr: Log-likelihood ratio of the free position over the best track above
+            which a tag is on no track (stays unmatched).
+        min_informative_reads: Fewest reads in counted stretches for a tag to be matched.
+        temperature: Divides log-likelihood differences in the confidence (>= 1: reads are
+            not independent).
+    """
+
+    candidate_voxel_m: float = 0.02
+    max_candidates: int = 100
+    segment_s: float = 1.0
+    max_gap_s: float = 0.25
+    min_reads: int = 4
+    outlier_share: float = 0.05
+    surface_tolerance_m: float = 0.004
+    refine_iterations: int = 8
+    max_step_m: float = 0.02
+    top_points: int = 24
+    free_grid_m: float = 0.15
+    free_margin_m: float = 0.35
+    free_starts: int = 3
+    normal_neighbours: int = 12
+    back_floor: float = 1.0
+    distractor_llr: float = 40.0
+    min_informative_reads: float = 20.0
+    temperature: float = 4.0
+
+    def __post_init__(self) -> None:
+        if self.candidate_voxel_m <= 0 or self.max_candidates < 1 or self.segment_s <= 0:
+            msg = (f'CoherenceConfig needs candidate_voxel_m > 0, max_candidates >= 1 and '
+                   f'segment_s > 0, got {self.candidate_voxel_m}, {self.max_candidates}, '
+                   f'{self.segment_s}')
+            raise ConfigError(msg)
+        if not 0.0 < self.outlier_share < 1.0:
+            msg = f'CoherenceConfig.outlier_share must be in (0, 1), got {self.outlier_share}'
+            raise ConfigError(msg)
+        if self.surface_tolerance_m < 0 or self.distractor_llr <= 0 or self.temperature <= 0:
+            msg = (f'CoherenceConfig needs surface_tolerance_m >= 0, distractor_llr > 0 and '
+                   f'temperature > 0, got {self.surface_tolerance_m}, {self.distractor_llr}, '
+                   f'{self.temperature}')
+            raise ConfigError(msg)
+
+
+@dataclass(frozen=True)
+class TagEvidence:
+    """One tag's reads prepared for scoring (only reads inside the frames' time span).
+
+    Attributes:
+        antenna: (N, 3) antenna centre at each read (m), interpolated from the frames.
+        angle: (N,) measured phase mapped onto the circle, 2 pi theta / P (rad).
+        turns: (N,) predicted-angle factor 2 pi (4 pi / lambda) / P per metre (rad/m).
+        segment: (N,) stretch index of each read, 0..S-1.
+        n_segments: Number of stretches S.
+    """
+
+    antenna: FloatArray
+    angle: FloatArray
+    turns: FloatArray
+    segment: IntArray
+    n_segments: int
+
+    @property
+    def n_reads(self) -> int:
+        """Reads in counted stretches."""
+        return int(self.segment.size)
+
+
+@dataclass(frozen=True)
+class TagFit:
+    """One tag's fit against the tracks.
+
+    Attributes:
+        position: (3,) free maximum-likelihood tag position (m).
+        log_likelihood: LL at ``position``.
+        kappa: Von Mises concentration of the read model (1/rad^2).
+        information: (3, 3) Fisher information of the position (1/m^2, in LL units).
+        track_log_likelihood: (K,) best LL within the tolerance of each track's cloud.
+        track_position: (K, 3) where each track's best LL is reached (m).
+        n_reads: Reads in counted stretches.
+    """
+
+    position: FloatArray
+    log_likelihood: float
+    kappa: float
+    information: FloatArray
+    track_log_likelihood: FloatArray
+    track_position: FloatArray
+    n_reads: int
+
+    @property
+    def llr(self) -> FloatArray:
+        """(K,) log-likelihood ratio of each track against the free position (<= 0)."""
+        return np.minimum(self.track_log_likelihood - self.log_likelihood, 0.0)
+
+
+@dataclass(frozen=True)
+class CoherenceScores:
+    """Scores of all K x M pairs.
+
+    Attributes:
+        llr: (K, M) log-likelihood ratio of track k against tag j's free position (<= 0).
+        coherence: (K, M) robust mean cos of the residual at the track's best position.
+        n_reads: (M,) reads in counted stretches per tag.
+        fits: The M tag fits (None for a tag without usable reads).
+    """
+
+    llr: FloatArray
+    coherence: FloatArray
+    n_reads: FloatArray
+    fits: tuple[TagFit | None, ...] = field(default_factory=tuple)
+
+
+# --- evidence --------------------------------------------------------------------------------
+
+def candidate_points(points: NDArray[np.floating], centroid: NDArray[np.floating],
+                     config: CoherenceConfig) -> FloatArray:
+    """Coarse candidate tag positions: the centroid and a voxel-downsampled cloud (m)."""
+    cloud = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    cands = voxel_downsample(cloud, config.candidate_voxel_m) if len(cloud) else cloud
+    if len(cands) > config.max_candidates - 1:
+        rng = np.random.default_rng(0)
+        cands = cands[np.sort(rng.choice(len(cands), config.max_candidates - 1, replace=False))]
+    return np.vstack([np.asarray(centroid, dtype=np.float64).reshape(1, 3), cands])
+
+
+@dataclass(frozen=True)
+class TrackSurface:
+    """A track's cloud with outward unit normals, for orientation-aware hypotheses.
+
+    Attributes:
+        points: (n, 3) cloud (m).
+        normals: (n, 3) outward unit normals (oriented away from the centroid).
+        tree: Nearest-neighbour index of ``points`` (None for an empty cloud).
+    """
+
+    points: FloatArray
+    normals: FloatArray
+    tree: cKDTree | None
+
+    def normals_at(self, points: FloatArray) -> FloatArray | None:
+        """(P, 3) normal of the nearest cloud point of each of ``points`` (None: no cloud)."""
+        if self.tree is None:
+            return None
+        _, idx = self.tree.query(np.asarray(points, np.float64).reshape(-1, 3))
+        return np.asarray(self.normals[np.asarray(idx, dtype=np.int64)], dtype=np.float64)
+
+
+def track_surface(points: NDArray[np.floating], centroid: NDArray[np.floating],
+                  config: CoherenceConfig) -> TrackSurface:
+    """Normals of a cloud by local plane fits, oriented outwards from ``centroid``."""
+    cloud = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(cloud) < 3:
+        return TrackSurface(cloud, np.zeros_like(cloud), None)
+    tree = cKDTree(cloud)
+    _, idx = tree.query(cloud, k=min(config.normal_neighbours, len(cloud)))
+    nb = cloud[np.asarray(idx, dtype=np.int64)]
+    centred = nb - nb.mean(axis=1, keepdims=True)
+    _, vecs = np.linalg.eigh(np.einsum('nki,nkj->nij', centred, centred))
+    normals = vecs[:, :, 0]
+    outward = np.einsum('ni,ni->n', normals, cloud - np.asarray(centroid).reshape(1, 3))
+    normals = np.where(outward[:, None] < 0, -normals, normals)
+    return TrackSurface(cloud, normals, tree)
+
+
+def orientation_log_likelihood(ev: TagEvidence, points: FloatArray, normals: FloatArray,
+                               config: CoherenceConfig) -> FloatArray:
+    """(P,) log-likelihood term of the reads' timing for tags at points with given normals.
+
+    A tag replies far less often when the antenna is behind its face; each read taken at a
+    facing cosine c < 0 costs log(max(gain(c) / gain(0), back_floor)) (0 for c >= 0).
+    """
+    if config.back_floor >= 1.0 or ev.n_reads == 0 or len(points) == 0:
+        return np.zeros(len(points))
+    to_ant = ev.antenna[:, None, :] - points[None, :, :]
+    c = np.einsum('npi,pi->np', to_ant, normals) / np.maximum(np.linalg.norm(to_ant, axis=2),
+                                                             1e-9)
+    rel = ((1.0 + np.minimum(c, 0.0)) ** 2)
+    return np.asarray(np.log(np.maximum(rel, config.back_floor)).sum(axis=0), dtype=np.float64)
+
+
+def _segments(stamps_ns: IntArray, freq: IntArray, config: CoherenceConfig) -> IntArray:
+    """Stretch index per read: same channel, no gap > max_gap_s, at most segment_s long."""
+    n = stamps_ns.size
+    seg = np.zeros(n, dtype=np.int64)
+    current, start = 0, 0
+    for i in range(1, n):
+        dt = (stamps_ns[i] - stamps_ns[i - 1]) * 1e-9
+        if (freq[i] != freq[i - 1] or dt > config.max_gap_s
+                or (stamps_ns[i] - stamps_ns[start]) * 1e-9 > config.segment_s):
+            current += 1
+            start = i
+        seg[i] = current
+    return seg
+
+
+def _antenna_at(inputs: MatchInputs, stamps_ns: IntArray) -> FloatArray:
+    """(N, 3) antenna centre at read stamps: cubic spline through the frames (m)."""
+    frames = np.asarray(inputs.frame_stamps_ns, dtype=np.int64)
+    ts = (frames - frames[0]).astype(np.float64) * 1e-9
+    t = (stamps_ns - frames[0]).astype(np.float64) * 1e-9
+    ant = np.asarray(inputs.antenna_positions, dtype=np.float64)
+    if ts.size >= 4 and bool(np.all(np.diff(ts) > 0)):
+        return np.asarray(CubicSpline(ts, ant, axis=0)(t), dtype=np.float64)
+    return np.stack([np.interp(t, ts, ant[:, a]) for a in range(3)], axis=1)
+
+
+def prepare_tag(inputs: MatchInputs, tag_index: int, config: CoherenceConfig) -> TagEvidence:
+    """Select one tag's reads, place the antenna at each, and cut them into stretches."""
+    reads = inputs.reads
+    stamps = np.asarray(inputs.frame_stamps_ns, dtype=np.int64)
+    if len(reads) == 0 or stamps.size < 2:
+        return TagEvidence(np.zeros((0, 3)), np.zeros(0), np.zeros(0),
+                           np.zeros(0, np.int64), 0)
+    mask = ((reads.epc == inputs.epcs[tag_index])
+            & (reads.stamp_ns >= stamps[0]) & (reads.stamp_ns <= stamps[-1]))
+    sel = reads.select(mask)
+    period = sel.phase_period
+    angle = 2.0 * np.pi * np.mod(sel.phase, period) / period
+    turns = 2.0 * np.pi * (4.0 * np.pi / wavelength(sel.frequency_khz)) / period
+    seg = _segments(sel.stamp_ns, sel.frequency_khz, config)
+    counts = np.bincount(seg) if seg.size else np.zeros(0, np.int64)
+    kept = np.flatnonzero(counts >= config.min_reads)
+    index = np.full(counts.size, -1, dtype=np.int64)
+    index[kept] = np.arange(kept.size)
+    keep = index[seg] >= 0 if seg.size else np.zeros(0, bool)
+    ant = _antenna_at(inputs, sel.stamp_ns[keep])
+    return TagEvidence(ant, np.asarray(angle[keep], np.float64),
+                       np.asarray(turns[keep], np.float64), index[seg[keep]], int(kept.size))
+
+
+# --- read model ------------------------------------------------------------------------------
+
+def _stretch_mean(values: NDArray[np.complex128], seg: IntArray, n_seg: int,
+                  weights: FloatArray) -> NDArray[np.complex128]:
+    """Unit mean direction per stretch of (N, P) phasors weighted by (N, P) weights.
+
+    Stretches are contiguous runs of reads (``seg`` is non-decreasing).
+    """
+    starts = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
+    sums = np.add.reduceat(values * weights, starts, axis=0)
+    mag = np.abs(sums)
+    return np.divide(sums, mag, out=np.ones_like(sums), where=mag > 1e-12)
+
+
+def _read_terms(cos_r: FloatArray, kappa: float, eps: float) -> tuple[FloatArray, FloatArray]:
+    """Per read log-likelihood of the vM + uniform mixture, and the inlier posterior."""
+    vm = (1.0 - eps) * np.exp(kappa * (cos_r - 1.0)) / (2.0 * np.pi * i0e(kappa))
+    total = vm + eps / (2.0 * np.pi)
+    return np.log(total), vm / total
+
+
+def _residuals(ev: TagEvidence, points: FloatArray, kappa: float, eps: float,
+               ) -> tuple[NDArray[np.complex128], FloatArray]:
+    """Offset-free residual phasors (N, P) and inlier posteriors (N, P) at points (P, 3)."""
+    dist = np.linalg.norm(ev.antenna[:, None, :] - points[None, :, :], axis=2)
+    z = np.exp(1j * (ev.angle[:, None] - ev.turns[:, None] * dist))
+    w = np.ones(z.shape)
+    for _ in range(_ROBUST_PASSES):
+        mu = _stretch_mean(z, ev.segment, ev.n_segments, w)
+        res = z * np.conj(mu[ev.segment])
+        _, w = _read_terms(np.real(res), kappa, eps)
+    return res, w
+
+
+def log_likelihood(ev: TagEvidence, points: FloatArray, kappa: float,
+                   config: CoherenceConfig) -> FloatArray:
+    """(P,) LL of the tag's reads for a tag at each of ``points`` (P, 3), offsets profiled."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if ev.n_reads == 0 or len(pts) == 0:
+        return np.zeros(len(pts))
+    out = np.empty(len(pts))
+    chunk = max(1, 400_000 // max(ev.n_reads, 1))
+    for a in range(0, len(pts), chunk):
+        res, _ = _residuals(ev, pts[a:a + chunk], kappa, config.outlier_share)
+        terms, _ = _read_terms(np.real(res), kappa, config.outlier_share)
+        out[a:a + chunk] = terms.sum(axis=0)
+    return out
+
+
+def coherence_at(ev: TagEvidence, point: FloatArray, kappa: float,
+                 config: CoherenceConfig) -> float:
+    """Robust mean cos of the offset-free residual at one position (1 = perfectly coherent)."""
+    if ev.n_reads == 0:
+        return 0.0
+    res, w = _residuals(ev, np.asarray(point, np.float64).reshape(1, 3), kappa,
+                        config.outlier_share)
+    return float((w[:, 0] * np.real(res[:, 0])).sum() / max(w.sum(), 1e-12))
+
+
+def estimate_kappa(ev: TagEvidence, point: FloatArray, config: CoherenceConfig) -> float:
+    """Von Mises concentration from the robust spread of the residuals at ``point``."""
+    if ev.n_reads < 3:
+        return _KAPPA_RANGE[0]
+    res, _ = _residuals(ev, np.asarray(point, np.float64).reshape(1, 3), _KAPPA_START,
+                        config.outlier_share)
+    r = np.abs(np.angle(res[:, 0]))
+    sigma = 1.4826 * float(np.median(r))
+    return float(np.clip(1.0 / max(sigma, 1e-6) ** 2, *_KAPPA_RANGE))
+
+
+def refine_position(ev: TagEvidence, start: FloatArray, kappa: float,
+                    config: CoherenceConfig) -> tuple[FloatArray, FloatArray]:
+    """Gauss-Newton ascent of LL from ``start`` (3,) with offsets profiled per stretch.
+
+    Returns:
+        The position (3,) (m) and its Fisher information (3, 3) (1/m^2).
+    """
+    p = np.asarray(start, dtype=np.float64).copy()
+    info = np.zeros((3, 3))
+    for it in range(config.refine_iterations + 1):
+        diff = p[None, :] - ev.antenna
+        dist = np.linalg.norm(diff, axis=1)
+        g = ev.turns[:, None] * diff / np.maximum(dist, 1e-6)[:, None]
+        res, w = _residuals(ev, p[None, :], kappa, config.outlier_share)
+        r, w = np.angle(res[:, 0]), w[:, 0]
+        wsum = np.maximum(np.bincount(ev.segment, w, ev.n_segments), 1e-12)
+        gbar = np.stack([np.bincount(ev.segment, w * g[:, a], ev.n_segments) for a in range(3)],
+                        axis=1) / wsum[:, None]
+        gc = g - gbar[ev.segment]
+        info = kappa * (gc * w[:, None]).T @ gc
+        if it == config.refine_iterations:
+            break
+        grad = kappa * (w * np.sin(r)) @ gc
+        step = np.linalg.solve(info + 1e-6 * np.trace(info) * np.eye(3) + 1e-9 * np.eye(3), grad)
+        size = float(np.linalg.norm(step))
+        if size > config.max_step_m:
+            step *= config.max_step_m / size
+        p = p + step
+        if size < 1e-5:
+            break
+    return p, info
+
+
+def _near_points(cloud: FloatArray, centre: FloatArray, info: FloatArray,
+                 config: CoherenceConfig) -> FloatArray:
+    """Cloud points moved up to the tolerance towards ``centre``, least quadratic drop first."""
+    delta = centre[None, :] - cloud
+    gap = np.linalg.norm(delta, axis=1)
+    move = np.minimum(gap, config.surface_tolerance_m) / np.maximum(gap, 1e-12)
+    moved = cloud + delta * move[:, None]
+    off = moved - centre[None, :]
+    drop = np.einsum('ni,ij,nj->n', off, info, off)
+    order = np.argsort(drop)[: config.top_points]
+    return moved[order]
+
+
+def search_grid(clouds: list[FloatArray], centroids: FloatArray,
+                config: CoherenceConfig) -> FloatArray:
+    """(G, 3) starting points of the free search: a grid over the tracks' box plus a margin."""
+    pts = np.vstack([np.asarray(centroids, np.float64).reshape(-1, 3), *clouds])
+    if len(pts) == 0:
+        return np.zeros((0, 3))
+    lo = pts.min(axis=0) - config.free_margin_m
+    hi = pts.max(axis=0) + config.free_margin_m
+    axes = [np.arange(a, b + 1e-9, config.free_grid_m) for a, b in zip(lo, hi)]
+    return np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
+
+
+def fit_tag(ev: TagEvidence, surfaces: list[TrackSurface], candidates: list[FloatArray],
+            config: CoherenceConfig, grid: FloatArray | None = None) -> TagFit | None:
+    """Free position, concentration and each track's best LL for one tag (None: no reads).
+
+    Args:
+        ev: The tag's reads.
+        surfaces: K track clouds with normals, see :func:`track_surface`.
+        candidates: K coarse candidate sets (c_k, 3) (m), see :func:`candidate_points`.
+        config: Parameters.
+        grid: (G, 3) starting points of the free search (m), see :func:`search_grid`.
+    """
+    k = len(surfaces)
+    if ev.n_reads == 0 or k == 0:
+        return None
+    all_cands = np.vstack(candidates)
+    owner = np.concatenate([np.full(len(c), i) for i, c in enumerate(candidates)])
+    ll0 = log_likelihood(ev, all_cands, _KAPPA_START, config)
+    kappa = estimate_kappa(ev, all_cands[int(np.argmax(ll0))], config)
+    optima = []
+    for i in range(k):
+        start = all_cands[int(np.argmax(np.where(owner == i, ll0, -np.inf)))]
+        p, info = refine_position(ev, start, kappa, config)
+        optima.append((float(log_likelihood(ev, p[None, :], kappa, config)[0]), p, info))
+    if grid is not None and len(grid):
+        ll_grid = log_likelihood(ev, grid, kappa, config)
+        for g in np.argsort(-ll_grid)[: config.free_starts]:
+            p, info = refine_position(ev, grid[g], kappa, config)
+            optima.append((float(log_likelihood(ev, p[None, :], kappa, config)[0]), p, info))
+    best_ll, best_p, best_info = max(optima, key=lambda o: o[0])
+    track_ll = np.full(k, -np.inf)
+    track_pos = np.zeros((k, 3))
+    for i in range(k):
+        mine = np.flatnonzero(owner == i)
+        mine = mine[1:] if surfaces[i].tree is not None else mine
+        points = [all_cands[mine[np.argsort(-ll0[mine])[:_COARSE_KEPT]]]]
+        if surfaces[i].tree is not None:
+            points += [_near_points(surfaces[i].points, o[1], o[2], config)
+                       for o in (optima[i], (best_ll, best_p, best_info))]
+        near = np.vstack(points)
+        ll_near = log_likelihood(ev, near, kappa, config)
+        normals = surfaces[i].normals_at(near)
+        if normals is not None:
+            ll_near = ll_near + orientation_log_likelihood(ev, near, normals, config)
+        b = int(np.argmax(ll_near))
+        track_ll[i], track_pos[i] = ll_near[b], near[b]
+    top = int(np.argmax(track_ll))
+    if track_ll[top] > best_ll:
+        best_ll, best_p = float(track_ll[top]), track_pos[top]
+    return TagFit(best_p, best_ll, kappa, best_info, track_ll, track_pos, ev.n_reads)
+
+
+# --- assignment ------------------------------------------------------------------------------
+
+def assign_with_none(llr: FloatArray, allowed: NDArray[np.bool_], none_score: float,
+                     ) -> tuple[list[tuple[int, int]], float]:
+    """Best one-to-one assignment of tags to tracks or to "no track", and its total score.
+
+    Args:
+        llr: (K, M) pair scores (higher is better).
+        allowed: (K, M) pairs that may be assigned.
+        none_score: Score of leaving a tag unmatched.
+
+    Returns:
+        The (track, tag) pairs chosen and the total score (pairs plus unmatched tags).
+    """
+    k, m = llr.shape
+    if m == 0:
+        return [], 0.0
+    forbidden = none_score - 1e6
+    big = np.full((k + m, m), forbidden)
+    big[:k] = np.where(allowed, llr, forbidden)
+    big[k + np.arange(m), np.arange(m)] = none_score
+    rows, cols = linear_sum_assignment(big, maximize=True)
+    pairs = [(int(r), int(c)) for r, c in zip(rows, cols) if r < k and allowed[r, c]]
+    total = sum(float(llr[r, c]) for r, c in pairs) + none_score * (m - len(pairs))
+    return pairs, total
+
+
+def pair_confidence(llr: FloatArray, allowed: NDArray[np.bool_], none_score: float,
+                    total: float, pair: tuple[int, int], temperature: float) -> float:
+    """Posterior of the chosen assignment against its best rival without ``pair``.
+
+    The rival is the best assignment that does not contain ``pair`` (the tag goes to another
+    track or to none, the track to another tag or none); with Delta their difference in total
+    log-likelihood ratio, confidence = 1 / (1 + exp(-Delta / temperature)).
+    """
+    banned = allowed.copy()
+    banned[pair] = False
+    _, rival = assign_with_none(llr, banned, none_score)
+    delta = (total - rival) / temperature
+    return float(1.0 / (1.0 + math.exp(-min(max(delta, -700.0), 700.0))))
+
+
+@dataclass(frozen=True)
+class CoherentMatcher:
+    """Matcher ``coherent``: phase likelihood against track geometry (see module docs)."""
+
+    name: str = 'coherent'
+    config: CoherenceConfig = CoherenceConfig()
+
+    def scores(self, inputs: MatchInputs) -> CoherenceScores:
+        """LLR and coherence of every pair and the tags' fits."""
+        k, m = len(inputs.track_ids), len(inputs.epcs)
+        llr = np.full((k, m), -np.inf)
+        coh = np.zeros((k, m))
+        n_reads = np.zeros(m)
+        fits: list[TagFit | None] = []
+        clouds = [np.asarray(c, np.float64).reshape(-1, 3) for c in inputs.track_points]
+        surfaces = [track_surface(clouds[i], inputs.track_centroids[i], self.config)
+                    for i in range(k)]
+        cands = [candidate_points(clouds[i], inputs.track_centroids[i], self.config)
+                 for i in range(k)]
+        grid = search_grid(clouds, inputs.track_centroids, self.config)
+        for j in range(m):
+            ev = prepare_tag(inputs, j, self.config)
+            n_reads[j] = ev.n_reads
+            fit = fit_tag(ev, surfaces, cands, self.config, grid) if k else None
+            fits.append(fit)
+            if fit is None:
+                continue
+            llr[:, j] = fit.llr
+            for i in range(k):
+                coh[i, j] = coherence_at(ev, fit.track_position[i], fit.kappa, self.config)
+        return CoherenceScores(llr, coh, n_reads, tuple(fits))
+
+    def score_matrix(self, inputs: MatchInputs) -> tuple[FloatArray, FloatArray]:
+        """(K, M) log-likelihood ratios and (M,) reads per tag."""
+        s = self.scores(inputs)
+        return s.llr, s.n_reads
+
+    def match(self, inputs: MatchInputs, config: MatchConfig) -> MatchResult:
+        """Match tags to tracks by likelihood (Hungarian with an "on no track" option)."""
+        cfg = self.config
+        s = self.scores(inputs)
+        k, m = s.llr.shape
+        usable = s.n_reads >= cfg.min_informative_reads
+        allowed = np.isfinite(s.llr) & usable[None, :]
+        llr = np.where(allowed, s.llr, 0.0)
+        none = -cfg.distractor_llr
+        chosen, total = assign_with_none(llr, allowed, none) if k and m else ([], 0.0)
+        pairs = [Assignment(i, j, float(llr[i, j]), float(s.coherence[i, j]),
+                            pair_confidence(llr, allowed, none, total, (i, j), cfg.temperature))
+                 for i, j in chosen]
+        matched_tracks = {p.track_index for p in pairs}
+        matched_tags = {p.tag_index for p in pairs}
+        track_reason = {i: (REASON_LOST if allowed[i].any() else REASON_NO_OVERLAP)
+                        for i in range(k) if i not in matched_tracks}
+        tag_reason = {}
+        for j in range(m):
+            if j in matched_tags:
+                continue
+            if not allowed[:, j].any():
+                tag_reason[j] = REASON_NO_READS if s.n_reads[j] == 0 else REASON_NO_OVERLAP
+            elif llr[:, j].max() < none:
+                tag_reason[j] = REASON_NO_TRACK
+            else:
+                tag_reason[j] = REASON_LOST
+        return MatchResult(
+            pairs=tuple(sorted(pairs, key=lambda p: p.track_index)),
+            unmatched_tracks=tuple(Unmatched(i, r) for i, r in sorted(track_reason.items())),
+            unmatched_tags=tuple(Unmatched(j, r) for j, r in sorted(tag_reason.items())),
+            reward_matrix=np.where(allowed, s.llr, none), normalised_matrix=s.coherence,
+            weights=inputs.weights, delta_s_x=inputs.delta_s_x, delta_s_y=inputs.delta_s_y,
+            matcher=self.name)
+
+
+__all__ = [
+    'REASON_BELOW', 'REASON_NO_TRACK', 'CoherenceConfig', 'CoherenceScores', 'CoherentMatcher',
+    'TagEvidence', 'TagFit', 'TrackSurface', 'assign_with_none', 'candidate_points',
+    'coherence_at', 'estimate_kappa', 'fit_tag', 'log_likelihood', 'orientation_log_likelihood',
+    'pair_confidence', 'prepare_tag', 'refine_position', 'search_grid', 'track_surface',
+]
+
+register_matcher(CoherentMatcher())

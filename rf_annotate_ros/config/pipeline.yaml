@@ -1,0 +1,94 @@
+# Pipeline parameters shared by instance_registrar and matcher (the paper's defaults).
+# Give this file to both nodes: online and offline then give the same answer.
+/**:
+  ros__parameters:
+    pipeline:
+      # Name in the segmenter registry (``classical``, ``onnx``).
+      segmenter: classical
+      # Keyword options for the segmenter (e.g. ``model`` for onnx).
+      segmenter_options: '{}'
+      # Name in the matcher registry (``paper``, ``paper-unweighted``, ...).
+      matcher: paper
+      # Instance registration (paper III-A).
+      registration:
+        # Depth beyond this is not back-projected into P_t (the paper: 1.5 m).
+        depth_cutoff_m: 1.5
+        # Voxel edge of the downsampling of instance and candidate clouds.
+        voxel_size_m: 0.005
+        # Cap on the points of one frame instance after downsampling.
+        max_points_per_instance: 1500
+        # Cap on the points of one candidate cloud in X-hat.
+        max_track_points: 6000
+        # Labelled regions with fewer pixels are not instances.
+        min_instance_pixels: 150
+        # Only every ``pixel_stride``-th pixel along rows and columns is back-projected (the voxel
+        # grid is coarser than the pixels anyway).
+        pixel_stride: 2
+        # A frame instance matches a candidate of X-hat when its Chamfer distances to it (both
+        # directions, see the module docs) are below this.
+        chamfer_threshold_m: 0.02
+        # Share of the largest nearest-neighbour distances left out of each trimmed-mean Chamfer
+        # distance, in [0, 1).
+        chamfer_trim: 0.1
+        # Query points drawn from a cloud to estimate a Chamfer distance.
+        chamfer_samples: 500
+        # Candidates of X-hat seen in less than this share of the frames in which they should have
+        # been visible are pruned from X.
+        min_visible_fraction: 0.3
+        # Candidates seen in fewer frames are pruned from X.
+        min_seen_frames: 3
+        # A candidate should have been visible in a frame when at least this share of its points
+        # project into the image, in front of the camera, within the depth cut-off and not behind
+        # the observed depth.
+        visible_point_fraction: 0.25
+        # A candidate point more than this behind the observed depth at its pixel is hidden (by
+        # another object or by its own near side).
+        occlusion_margin_m: 0.03
+        # Two final candidates whose Chamfer distance (or, for a candidate lying on another one's
+        # surface, one-sided distance) is below this are one object.
+        merge_threshold_m: 0.015
+        # A candidate seen in fewer than ``min_seen_frames`` frames and missed in this many frames
+        # where it should have been visible is forgotten while streaming (it could no longer reach
+        # ``min_visible_fraction``); 0 keeps every candidate.
+        drop_after_frames: 30
+        # Seed of the point sub-sampling.
+        seed: 0
+      # Spatial profiles and w(t) (paper III-B).
+      profiles:
+        # The paper's threshold sigma on the normalised variance in w(t) (eq. w).
+        sigma: 0.1
+        # Largest gap (s) between consecutive same-channel reads of a tag that the phase may be
+        # unwrapped across; a longer gap starts a new run. Unwrapping is only right while the
+        # distance changes by less than lambda * phase_period / (8 pi) (about 4 cm for a pi
+        # period) between two reads.
+        max_gap_s: 0.25
+        # Runs with fewer reads are dropped (a run needs 2 reads to give a difference).
+        min_reads_per_run: 2
+        # Share of a frame interval that phase runs must cover for the interval to get a tag
+        # value; covered changes are scaled up to the whole interval (see
+        # :func:`tag_differential_profiles`). 1.0 keeps only intervals covered end to end.
+        min_coverage: 0.5
+        # Width (s) of the window of a run's reads around each query time that a local straight
+        # line is fitted to (it averages phase noise down while leaving linear motion exact); 0
+        # interpolates linearly between neighbouring reads.
+        smoothing_s: 0.1
+        # A read whose unwrapped distance is further than this (m) from the median of its 3
+        # neighbours on either side in its run is dropped (corrupted replies); 0 keeps every read.
+        outlier_m: 0.015
+      # Similarity matching (paper III-C).
+      match:
+        # Normalised reward (reward / weight of the instants with data, in [0, 1]) below which an
+        # assigned pair is dropped and both stay unmatched. The paper thresholds nothing; 0
+        # reproduces that.
+        min_reward: 0.5
+        # Use the paper's w(t); False sets w(t) = 1 (the paper's ablation).
+        weighted: true
+        # Least weighted number of instants where both profiles have data for a pair to be
+        # eligible at all.
+        min_overlap: 5.0
+        # Quantile of |Delta s_x - Delta s_y| taken as F by the ``robust`` matcher (the paper's F
+        # is the maximum, quantile 1).
+        robust_quantile: 0.95
+      # Largest Chamfer distance from a frame instance to the track it is labelled with (paper
+      # III-D) (m).
+      reproject_max_distance_m: 0.03

@@ -1,0 +1,300 @@
+"""rfid_reader: publishes /rfid/tag_reads (rf_annotate_msgs/TagReadArray).
+
+Sources (parameter ``source``):
+
+- ``replay``: the tag reads of a recording, with their recorded timing (``rate`` scales it).
+- ``m6e``: a ThingMagic Mercury6e on a serial port (``rf_annotate_core.m6e``); reads are
+  batched every ``publish_period_s``. Errors are logged and the reader is reconnected with
+  exponential back-off; the node never exits because of the reader.
+
+Reads without a usable phase or frequency are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rclpy.node import Node
+
+from rf_annotate_core import conversions as cv
+from rf_annotate_core.errors import BagError, ConfigError, RFAnnotateError
+from rf_annotate_core.types import TagReads
+from rf_annotate_core.typestore import TAG_READ_ARRAY
+from rf_annotate_ros import qos
+from rf_annotate_ros._node_utils import DropCounter, declare_config, run_node
+
+SOURCES = ('replay', 'm6e')
+MATCH_SETTLE_S = 0.5
+"""Wait after the subscribers matched, so that their side has matched this writer too (s)."""
+
+
+@dataclass(frozen=True)
+class ReaderConfig:
+    """Parameters of rfid_reader.
+
+    Attributes:
+        source: 'm6e' (serial reader) or 'replay' (tag reads of a recording).
+        topic: Output topic.
+        queue_depth: Publisher queue (reliable).
+        antenna_frame: header.frame_id of published reads (m6e; replay keeps the recorded one).
+        bag: Recording to replay (rosbag2 directory or file).
+        bag_topic: Topic of the tag reads in the recording; empty means ``topic``.
+        rate: Playback speed factor (replay).
+        loop: Start again at the end (replay).
+        start_delay_s: Wait before the first message (replay) (s).
+        wait_for_subscribers: Subscribers to wait for before replaying (0: none).
+        wait_timeout_s: Longest wait for them (s); then replay anyway.
+        port: Serial port of the reader (m6e).
+        baud: First baud rate tried (m6e).
+        region: Regulatory region (m6e), e.g. NA, EU, JP.
+        power_dbm: Read power (dBm) (m6e).
+        antennas: Antenna ports searched, 1-based (m6e).
+        publish_period_s: Reads are published in batches this often (m6e) (s).
+        retry_backoff_s: First wait before reconnecting after an error (m6e) (s).
+        retry_backoff_max_s: Longest wait between reconnection attempts (m6e) (s).
+    """
+
+    source: str = 'm6e'
+    topic: str = '/rfid/tag_reads'
+    queue_depth: int = 100
+    antenna_frame: str = 'rfid_antenna'
+    bag: str = ''
+    bag_topic: str = ''
+    rate: float = 1.0
+    loop: bool = False
+    start_delay_s: float = 0.0
+    wait_for_subscribers: int = 1
+    wait_timeout_s: float = 10.0
+    port: str = '/dev/ttyUSB0'
+    baud: int = 115200
+    region: str = 'NA'
+    power_dbm: float = 30.0
+    antennas: tuple[int, ...] = (1,)
+    publish_period_s: float = 0.05
+    retry_backoff_s: float = 0.5
+    retry_backoff_max_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.source not in SOURCES:
+            msg = f'source {self.source!r} is unknown; use one of {", ".join(SOURCES)}'
+            raise ConfigError(msg)
+        if self.source == 'replay' and not self.bag:
+            msg = 'source replay needs the parameter bag (path of a recording)'
+            raise ConfigError(msg)
+        if self.rate <= 0 or self.publish_period_s <= 0 or self.retry_backoff_s <= 0:
+            msg = (f'rate, publish_period_s and retry_backoff_s must be > 0, got {self.rate}, '
+                   f'{self.publish_period_s}, {self.retry_backoff_s}')
+            raise ConfigError(msg)
+
+
+class RfidReader(Node):
+    """The node (see module docs)."""
+
+    def __init__(self) -> None:
+        super().__init__('rfid_reader')
+        from rf_annotate_msgs.msg import TagReadArray
+
+        self.cfg = declare_config(self, ReaderConfig)
+        self.factory = cv.rclpy_factory()
+        self.drops = DropCounter(self.get_logger())
+        self.pub = self.create_publisher(TagReadArray, self.cfg.topic,
+                                         qos.internal(self.cfg.queue_depth))
+        self.published_msgs = 0
+        self.published_reads = 0
+        self._stop = threading.Event()
+        if self.cfg.source == 'replay':
+            source: Any = _Replay(self, Path(self.cfg.bag))
+        else:
+            source = _M6e(self)
+        self._thread = threading.Thread(target=source.run, name=f'rfid-{self.cfg.source}',
+                                        daemon=True)
+        self._thread.start()
+
+    def publish_reads(self, reads: TagReads, stamp_ns: int, frame_id: str, where: str,
+                      total: int) -> None:
+        """Publish valid reads; count the ``total - len(reads)`` dropped ones."""
+        for _ in range(total - len(reads)):
+            self.drops.drop(where, stamp_ns, 'tag read without phase or frequency')
+        if len(reads) == 0:
+            return
+        self.pub.publish(cv.reads_to_tag_read_array(reads, stamp_ns, frame_id, self.factory))
+        self.published_msgs += 1
+        self.published_reads += len(reads)
+
+    def sleep(self, seconds: float) -> bool:
+        """Sleep unless the node is closing; True when it is."""
+        return self._stop.wait(max(0.0, seconds))
+
+    @property
+    def stopping(self) -> bool:
+        """Whether the node is closing."""
+        return self._stop.is_set()
+
+    def close(self) -> None:
+        """Stop the source thread and log the counters."""
+        self._stop.set()
+        self._thread.join(timeout=3.0)
+        self.get_logger().info(f'published {self.published_reads} reads in '
+                               f'{self.published_msgs} messages; {self.drops.summary()}')
+
+
+class _Replay:
+    """Tag reads of a recording, republished with their recorded timing."""
+
+    def __init__(self, node: RfidReader, bag: Path) -> None:
+        from rosbags.highlevel import AnyReader
+
+        from rf_annotate_core.typestore import typestore
+
+        self.node = node
+        self.topic = node.cfg.bag_topic or node.cfg.topic
+        if not bag.exists():
+            msg = f'bag {bag} does not exist; set the parameter bag to a rosbag2 recording'
+            raise ConfigError(msg)
+        try:
+            self.reader = AnyReader([bag], default_typestore=typestore())
+            self.reader.open()
+        except Exception as err:
+            msg = f'{bag}: not a readable rosbag2 recording ({type(err).__name__}: {err})'
+            raise BagError(msg) from None
+        self.conns = [c for c in self.reader.connections if c.topic == self.topic]
+        if not self.conns:
+            present = ', '.join(sorted({c.topic for c in self.reader.connections}))
+            msg = f'{bag}: no topic {self.topic!r} (topics: {present}); set bag_topic'
+            raise BagError(msg)
+
+    def run(self) -> None:
+        try:
+            self._run()
+        except Exception as err:  # the thread must report, not vanish
+            self.node.get_logger().error(f'replay of {self.node.cfg.bag} failed: {err}')
+
+    def _run(self) -> None:
+        node, cfg = self.node, self.node.cfg
+        self._wait_for_subscribers()
+        if node.sleep(cfg.start_delay_s):
+            return
+        while not node.stopping:
+            sent = self._play_once()
+            node.get_logger().info(f'replayed {sent} tag read messages of {cfg.bag}')
+            if not cfg.loop:
+                return
+
+    def _wait_for_subscribers(self) -> None:
+        node, cfg = self.node, self.node.cfg
+        deadline = time.monotonic() + cfg.wait_timeout_s
+        while node.pub.get_subscription_count() < cfg.wait_for_subscribers:
+            if time.monotonic() > deadline:
+                node.get_logger().warning(
+                    f'{cfg.topic}: {node.pub.get_subscription_count()} of '
+                    f'{cfg.wait_for_subscribers} subscribers after {cfg.wait_timeout_s} s; '
+                    'replaying anyway')
+                return
+            if node.sleep(0.05):
+                return
+        node.sleep(MATCH_SETTLE_S)
+
+    def _play_once(self) -> int:
+        node = self.node
+        start_wall = time.monotonic()
+        first: int | None = None
+        sent = 0
+        for conn, log_ns, raw in self.reader.messages(connections=self.conns):
+            first = log_ns if first is None else first
+            due = start_wall + (log_ns - first) * 1e-9 / node.cfg.rate
+            if node.sleep(due - time.monotonic()):
+                break
+            msg: Any
+            try:
+                msg = self.reader.deserialize(raw, conn.msgtype)
+                if conn.msgtype != TAG_READ_ARRAY:
+                    raise TypeError(f'type {conn.msgtype}')
+            except Exception as err:
+                node.drops.drop(self.topic, None, f'undecodable message ({err})')
+                continue
+            reads = cv.tag_read_array_to_reads(msg, self.topic)
+            node.publish_reads(reads, cv.stamp_to_ns(msg.header.stamp), str(msg.header.frame_id),
+                               self.topic, len(msg.reads))
+            sent += 1
+        return sent
+
+
+class _M6e:
+    """A serial M6e reader, reconnected with back-off on every error."""
+
+    def __init__(self, node: RfidReader) -> None:
+        self.node = node
+
+    def _reader(self) -> Any:
+        from rf_annotate_core.m6e.driver import M6eReader
+
+        c = self.node.cfg
+        return M6eReader(c.port, baud=c.baud, region=c.region, power_dbm=c.power_dbm,
+                         antennas=c.antennas)
+
+    def run(self) -> None:
+        node, cfg = self.node, self.node.cfg
+        log = node.get_logger()
+        backoff = cfg.retry_backoff_s
+        while not node.stopping:
+            reader = None
+            try:
+                reader = self._reader()
+                version = reader.connect()
+                log.info(f'M6e on {cfg.port}: {version.model}, firmware {version.firmware}')
+                reader.start()
+                backoff = cfg.retry_backoff_s
+                self._stream(reader)
+            except (RFAnnotateError, OSError) as err:
+                log.error(f'M6e on {cfg.port}: {err}; retrying in {backoff:.1f} s')
+            finally:
+                if reader is not None:
+                    self._close(reader)
+            if node.sleep(backoff):
+                return
+            backoff = min(2.0 * backoff, cfg.retry_backoff_max_s)
+
+    def _stream(self, reader: Any) -> None:
+        from rf_annotate_core.m6e.driver import to_tag_reads
+
+        node, cfg = self.node, self.node.cfg
+        while not node.stopping:
+            batch = list(reader.reads(duration_s=cfg.publish_period_s))
+            if batch:
+                reads = to_tag_reads(batch)
+                valid = reads.select(_valid(reads))
+                node.publish_reads(valid, int(reads.stamp_ns[-1]), cfg.antenna_frame, cfg.port,
+                                   len(reads))
+
+    def _close(self, reader: Any) -> None:
+        try:
+            if reader.streaming:
+                reader.stop()
+        except (RFAnnotateError, OSError) as err:
+            self.node.get_logger().warning(f'M6e on {self.node.cfg.port}: stop failed: {err}')
+        finally:
+            s = reader.stats
+            self.node.get_logger().info(
+                f'M6e on {self.node.cfg.port}: {s.tags} reads, {s.bad_crc} bad CRC, '
+                f'{s.reconnects} reconnects, {s.errors} errors')
+            reader.close()
+
+
+def _valid(reads: TagReads) -> Any:
+    import numpy as np
+
+    return (np.isfinite(reads.phase) & np.isfinite(reads.phase_period) & (reads.phase_period > 0)
+            & (reads.frequency_khz > 0))
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run rfid_reader."""
+    run_node(RfidReader, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,122 @@
+"""Bag replay: annotate the shipped recordings end to end and score them like the paper.
+
+Floors are regression guards set below the scores measured when they were written
+(free / touching / stacked: instance recall 1.00 / 1.00 / 1.00, matching precision
+1.00 / 0.75 / 0.60, mask F 0.96 / 0.66 / 0.58 with the paper matcher).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import BAGS
+
+from rf_annotate_core import evaluation as ev
+from rf_annotate_core.annotate import AnnotateOptions, annotate_bag
+from rf_annotate_core.errors import OutputError
+from rf_annotate_core.output import read_png16
+
+FLOORS = {  # instance recall, matching precision, mask F
+    'free': (0.95, 0.99, 0.90),
+    'touching': (0.75, 0.50, 0.50),
+    'stacked': (0.80, 0.40, 0.45),
+}
+
+
+@pytest.fixture(scope='module', params=sorted(FLOORS))
+def annotated(request, tmp_path_factory):
+    bag = BAGS / request.param
+    out = tmp_path_factory.mktemp('annotate') / request.param
+    summary = annotate_bag(bag, out, options=AnnotateOptions(progress=False, overlay_stride=10))
+    return request.param, bag, out, summary
+
+
+def test_scores_stay_above_the_floors(annotated):
+    level, bag, out, _summary = annotated
+    score = ev.evaluate_scene(ev.load_output(out), ev.find_ground_truth(bag), bag=bag)
+    recall_floor, precision_floor, mask_f_floor = FLOORS[level]
+    assert score.instance_recall >= recall_floor
+    assert score.matching_precision >= precision_floor
+    assert score.mask.f >= mask_f_floor
+
+
+def test_coco_file_loads_and_its_masks_decode_to_the_written_pngs(annotated):
+    from pycocotools import mask as mask_utils
+    from pycocotools.coco import COCO
+
+    _level, _bag, out, summary = annotated
+    coco = COCO(str(out / 'annotations.json'))
+    images = coco.loadImgs(coco.getImgIds())
+    assert len(images) == summary.frames
+    stamps = [im['stamp_ns'] for im in images]
+    assert stamps == sorted(stamps)
+    checked = 0
+    for im in images[::7]:
+        labels = read_png16(out / im['file_name'])
+        assert labels.shape == (im['height'], im['width'])
+        for ann in coco.loadAnns(coco.getAnnIds(imgIds=im['id'])):
+            decoded = mask_utils.decode(ann['segmentation']).astype(bool)
+            np.testing.assert_array_equal(decoded, labels == ann['label'])
+            assert ann['area'] == int(decoded.sum())
+            assert coco.loadCats(ann['category_id'])[0]['name'] == ann['epc']
+            checked += 1
+    assert checked > 0
+
+
+def test_assignments_json_names_every_tag_once(annotated):
+    _level, bag, out, summary = annotated
+    data = json.loads((out / 'assignments.json').read_text())
+    assert data['bag'] == str(bag.resolve())
+    epcs = [t['epc'] for t in data['tags']]
+    assert epcs == sorted(set(epcs))
+    matched = [t for t in data['tags'] if t['track_id'] is not None]
+    assert len(matched) == len(summary.assignments)
+    assert {t['epc'] for t in data['unmatched_tags']} == set(epcs) - {t['epc'] for t in matched}
+    assert (out / 'report.png').stat().st_size > 10_000
+    assert (out / 'overlays' / 'summary.jpg').exists()
+
+
+def test_an_existing_output_directory_is_refused_before_any_work(tmp_path):
+    out = tmp_path / 'exists'
+    out.mkdir()
+    with pytest.raises(OutputError, match='exists; choose another --out'):
+        annotate_bag(BAGS / 'free', out)
+    assert list(tmp_path.iterdir()) == [out]
+
+
+def test_a_failure_mid_run_leaves_no_output_behind(tmp_path, monkeypatch):
+    from rf_annotate_core import annotate as mod
+
+    def boom(*_a, **_k):
+        raise RuntimeError('disk full')
+
+    monkeypatch.setattr(mod.out_mod, 'write_png16', boom)
+    with pytest.raises(RuntimeError, match='disk full'):
+        annotate_bag(BAGS / 'free', tmp_path / 'out', options=AnnotateOptions(progress=False))
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(('args', 'message'), [
+    (['annotate', 'no/such/bag', '--out', '{tmp}/o'], 'no such file or directory'),
+    (['annotate', str(BAGS / 'free'), '--out', '{tmp}', '--no-progress'], 'exists'),
+    (['annotate', str(BAGS / 'free'), '--out', '{tmp}/o', '--matcher', 'nope'],
+     "Unknown matcher 'nope'"),
+    (['annotate', str(BAGS / 'free'), '--out', '{tmp}/o', '--segmenter', 'nope'],
+     'nope'),
+    (['annotate', str(BAGS / 'free'), '--out', '{tmp}/o', '--color-topic', '/cam/rgb'],
+     "topic '/cam/rgb' is missing"),
+])
+def test_cli_errors_are_one_line_with_exit_status_2(tmp_path, args, message):
+    argv = [a.replace('{tmp}', str(tmp_path)) for a in args]
+    proc = subprocess.run([sys.executable, '-m', 'rf_annotate_core.cli', *argv],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith('ERROR:')]
+    assert len(lines) == 1, proc.stderr
+    assert message in lines[0]
+    assert 'Traceback' not in proc.stderr
+    assert not (tmp_path / 'o').exists()

@@ -1,0 +1,194 @@
+"""Phase-likelihood matcher ``coherent``: known answers on synthetic hopping reads."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+import pytest
+
+from rf_annotate_core.coherence import (
+    REASON_NO_TRACK,
+    CoherenceConfig,
+    CoherentMatcher,
+    assign_with_none,
+    pair_confidence,
+    prepare_tag,
+    search_grid,
+)
+from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.matching import MatchConfig, MatchInputs, build_match_inputs, get_matcher
+from rf_annotate_core.types import TagReads, wavelength
+
+T0 = 1_700_000_000_000_000_000
+FPS = 15.0
+CHANNELS_KHZ = 902_750 + 500 * np.arange(50)
+
+
+def antenna_path(n_frames: int) -> np.ndarray:
+    """A hand-held sweep about 0.8 m from the scene: sideways, in and out, up and down (m)."""
+    t = np.arange(n_frames) / FPS
+    return np.stack([0.35 * np.sin(2 * np.pi * t / 6.0),
+                     -0.8 + 0.15 * np.sin(2 * np.pi * t / 3.7),
+                     0.45 + 0.12 * np.sin(2 * np.pi * t / 2.9)], axis=1)
+
+
+def cube_cloud(centre, side=0.06, n=600, seed=0) -> np.ndarray:
+    """(n, 3) points on the faces of an axis-aligned cube (m)."""
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-0.5, 0.5, (n, 3)) * side
+    axis = rng.integers(0, 3, n)
+    p[np.arange(n), axis] = rng.choice([-0.5, 0.5], n) * side
+    return p + np.asarray(centre, dtype=np.float64)
+
+
+def hopping_reads(rng, tags, stamps, antenna, *, rate_hz=60.0, noise_rad=0.1,
+                  outlier_share=0.0) -> TagReads:
+    """Pi-periodic reads: 50 channels dwelling 0.2-0.4 s, a random offset per tag and
+    channel, Gaussian noise and a share of uniformly random phases."""
+    ts = (stamps - stamps[0]) / 1e9
+    hops = np.cumsum(rng.uniform(0.2, 0.4, size=int(ts[-1] / 0.2) + 2))
+    hop_channel = rng.permutation(np.resize(np.arange(50), hops.size + 1))
+    parts = []
+    for j, tag in enumerate(tags):
+        n = int(rate_hz * ts[-1])
+        rt = np.sort(rng.uniform(0.0, ts[-1], n))
+        freq = CHANNELS_KHZ[hop_channel[np.searchsorted(hops, rt)]]
+        offsets = rng.uniform(0.0, 2 * np.pi, size=50)
+        pos = np.stack([np.interp(rt, ts, antenna[:, a]) for a in range(3)], axis=1)
+        d = np.linalg.norm(pos - tag, axis=1)
+        phase = (4 * np.pi * d / wavelength(freq) + offsets[(freq - CHANNELS_KHZ[0]) // 500]
+                 + rng.normal(0, noise_rad, n))
+        phase = np.where(rng.random(n) < outlier_share, rng.uniform(0, np.pi, n), phase)
+        parts.append(TagReads(stamps[0] + np.round(rt * 1e9).astype(np.int64),
+                              np.full(n, f'E2000000000000000000{j:04X}'), np.ones(n, np.int64),
+                              np.full(n, -55.0), np.mod(phase, np.pi), np.full(n, np.pi),
+                              freq.astype(np.int64)))
+    return TagReads.concatenate(parts)
+
+
+def scene(tracks, tags, *, seed=0, n_frames=150, outlier_share=0.0) -> MatchInputs:
+    """Inputs for cube tracks at ``tracks`` (K, 3) and tags at ``tags`` (M, 3) (m)."""
+    rng = np.random.default_rng(seed)
+    stamps = T0 + np.round(np.arange(n_frames) * 1e9 / FPS).astype(np.int64)
+    antenna = antenna_path(n_frames)
+    tracks = np.asarray(tracks, dtype=np.float64).reshape(-1, 3)
+    reads = hopping_reads(rng, np.asarray(tags, np.float64).reshape(-1, 3), stamps, antenna,
+                          outlier_share=outlier_share)
+    clouds = [cube_cloud(c, seed=i) for i, c in enumerate(tracks)]
+    return build_match_inputs(track_ids=list(range(1, len(tracks) + 1)),
+                              track_centroids=tracks, track_points=clouds,
+                              antenna_positions=antenna, frame_stamps_ns=stamps, reads=reads)
+
+
+TRACKS = np.array([[-0.15, 0.0, 0.03], [0.0, 0.05, 0.03], [0.16, -0.02, 0.03]])
+"""Three 6 cm cubes on a table, 9-16 cm apart."""
+
+
+def on_face(track: np.ndarray, dx=0.0, dz=0.01) -> np.ndarray:
+    """A point on the face of a 6 cm cube that looks towards the antenna (-y) (m)."""
+    return track + np.array([dx, -0.03, dz])
+
+
+@cache
+def three_tags(outlier_share=0.0, seed=3):
+    tags = np.array([on_face(TRACKS[0], 0.01), on_face(TRACKS[1], -0.015),
+                     on_face(TRACKS[2], 0.0, -0.01)])
+    inputs = scene(TRACKS, tags, seed=seed, outlier_share=outlier_share)
+    return inputs, CoherentMatcher().match(inputs, MatchConfig())
+
+
+def test_coherent_is_registered_under_its_name():
+    assert isinstance(get_matcher('coherent'), CoherentMatcher)
+
+
+def test_tag_on_a_known_track_is_matched_with_coherence_near_one_under_hopping():
+    _, result = three_tags()
+    assert [(p.track_index, p.tag_index) for p in result.pairs] == [(0, 0), (1, 1), (2, 2)]
+    for p in result.pairs:
+        assert p.normalised_reward > 0.95
+        assert p.confidence > 0.99
+        assert p.reward > -CoherenceConfig().distractor_llr
+
+
+def test_readings_cover_pi_ambiguity_and_many_channels():
+    inputs, _ = three_tags()
+    ev = prepare_tag(inputs, 0, CoherenceConfig())
+    assert np.unique(inputs.reads.frequency_khz).size >= 30
+    assert ev.angle.max() > 5.5  # the whole circle: phase mod pi, doubled
+    assert ev.angle.min() < 0.8
+
+
+def test_tag_five_centimetres_from_a_neighbouring_track_is_rejected():
+    tag = on_face(TRACKS[0])
+    neighbour = TRACKS[0] + np.array([0.05 + 0.03, 0.0, 0.0])  # its nearest face: 5 cm aside
+    both = scene([TRACKS[0], neighbour], [tag], seed=5)
+    s = CoherentMatcher().scores(both)
+    assert s.llr[0, 0] - s.llr[1, 0] > 40.0
+    only_neighbour = scene([neighbour], [tag], seed=5)
+    result = CoherentMatcher().match(only_neighbour, MatchConfig())
+    assert result.pairs == ()
+    assert result.reason_of_tag(0) == REASON_NO_TRACK
+
+
+def test_ten_percent_random_phase_reads_do_not_flip_the_assignment():
+    _, clean = three_tags()
+    _, noisy = three_tags(outlier_share=0.10)
+    pairs = [(p.track_index, p.tag_index) for p in noisy.pairs]
+    assert pairs == [(p.track_index, p.tag_index) for p in clean.pairs] == [(0, 0), (1, 1),
+                                                                           (2, 2)]
+    assert min(p.confidence for p in noisy.pairs) > 0.99
+
+
+def test_distractor_tag_far_from_all_tracks_stays_unmatched():
+    tags = np.vstack([[on_face(t) for t in TRACKS], [[0.9, 0.5, -0.3]]])
+    inputs = scene(TRACKS, tags, seed=7)
+    result = CoherentMatcher().match(inputs, MatchConfig())
+    assert sorted((p.track_index, p.tag_index) for p in result.pairs) == [(0, 0), (1, 1),
+                                                                          (2, 2)]
+    assert result.track_of_tag(3) is None
+    assert result.reason_of_tag(3) == REASON_NO_TRACK
+
+
+def test_more_tags_than_tracks_leaves_the_worse_fitting_tag_out():
+    llr = np.array([[-1.0, -3.0], [-50.0, -60.0]])
+    pairs, total = assign_with_none(llr, np.ones((2, 2), bool), -40.0)
+    assert pairs == [(0, 0)]
+    assert total == pytest.approx(-1.0 - 40.0)
+
+
+def test_confidence_is_the_posterior_against_the_best_rival_assignment():
+    llr = np.array([[-1.0, -3.0], [-3.0, -1.0]])
+    allowed = np.ones((2, 2), bool)
+    _, total = assign_with_none(llr, allowed, -40.0)
+    conf = pair_confidence(llr, allowed, -40.0, total, (0, 0), temperature=2.0)
+    # rival: the swap, 4 worse in total -> 1 / (1 + exp(-4 / 2))
+    assert conf == pytest.approx(1.0 / (1.0 + np.exp(-2.0)))
+
+
+def test_search_grid_spans_the_tracks_and_the_margin():
+    cfg = CoherenceConfig(free_grid_m=0.1, free_margin_m=0.2)
+    grid = search_grid([np.zeros((1, 3))], np.zeros((1, 3)), cfg)
+    assert grid.min(axis=0) == pytest.approx([-0.2] * 3)
+    assert grid.max(axis=0) == pytest.approx([0.2] * 3)
+    assert len(grid) == 5 ** 3
+
+
+def test_scenes_without_tracks_or_tags_match_nothing():
+    inputs, _ = three_tags()
+    empty = MatchInputs(inputs.delta_s_x[:0], inputs.delta_s_y, inputs.weights,
+                        inputs.frame_stamps_ns, inputs.track_centroids[:0], (),
+                        inputs.antenna_positions, inputs.reads, inputs.epcs, ())
+    result = CoherentMatcher().match(empty, MatchConfig())
+    assert result.pairs == ()
+    assert len(result.unmatched_tags) == len(inputs.epcs)
+
+
+@pytest.mark.parametrize(('kwargs', 'match'), [
+    ({'segment_s': 0.0}, 'segment_s'),
+    ({'outlier_share': 1.0}, 'outlier_share'),
+    ({'temperature': 0.0}, 'temperature'),
+])
+def test_invalid_configuration_is_refused_with_the_bad_value(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        CoherenceConfig(**kwargs)

@@ -1,0 +1,704 @@
+"""Each node alone, as its installed executable over real DDS: inputs in, outputs checked.
+
+Malformed input must be dropped, counted and logged while the node keeps running.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import json
+import math
+import re
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import pytest
+from bagtools import CAMERA, INTR, T0, TOPICS, write_bag
+from ros_harness import VENV, drop_summary, graph, ros_test
+
+from rf_annotate_core import conversions as cv
+from rf_annotate_core.geometry import transform_from
+from rf_annotate_core.types import TagReads
+
+WORLD = 'odom'
+TRACKER = 'camera_pose_frame'
+ANTENNA = 'rfid_antenna'
+T_TRACKER_CAMERA = transform_from([0.03, 0.0, 0.02], [-0.5, 0.5, -0.5, 0.5])
+T_TRACKER_ANTENNA = transform_from([0.0, 0.05, -0.1], [0.0, 0.0, 0.0, 1.0])
+POSE_PERIOD_NS = 5_000_000
+FRAME_PERIOD_NS = 66_666_667
+REPO_ROOT = Path(__file__).resolve().parent.parent
+RF_ANNOTATE = str(VENV / 'bin' / 'rf-annotate')
+
+
+def tracker_pose(stamp_ns: int) -> np.ndarray:
+    """Known tracker trajectory: constant velocity and yaw rate (interpolates exactly)."""
+    t = (stamp_ns - T0) * 1e-9
+    yaw = 0.2 * t
+    return transform_from([0.1 * t, 0.02 * t, 0.3], [0, 0, math.sin(yaw / 2), math.cos(yaw / 2)])
+
+
+def _qos():
+    from rf_annotate_ros import qos
+
+    return qos
+
+
+def _ros_types():
+    from nav_msgs.msg import Odometry
+    from rf_annotate_msgs.msg import RGBDFrame, TagReadArray
+    from sensor_msgs.msg import CameraInfo, Image
+    from tf2_msgs.msg import TFMessage
+
+    return Odometry, RGBDFrame, TagReadArray, CameraInfo, Image, TFMessage
+
+
+# --- camera_pose_bridge ----------------------------------------------------------------------
+
+@ros_test
+def test_bridge_publishes_frames_with_world_poses_and_drops_malformed_input(tmp_path):
+    qos, f = _qos(), cv.rclpy_factory()
+    with graph(tmp_path, 'bridge') as g:
+        Odometry, RGBDFrame, TagReadArray, CameraInfo, Image, TFMessage = _ros_types()
+        bridge = g.start_node('camera_pose_bridge', {'max_pose_gap_ms': 100.0})
+        frames = g.collect(RGBDFrame, '/rf_annotate/frame', qos.internal())
+        pubs = {name: g.publisher(typ, topic, qos.sensor())
+                for name, typ, topic in (('color', Image, TOPICS.color),
+                                         ('depth', Image, TOPICS.depth),
+                                         ('info', CameraInfo, TOPICS.camera_info),
+                                         ('pose', Odometry, TOPICS.pose))}
+        tf = g.publisher(TFMessage, '/tf_static', qos.tf_static())
+        reads = g.publisher(TagReadArray, '/rfid/tag_reads', qos.internal())
+        for pub in [*pubs.values(), reads]:
+            g.wait_for_subscribers(pub)  # and waits until the far end has matched too
+        tf.publish(cv.tf_message([(TRACKER, 'camera_link', np.eye(4)),
+                                  ('camera_link', CAMERA, T_TRACKER_CAMERA),
+                                  (TRACKER, ANTENNA, T_TRACKER_ANTENNA)], T0, f))
+        reads.publish(cv.reads_to_tag_read_array(TagReads.empty(), T0, ANTENNA, f))
+
+        gap = (T0 + 400_000_000, T0 + 550_000_000)  # no poses in here: over max_pose_gap_ms
+        frame_stamps = [T0 + 20_000_000 + k * FRAME_PERIOD_NS for k in range(10)]
+        bad = {2: 'size', 5: 'encoding'}
+        in_gap = [k for k, s in enumerate(frame_stamps) if gap[0] < s < gap[1]]
+        assert in_gap, 'the test needs a frame inside the pose gap'
+        pose_stamp = T0
+        rgb = np.random.default_rng(1).integers(0, 255, (INTR.height, INTR.width, 3), np.uint8)
+        for k, stamp in enumerate(frame_stamps):
+            color = cv.rgb_to_image(rgb, stamp, CAMERA, f)
+            if bad.get(k) == 'size':
+                color.data = bytes(color.data)[:-3]
+            elif bad.get(k) == 'encoding':
+                color.encoding = 'yuv422'
+            images_first = k % 2 == 0  # frames must wait for the pose after their stamp
+            if images_first:
+                _publish_images(pubs, color, stamp, f)
+            while pose_stamp <= stamp + 2 * POSE_PERIOD_NS:
+                if not gap[0] < pose_stamp < gap[1]:
+                    pose = tracker_pose(pose_stamp)
+                    if pose_stamp == T0 + 40 * POSE_PERIOD_NS:
+                        pose = pose.copy()
+                        pose[0, 3] = np.nan
+                    pubs['pose'].publish(cv.odometry_msg(pose, pose_stamp, WORLD, TRACKER, f))
+                pose_stamp += POSE_PERIOD_NS
+            if not images_first:
+                _publish_images(pubs, color, stamp, f)
+            time.sleep(0.01)
+        good = [k for k in range(len(frame_stamps)) if k not in bad and k not in in_gap]
+        if not frames.wait_for(len(good), 20.0):
+            g.fail(f'{len(frames.messages)} of {len(good)} frames arrived')
+        frames.wait_quiet(0.5, 5.0)
+        assert bridge.alive, 'the bridge must survive malformed input'
+        log = g.stop(bridge)
+
+    got = frames.messages
+    assert [cv.stamp_to_ns(m.header.stamp) for m in got] == [frame_stamps[k] for k in good]
+    assert [m.frame_index for m in got] == list(range(len(good)))
+    for m, k in zip(got, good):
+        t_world_tracker = tracker_pose(frame_stamps[k])
+        np.testing.assert_allclose(cv.pose_to_matrix(m.camera_pose),
+                                   t_world_tracker @ T_TRACKER_CAMERA, atol=1e-9)
+        np.testing.assert_allclose(cv.pose_to_matrix(m.antenna_pose),
+                                   t_world_tracker @ T_TRACKER_ANTENNA, atol=1e-9)
+        assert m.world_frame == WORLD
+        assert m.header.frame_id == CAMERA
+        np.testing.assert_array_equal(cv.image_to_rgb(m.color), rgb)
+        assert m.depth.encoding == '16UC1'
+    summary = drop_summary(log)
+    assert f'dropped {len(bad) + len(in_gap) + 1}:' in summary, summary
+    assert 'pose with NaN x1' in summary
+    assert 'no pose at the image stamp' in summary
+    assert "encoding 'yuv422' is not supported" in summary
+    assert 'expected height*step' in summary
+
+
+def _publish_images(pubs, color, stamp, f):
+    pubs['color'].publish(color)
+    pubs['depth'].publish(cv.depth_to_image(np.full((INTR.height, INTR.width), 0.8), stamp,
+                                            CAMERA, f))
+    pubs['info'].publish(cv.intrinsics_to_camera_info(INTR, stamp, CAMERA, f))
+
+
+@ros_test
+def test_bridge_frames_from_a_played_bag_equal_the_offline_reader(tmp_path):
+    from rf_annotate_core.bagio import Recording
+
+    qos = _qos()
+    bag = write_bag(tmp_path / 'small', frames=8)
+    with Recording(bag) as rec:
+        offline = list(rec.frames())
+    with graph(tmp_path, 'bridge_bag') as g:
+        _O, RGBDFrame, *_ = _ros_types()
+        bridge = g.start_node('camera_pose_bridge')
+        frames = g.collect(RGBDFrame, '/rf_annotate/frame', qos.internal())
+        g.wait_for_publishers('/rf_annotate/frame')
+        play = g.start_command('play', [RF_ANNOTATE, 'play', str(bag), '--wait-for-subscribers',
+                                        '--rate', '2', '--quiet'])
+        if play.wait(60) != 0:
+            g.fail('rf-annotate play failed')
+        if not frames.wait_for(len(offline), 20.0):
+            g.fail(f'{len(frames.messages)} of {len(offline)} frames arrived')
+        frames.wait_quiet(0.5, 5.0)
+        log = g.stop(bridge)
+
+    online = [cv.rgbd_frame_from_msg(m) for m in frames.messages]
+    assert [fr.stamp_ns for fr in online] == [fr.stamp_ns for fr in offline]
+    assert [fr.index for fr in online] == [fr.index for fr in offline]
+    for a, b in zip(online, offline):
+        np.testing.assert_array_equal(a.color, b.color)
+        np.testing.assert_array_equal(a.depth, b.depth)
+        assert a.intrinsics == b.intrinsics
+        np.testing.assert_allclose(a.t_world_camera, b.t_world_camera, atol=1e-12)
+        np.testing.assert_allclose(a.t_world_antenna, b.t_world_antenna, atol=1e-12)
+    assert 'dropped 0' in drop_summary(log)
+
+
+def _assert_paced(arrivals_s, stamps_ns, rate):
+    """Messages arrived over the recorded span divided by ``rate``: not at once, not slower.
+
+    Loose bounds: on a loaded machine delivery comes in bursts of up to a few 100 ms.
+    """
+    arrived = arrivals_s[-1] - arrivals_s[0]
+    expected = (stamps_ns[-1] - stamps_ns[0]) * 1e-9 / rate
+    assert 0.6 * expected <= arrived <= expected + 1.5, (arrived, expected)
+
+
+# --- rfid_reader -----------------------------------------------------------------------------
+
+@ros_test
+def test_reader_replays_a_bags_tag_reads_with_their_timing_and_drops_reads_without_phase(
+        tmp_path):
+    qos = _qos()
+
+    def no_phase_in_third(topic, msg, stamp):
+        if topic == TOPICS.tag_reads and stamp == T0 + 10_000_000 + 2 * FRAME_PERIOD_NS:
+            msg.reads[0].phase = float('nan')
+        return msg
+
+    frames = 16
+    bag = write_bag(tmp_path / 'reads', frames=frames, edit=no_phase_in_third)
+    rate = 2.0
+    with graph(tmp_path, 'reader') as g:
+        _O, _F, TagReadArray, *_ = _ros_types()
+        reads = g.collect(TagReadArray, '/rfid/tag_reads', qos.internal())
+        reader = g.start_node('rfid_reader', {'source': 'replay', 'bag': str(bag), 'rate': rate})
+        if not reads.wait_for(frames - 1, 30.0):
+            g.fail(f'{len(reads.messages)} of {frames - 1} tag read messages arrived')
+        reads.wait_quiet(0.5, 5.0)
+        assert reader.alive
+        log = g.stop(reader)
+    got = reads.messages
+    assert len(got) == frames - 1
+    assert all(m.header.frame_id == ANTENNA for m in got)
+    stamps = [cv.stamp_to_ns(m.header.stamp) for m in got]
+    assert stamps == sorted(stamps)
+    assert all(len(m.reads) == 1 and math.isfinite(m.reads[0].phase) for m in got)
+    _assert_paced(reads.stamps, stamps, rate)
+    assert 'dropped 1: /rfid/tag_reads: tag read without phase or frequency x1' in log
+
+
+@ros_test
+def test_reader_publishes_m6e_reads_and_survives_an_unplugged_reader(tmp_path):
+    from rf_annotate_core.m6e.emulator import M6eEmulator, demo_tags
+
+    qos = _qos()
+    link = tmp_path / 'ttyM6e'
+    tags = demo_tags()
+    with M6eEmulator(tags, link=link) as emulator, graph(tmp_path, 'reader_m6e') as g:
+        _O, _F, TagReadArray, *_ = _ros_types()
+        reads = g.collect(TagReadArray, '/rfid/tag_reads', qos.internal())
+        reader = g.start_node('rfid_reader', {'source': 'm6e', 'port': str(link),
+                                              'antenna_frame': ANTENNA,
+                                              'retry_backoff_s': 0.2,
+                                              'retry_backoff_max_s': 0.5})
+        if not reads.wait_for(5, 30.0):
+            g.fail(f'{len(reads.messages)} tag read messages arrived from the emulated M6e')
+        emulator.unplug()
+        time.sleep(1.5)
+        assert reader.alive, 'an unplugged reader must not end the node'
+        before = len(reads.messages)
+        emulator.replug()
+        if not reads.wait_for(before + 5, 30.0):
+            g.fail('no reads after the reader was plugged in again')
+        assert reader.alive
+        g.stop(reader)
+    epcs = {r.epc for m in reads.messages for r in m.reads}
+    assert epcs == {t.epc for t in tags}
+    read = reads.messages[-1].reads[0]
+    assert 0.0 <= read.phase < read.phase_period == pytest.approx(math.pi)
+    assert read.frequency > 900_000
+    assert reads.messages[-1].header.frame_id == ANTENNA
+
+
+# --- instance_registrar and matcher ------------------------------------------------------------
+
+SHIPPED = REPO_ROOT / 'bags' / 'free'
+REGISTRAR_FRAMES = 8
+MATCHER_FRAMES = 40
+
+
+@pytest.fixture(scope='module')
+def offline_scene():
+    """The pipeline run offline on the first frames of a shipped bag, with its inputs kept."""
+    from rf_annotate_core.bagio import Recording
+    from rf_annotate_core.pipeline import SceneAnnotator
+
+    if not SHIPPED.is_dir():
+        pytest.skip(f'shipped recording {SHIPPED} missing')
+    annotator = SceneAnnotator()
+    frames, labels, tracks_at = [], [], {}
+    with Recording(SHIPPED) as rec:
+        reads = rec.static_scene().reads
+        for frame in rec.frames():
+            seg = annotator.segmenter.segment(frame)
+            annotator.add_frame(frame, labels=seg)
+            frames.append(frame)
+            labels.append(seg)
+            if len(frames) in (REGISTRAR_FRAMES, MATCHER_FRAMES):
+                tracks_at[len(frames)] = annotator.registrar.tracks()
+            if len(frames) == MATCHER_FRAMES:
+                break
+    last = frames[-1].stamp_ns
+    annotator.add_reads(reads.select(reads.stamp_ns <= last))
+    return {'annotator': annotator, 'frames': frames, 'labels': labels, 'tracks': tracks_at,
+            'reads': reads.select(reads.stamp_ns <= last), 'result': annotator.solve()}
+
+
+def _frame_msg(frame, f):
+
+    return cv.rgbd_frame_msg(
+        color=cv.rgb_to_image(frame.color, frame.stamp_ns, CAMERA, f),
+        depth=cv.depth_to_image(frame.depth, frame.stamp_ns, CAMERA, f),
+        camera_info=cv.intrinsics_to_camera_info(frame.intrinsics, frame.stamp_ns, CAMERA, f),
+        t_world_camera=frame.t_world_camera, t_world_antenna=frame.t_world_antenna,
+        world_frame=WORLD, frame_index=frame.index, factory=f)
+
+
+@ros_test
+def test_registrar_segments_and_registers_frames_like_the_offline_pipeline(
+        tmp_path, offline_scene):
+    qos, f = _qos(), cv.rclpy_factory()
+    frames = offline_scene['frames'][:REGISTRAR_FRAMES]
+    with graph(tmp_path, 'registrar') as g:
+        from rf_annotate_msgs.msg import FrameInstances, RGBDFrame, TrackArray
+
+
+        node = g.start_node('instance_registrar', {'tracks_period_s': 0.2})
+        out = g.collect(FrameInstances, '/rf_annotate/frame_instances', qos.internal())
+        pub = g.publisher(RGBDFrame, '/rf_annotate/frame', qos.internal())
+        g.wait_for_subscribers(pub)
+        g.wait_for_publishers('/rf_annotate/frame_instances')
+        for k, frame in enumerate(frames):
+            msg = _frame_msg(frame, f)
+            if k == 3:
+                broken = _frame_msg(frame, f)
+                broken.depth.data = bytes(broken.depth.data)[:-2]
+                pub.publish(broken)
+            if k == 5:
+                msg.frame_index += 1  # one frame "lost" before this one
+            pub.publish(msg)
+        if not out.wait_for(len(frames), 60.0):
+            g.fail(f'{len(out.messages)} of {len(frames)} frame instances arrived')
+        time.sleep(0.6)
+        tracks = g.collect(TrackArray, '/rf_annotate/tracks', qos.latched())
+        if not tracks.wait_for(1, 10.0):
+            g.fail('no latched TrackArray')
+        assert node.alive
+        log = g.stop(node)
+
+    for k, (msg, seg) in enumerate(zip(out.messages, offline_scene['labels'])):
+        record = cv.frame_record_from_msg(msg, k)
+        np.testing.assert_array_equal(record.labels(), seg)
+        offline = offline_scene['annotator'].records[k]
+        assert [i.label for i in record.instances] == [i.label for i in offline.instances]
+        for a, b in zip(record.instances, offline.instances):
+            np.testing.assert_allclose(a.points_world, b.points_world, atol=1e-9)
+        mask = cv.image_to_labels(msg.track_mask, 'track_mask')
+        for inst in msg.instances:
+            assert inst.candidate_id >= 1
+            assert np.all(mask[seg == inst.label] == inst.candidate_id)
+    latest = tracks.messages[-1]
+    want = offline_scene['tracks'][REGISTRAR_FRAMES]
+    assert latest.frames == len(frames)
+    assert [t.track_id for t in latest.tracks] == [t.track_id for t in want]
+    for a, b in zip(latest.tracks, want):
+        np.testing.assert_allclose(np.frombuffer(a.points).reshape(-1, 3), b.points, atol=1e-9)
+    summary = drop_summary(log)
+    assert summary.startswith('dropped 2:'), summary
+    assert 'expected height*step' in summary
+    assert 'frame lost upstream' in summary
+
+
+@ros_test
+def test_matcher_solves_like_the_offline_pipeline_and_drops_malformed_input(
+        tmp_path, offline_scene):
+    from rf_annotate_core.types import TagReads
+
+    qos, f = _qos(), cv.rclpy_factory()
+    annotator, result = offline_scene['annotator'], offline_scene['result']
+    frames, labels = offline_scene['frames'], offline_scene['labels']
+    reads = offline_scene['reads']
+    with graph(tmp_path, 'matcher') as g:
+        from rf_annotate_msgs.msg import FrameInstances, TagReadArray, TrackArray
+        from rf_annotate_msgs.srv import Finalize
+        from sensor_msgs.msg import Image
+
+        node = g.start_node('matcher', {'republish_final': True, 'finalize_after_idle_s': 0.0,
+                                        'solve_every_frames': 15})
+        live = g.collect(Image, '/rf_annotate/labelled_mask', qos.output())
+        final = g.collect(Image, '/rf_annotate/final/labelled_mask', qos.output())
+        pub_tracks = g.publisher(TrackArray, '/rf_annotate/tracks', qos.latched())
+        pub_reads = g.publisher(TagReadArray, '/rfid/tag_reads', qos.internal())
+        pub_inst = g.publisher(FrameInstances, '/rf_annotate/frame_instances', qos.internal(300))
+        for pub in (pub_reads, pub_inst):
+            g.wait_for_subscribers(pub)
+        g.wait_for_publishers('/rf_annotate/final/labelled_mask')
+        pub_tracks.publish(cv.tracks_msg(offline_scene['tracks'][MATCHER_FRAMES],
+                                         stamp_ns=frames[-1].stamp_ns, world_frame=WORLD,
+                                         frames=len(frames), candidates=0, factory=f))
+        for start in range(0, len(reads), 40):
+            chunk = reads.select(np.arange(len(reads)) // 40 == start // 40)
+            pub_reads.publish(cv.reads_to_tag_read_array(chunk, int(chunk.stamp_ns[-1]),
+                                                         ANTENNA, f))
+        no_phase = TagReads(np.array([reads.stamp_ns[0]]), np.array([reads.epc[0]]),
+                            np.array([1]), np.array([-60.0]), np.array([np.nan]),
+                            np.array([np.pi]), np.array([915250]))
+        pub_reads.publish(cv.reads_to_tag_read_array(no_phase, int(reads.stamp_ns[0]), ANTENNA,
+                                                     f))
+        for k, (frame, seg) in enumerate(zip(frames, labels)):
+            matched = [(inst, 1) for inst in annotator.records[k].instances]
+            msg = cv.frame_instances_msg(header=cv.make_header(frame.stamp_ns, CAMERA, f),
+                                         frame_index=k, world_frame=WORLD, frame=frame,
+                                         labels=seg, matched=matched, factory=f)
+            if k == 7:
+                broken = cv.frame_instances_msg(
+                    header=cv.make_header(frame.stamp_ns, CAMERA, f), frame_index=k,
+                    world_frame=WORLD, frame=frame, labels=seg, matched=matched, factory=f)
+                broken.labels.encoding = '8UC1'
+                pub_inst.publish(broken)
+            pub_inst.publish(msg)
+        if not live.wait_for(len(frames), 60.0):
+            g.fail(f'{len(live.messages)} of {len(frames)} live masks arrived')
+        client = g.node.create_client(Finalize, '/rf_annotate/finalize')
+        assert client.wait_for_service(timeout_sec=10.0)
+        future = client.call_async(Finalize.Request(reset=True))
+        deadline = time.monotonic() + 30.0
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        response = future.result()
+        if not final.wait_for(len(frames), 30.0):
+            g.fail(f'{len(final.messages)} of {len(frames)} final masks arrived')
+        assert node.alive
+        log = g.stop(node)
+
+    assert response.success, response.message
+    assert 'reset for the next scene' in response.message
+    want = {result.epcs[p.tag_index]: result.tracks[p.track_index].track_id
+            for p in result.match.pairs}
+    assert want, 'the offline solve should match some tags on these frames'
+    got = {a.epc: a.track_id for a in response.assignments.assignments if a.matched}
+    assert got == want
+    assert response.assignments.is_final
+    assert response.assignments.frames == len(frames)
+    for k, msg in enumerate(final.messages):
+        np.testing.assert_array_equal(cv.image_to_labels(msg, 'final'),
+                                      annotator.labelled_mask(annotator.records[k], result))
+    summary = drop_summary(log)
+    assert summary.startswith('dropped 2:'), summary
+    assert 'tag read without phase or frequency x1' in summary
+    assert "label encoding '8UC1' is not supported" in summary
+
+
+# --- rf-annotate play ------------------------------------------------------------------------
+
+@ros_test
+def test_play_publishes_recorded_messages_with_their_timing_and_latches_tf_static(tmp_path):
+    qos = _qos()
+    frames = 16
+    bag = write_bag(tmp_path / 'play', frames=frames)
+    rate = 2.0
+    with graph(tmp_path, 'play') as g:
+        _O, _F, _T, _C, Image, TFMessage = _ros_types()
+        colors = g.collect(Image, TOPICS.color, qos.sensor())
+        play = g.start_command('play', [RF_ANNOTATE, 'play', str(bag), '--rate', str(rate),
+                                        '--topics', TOPICS.color, '/tf_static',
+                                        '--wait-for-subscribers', '--linger', '2'])
+        if not colors.wait_for(frames, 30.0):
+            g.fail(f'{len(colors.messages)} of {frames} colour images arrived')
+        late_tf = g.collect(TFMessage, '/tf_static', qos.tf_static())
+        if not late_tf.wait_for(1, 10.0):
+            g.fail('a late /tf_static subscriber got nothing: not transient local')
+        status = play.wait(30)
+        log = play.log()
+    assert status == 0, log
+    assert f'play: published {frames + 1} messages on 2 topics' in log
+    stamps = [cv.stamp_to_ns(m.header.stamp) for m in colors.messages]
+    assert stamps == [T0 + 10_000_000 + k * FRAME_PERIOD_NS for k in range(frames)]
+    _assert_paced(colors.stamps, stamps, rate)
+    assert {t.child_frame_id for t in late_tf.messages[0].transforms} == {
+        'camera_link', CAMERA, ANTENNA}
+
+
+def test_play_rejects_topics_that_are_not_in_the_bag(tmp_path):
+    from rf_annotate_core.commands.play import PlayOptions, select_connections
+    from rf_annotate_core.errors import BagError
+
+    class Conn:
+        def __init__(self, topic):
+            self.topic = topic
+
+    conns = [Conn('/a'), Conn('/b')]
+    with pytest.raises(BagError, match=r'/c not in the bag \(topics: /a, /b\)'):
+        select_connections(conns, PlayOptions(1.0, False, ('/c',), (), 10))
+    with pytest.raises(BagError, match='every topic was excluded'):
+        select_connections(conns, PlayOptions(1.0, False, None, ('/a', '/b'), 10))
+    chosen = select_connections(conns, PlayOptions(1.0, False, None, ('/a',), 10))
+    assert [c.topic for c in chosen] == ['/b']
+
+
+# --- launch file, parameter files, helpers (no DDS) ------------------------------------------
+
+REPO = REPO_ROOT
+CONFIG = REPO / 'rf_annotate_ros' / 'config'
+LAUNCH = REPO / 'rf_annotate_ros' / 'launch' / 'rf_annotate.launch.py'
+
+
+def _launch_nodes():
+    """(executable, name, parameter files) of every launch_ros Node in the launch file."""
+    tree = ast.parse(LAUNCH.read_text())
+    names = {t.id: ast.literal_eval(n.value.args[-1]) for n in ast.walk(tree)
+             if isinstance(n, ast.Assign) and isinstance(n.value, ast.Call)
+             and getattr(n.value.func, 'attr', '') == 'join'
+             for t in n.targets if isinstance(t, ast.Name)}
+    nodes = []
+    for call in ast.walk(tree):
+        if isinstance(call, ast.Call) and getattr(call.func, 'id', '') == 'Node':
+            kw = {k.arg: k.value for k in call.keywords}
+            files = []
+            for item in kw['parameters'].elts:
+                if isinstance(item, ast.Name):
+                    files.append(names[item.id])
+                elif isinstance(item, ast.Call):
+                    files.append(ast.literal_eval(item.args[-1]))
+            nodes.append((ast.literal_eval(kw['executable']), ast.literal_eval(kw['name']),
+                          files))
+    return nodes
+
+
+def _entry_points():
+    text = (REPO / 'setup.py').read_text()
+    return dict(re.findall(r"'(\w+) = rf_annotate_ros\.(\w+):main'", text))
+
+
+def test_launch_file_starts_the_four_node_executables_with_their_parameter_files():
+    from ros_harness import NODES
+
+    nodes = _launch_nodes()
+    assert sorted(exe for exe, _n, _f in nodes) == sorted(NODES)
+    entry = _entry_points()
+    for exe, name, files in nodes:
+        assert entry.get(exe) == exe, f'setup.py has no console script {exe}'
+        assert name == exe
+        assert f'{exe}.yaml' in files
+        for f in files:
+            assert (CONFIG / f).is_file(), f'{LAUNCH.name} names missing config/{f}'
+    shared = {exe for exe, _n, files in nodes if 'pipeline.yaml' in files}
+    assert shared == {'instance_registrar', 'matcher'}
+    assert 'fastdds_localhost.xml' in LAUNCH.read_text()
+
+
+def _flat(d, prefix=''):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f'{prefix}{k}.'))
+        else:
+            out[f'{prefix}{k}'] = v
+    return out
+
+
+def _defaults(cls, prefix=''):
+    out = {}
+    for f in dataclasses.fields(cls):
+        v = getattr(cls(), f.name)
+        if dataclasses.is_dataclass(v):
+            out.update(_defaults(type(v), f'{prefix}{f.name}.'))
+        elif isinstance(v, Mapping):
+            out[f'{prefix}{f.name}'] = json.dumps(dict(v))
+        else:
+            out[f'{prefix}{f.name}'] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+@pytest.mark.parametrize('node', ['rfid_reader', 'camera_pose_bridge', 'instance_registrar',
+                                  'matcher', 'pipeline'])
+def test_parameter_files_hold_every_parameter_with_its_default(node):
+    import importlib
+
+    import yaml
+
+    from rf_annotate_core.pipeline import PipelineConfig
+
+    classes = {'rfid_reader': 'ReaderConfig', 'camera_pose_bridge': 'BridgeConfig',
+               'instance_registrar': 'RegistrarConfig', 'matcher': 'MatcherConfig'}
+    doc = yaml.safe_load((CONFIG / f'{node}.yaml').read_text())
+    key = '/**' if node == 'pipeline' else node
+    params = _flat(doc[key]['ros__parameters'])
+    if node == 'pipeline':
+        want = _defaults(PipelineConfig, 'pipeline.')
+    else:
+        module = importlib.import_module(f'rf_annotate_ros.{node}')
+        want = _defaults(getattr(module, classes[node]))
+    assert params == want, f'config/{node}.yaml differs from the defaults in the code'
+
+
+class _FakeNode:
+    """Enough of rclpy.Node for declare_config: parameter overrides from a dict."""
+
+    def __init__(self, overrides):
+        self.overrides = overrides
+        self.declared = {}
+
+    def declare_parameter(self, name, default, descriptor):
+        self.declared[name] = (default, descriptor.description)
+        value = self.overrides.get(name, default)
+        return type('P', (), {'value': value})()
+
+
+def test_declare_config_reads_nested_typed_parameters_and_names_bad_ones():
+    from rf_annotate_core.errors import ConfigError
+    from rf_annotate_core.pipeline import PipelineConfig
+    from rf_annotate_ros._node_utils import declare_config
+
+    node = _FakeNode({'pipeline.profiles.sigma': 0, 'pipeline.registration.min_seen_frames': 5,
+                      'pipeline.segmenter_options': '{"model": "m.onnx"}'})
+    cfg = declare_config(node, PipelineConfig, 'pipeline.')
+    assert cfg.profiles.sigma == 0.0
+    assert isinstance(cfg.profiles.sigma, float)
+    assert cfg.registration.min_seen_frames == 5
+    assert cfg.segmenter_options == {'model': 'm.onnx'}
+    assert node.declared['pipeline.profiles.sigma'][1].startswith("The paper's threshold sigma")
+    with pytest.raises(ConfigError, match=r"'pipeline.match.weighted' = 'yes' has the wrong type"):
+        declare_config(_FakeNode({'pipeline.match.weighted': 'yes'}), PipelineConfig,
+                       'pipeline.')
+    with pytest.raises(ConfigError, match=r"'pipeline.segmenter_options' = '\{' is not JSON"):
+        declare_config(_FakeNode({'pipeline.segmenter_options': '{'}), PipelineConfig,
+                       'pipeline.')
+    with pytest.raises(ConfigError, match='sigma must be in'):
+        declare_config(_FakeNode({'pipeline.profiles.sigma': 2.0}), PipelineConfig,
+                       'pipeline.')
+
+
+def test_drop_counter_counts_every_drop_but_warns_once_per_period_and_reason():
+    from rf_annotate_ros._node_utils import DropCounter
+
+    class Log:
+        def __init__(self):
+            self.warnings = []
+
+        def warning(self, text):
+            self.warnings.append(text)
+
+    log = Log()
+    drops = DropCounter(log, period_s=60.0)
+    for k in range(5):
+        drops.drop('/camera/color', T0 + k, 'empty depth')
+    drops.drop('/camera/color', None, 'colour stamp out of order')
+    assert drops.total == 6
+    assert len(log.warnings) == 2
+    assert log.warnings[0].startswith('dropped /camera/color at 1700000000.000000 s: empty depth')
+    assert drops.summary() == ('dropped 6: /camera/color: colour stamp out of order x1; '
+                               '/camera/color: empty depth x5')
+    assert DropCounter(log).summary() == 'dropped 0'
+
+
+def _round_trip(store, msg, name):
+    return store.deserialize_cdr(store.serialize_cdr(msg, name), name)
+
+
+def test_frame_instances_and_tracks_round_trip_exactly_through_cdr(store):
+    from rf_annotate_core.registration import FrameInstance, Track
+    from rf_annotate_core.types import RGBDFrame
+
+    f = cv.rosbags_factory(store)
+    rng = np.random.default_rng(3)
+    labels = np.zeros((INTR.height, INTR.width), np.int32)
+    labels[2:9, 3:12], labels[12:20, 15:30] = 1, 2
+    insts = [FrameInstance(7, k, rng.normal(size=(40 + k, 3)), rng.normal(size=3), 60 + k)
+             for k in (1, 2)]
+    frame = RGBDFrame(7, T0, np.zeros((INTR.height, INTR.width, 3), np.uint8),
+                      np.ones((INTR.height, INTR.width), np.float32), INTR,
+                      tracker_pose(T0) @ T_TRACKER_CAMERA, tracker_pose(T0) @ T_TRACKER_ANTENNA)
+    header = cv.make_header(T0, CAMERA, f)
+    msg = cv.frame_instances_msg(header=header, frame_index=7, world_frame=WORLD, frame=frame,
+                                 labels=labels, matched=list(zip(insts, [4, 9])), factory=f)
+    back = _round_trip(store, msg, cv.FRAME_INSTANCES)
+    record = cv.frame_record_from_msg(back, index=3)
+    assert (record.index, record.stamp_ns, record.shape) == (3, T0, labels.shape)
+    np.testing.assert_array_equal(record.labels(), labels)
+    for a, b in zip(record.instances, insts):
+        np.testing.assert_array_equal(a.points_world, b.points_world)
+        np.testing.assert_array_equal(a.centroid, b.centroid)
+        assert (a.label, a.pixel_count, a.frame_index) == (b.label, b.pixel_count, 7)
+    np.testing.assert_allclose(record.t_world_antenna, frame.t_world_antenna, atol=1e-15)
+    track_mask = cv.image_to_labels(back.track_mask, 'track_mask')
+    assert set(np.unique(track_mask)) == {0, 4, 9}
+    assert np.all(track_mask[labels == 2] == 9)
+
+    tracks = [Track(k, rng.normal(size=(50, 3)), rng.normal(size=3), np.array([0, 2, 5]),
+                    rng.normal(size=(3, 3)), 3, 4) for k in (1, 5)]
+    msg = cv.tracks_msg(tracks, stamp_ns=T0, world_frame=WORLD, frames=6, candidates=3,
+                        factory=f)
+    back = _round_trip(store, msg, cv.TRACK_ARRAY)
+    assert (back.frames, back.candidates, back.header.frame_id) == (6, 3, WORLD)
+    for a, b in zip(cv.tracks_from_msg(back), tracks):
+        assert (a.track_id, a.seen_count, a.expected_count) == (b.track_id, 3, 4)
+        np.testing.assert_array_equal(a.points, b.points)
+        np.testing.assert_array_equal(a.frame_indices, b.frame_indices)
+        np.testing.assert_array_equal(a.frame_centroids, b.frame_centroids)
+
+
+def test_rgbd_frame_message_gives_back_the_frame_and_rejects_mismatched_sizes(store):
+    from rf_annotate_core.errors import MessageError
+
+    f = cv.rosbags_factory(store)
+    rgb = np.random.default_rng(0).integers(0, 255, (INTR.height, INTR.width, 3), np.uint8)
+    depth = np.full((INTR.height, INTR.width), 0.75)
+    bgr = cv.rgb_to_image(rgb[..., ::-1].copy(), T0, CAMERA, f)
+    bgr.encoding = 'bgr8'
+    msg = cv.rgbd_frame_msg(color=cv.as_rgb8(bgr, 'color', f),
+                            depth=cv.depth_to_image(depth, T0, CAMERA, f),
+                            camera_info=cv.intrinsics_to_camera_info(INTR, T0, CAMERA, f),
+                            t_world_camera=T_TRACKER_CAMERA, t_world_antenna=T_TRACKER_ANTENNA,
+                            world_frame=WORLD, frame_index=4, factory=f)
+    frame = cv.rgbd_frame_from_msg(_round_trip(store, msg, cv.RGBD_FRAME))
+    assert (frame.index, frame.stamp_ns, frame.intrinsics) == (4, T0, INTR)
+    np.testing.assert_array_equal(frame.color, rgb)
+    np.testing.assert_allclose(frame.depth, depth, atol=5e-4)
+    np.testing.assert_allclose(frame.t_world_camera, T_TRACKER_CAMERA, atol=1e-15)
+    small = dataclasses.replace(INTR, width=INTR.width - 1)
+    msg.camera_info = cv.intrinsics_to_camera_info(small, T0, CAMERA, f)
+    with pytest.raises(MessageError, match='sizes differ'):
+        cv.rgbd_frame_from_msg(msg)
