@@ -11,13 +11,14 @@ from __future__ import annotations
 import time
 import zlib
 from collections import defaultdict
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.matching import MatchConfig, MatchResult, build_match_inputs, get_matcher
 from rf_annotate_core.profiles import ProfileConfig
 from rf_annotate_core.registration import (
@@ -121,14 +122,28 @@ class SceneAnnotator:
     def __init__(self, config: PipelineConfig | None = None,
                  segmenter: Segmenter | None = None) -> None:
         self.config = config or PipelineConfig()
-        self.segmenter = segmenter or make_segmenter(self.config.segmenter,
-                                                     **dict(self.config.segmenter_options))
+        self._segmenter = segmenter
         self._matcher = get_matcher(self.config.matcher)
         self.registrar = InstanceRegistrar(self.config.registration)
         self.records: list[FrameRecord] = []
         self._reads: list[TagReads] = []
         self.timings: defaultdict[str, float] = defaultdict(float)
         """Seconds spent per stage (segmentation, registration, matching, reprojection)."""
+
+    @property
+    def segmenter(self) -> Segmenter:
+        """The segmenter (built from the config on first use)."""
+        if self._segmenter is None:
+            self._segmenter = make_segmenter(self.config.segmenter,
+                                             **dict(self.config.segmenter_options))
+        return self._segmenter
+
+    def add_record(self, record: FrameRecord) -> None:
+        """Add a frame that was segmented and registered elsewhere (the ROS registrar node)."""
+        if record.index != len(self.records):
+            msg = f'Frame record {record.index} added as frame {len(self.records)}'
+            raise ConfigError(msg)
+        self.records.append(record)
 
     def add_frame(self, frame: RGBDFrame, labels: NDArray[np.integer] | None = None,
                   ) -> FrameRecord:
@@ -159,17 +174,20 @@ class SceneAnnotator:
             self._reads = [TagReads.concatenate(self._reads)]
         return self._reads[0] if self._reads else TagReads.empty()
 
-    def solve(self, matcher: str | None = None) -> SceneResult:
+    def solve(self, matcher: str | None = None,
+              tracks: Sequence[Track] | None = None) -> SceneResult:
         """Tracks, matching and per-frame track maps from everything added so far.
 
         Args:
             matcher: Matcher name to use instead of the configured one (e.g. to compare
                 matchers on one registration).
+            tracks: Tracks to use instead of this annotator's registrar's (the ROS matcher
+                node receives them from the registrar node).
         """
         name = matcher or self.config.matcher
         chosen = self._matcher if matcher is None else get_matcher(matcher)
         t0 = time.perf_counter()
-        tracks = tuple(self.registrar.tracks())
+        tracks = tuple(self.registrar.tracks() if tracks is None else tracks)
         reads = self.reads
         epcs = tuple(reads.epcs)
         stamps = np.array([r.stamp_ns for r in self.records], dtype=np.int64)

@@ -89,27 +89,6 @@ class MatcherConfig:
             raise ConfigError(msg)
 
 
-class _LatestTracks:
-    """Stands in for the pipeline's registrar: its tracks come from /rf_annotate/tracks."""
-
-    def __init__(self) -> None:
-        self.latest: list[Track] = []
-        self.frames = 0
-
-    def tracks(self) -> list[Track]:
-        return list(self.latest)
-
-
-class _UnusedSegmenter:
-    """The matcher never segments (the registrar node did)."""
-
-    name = 'none (frames arrive segmented)'
-
-    def segment(self, frame: Any) -> Any:
-        msg = 'the matcher node does not segment frames'
-        raise ConfigError(msg)
-
-
 @dataclass
 class _Frame:
     """What the matcher keeps per frame besides the pipeline record."""
@@ -163,9 +142,9 @@ class MatcherNode(Node):
     # --- scene state --------------------------------------------------------------------
 
     def _new_scene(self) -> None:
-        self.annotator = SceneAnnotator(self.pipeline, segmenter=_UnusedSegmenter())
-        self.source = _LatestTracks()
-        self.annotator.registrar = self.source  # type: ignore[assignment]
+        self.annotator = SceneAnnotator(self.pipeline)
+        self.latest_tracks: list[Track] = []
+        self.track_frames = 0
         self.frames: list[_Frame] = []
         self.result: SceneResult | None = None
         self.solved_frames = 0
@@ -186,11 +165,11 @@ class MatcherNode(Node):
 
     def _on_tracks(self, msg: Any) -> None:
         try:
-            self.source.latest = cv.tracks_from_msg(msg, self.cfg.tracks_topic)
+            self.latest_tracks = cv.tracks_from_msg(msg, self.cfg.tracks_topic)
         except MessageError as err:
             self.drops.drop(self.cfg.tracks_topic, cv.stamp_to_ns(msg.header.stamp), str(err))
             return
-        self.source.frames = int(msg.frames)
+        self.track_frames = int(msg.frames)
         self.world_frame = str(msg.header.frame_id)
 
     def _on_frame(self, msg: Any) -> None:
@@ -206,7 +185,7 @@ class MatcherNode(Node):
         except MessageError as err:
             self.drops.drop(self.cfg.frame_instances_topic, stamp, str(err).split(': ', 1)[-1])
             return
-        self.annotator.records.append(record)
+        self.annotator.add_record(record)
         self.frames.append(_Frame(msg.header, int(msg.frame_index)))
         self.last_frame_time = time.monotonic()
         if self.result is None or len(self.frames) - self.solved_frames >= \
@@ -227,7 +206,7 @@ class MatcherNode(Node):
             return response
         response.assignments = self.finalize()
         response.success = True
-        response.message = (f'{len(self.frames)} frames, {len(self.source.latest)} tracks, '
+        response.message = (f'{len(self.frames)} frames, {len(self.latest_tracks)} tracks, '
                             f'{len(response.assignments.assignments)} tags')
         if request.reset:
             self.reset()
@@ -237,12 +216,12 @@ class MatcherNode(Node):
     # --- solving ------------------------------------------------------------------------
 
     def _solve(self, *, final: bool) -> Any:
-        if final and self.source.frames != len(self.frames):
+        if final and self.track_frames != len(self.frames):
             self.get_logger().warning(
-                f'finalising while the tracks cover {self.source.frames} frames and '
+                f'finalising while the tracks cover {self.track_frames} frames and '
                 f'{len(self.frames)} frame instances arrived: the result can differ from the '
                 'offline one')
-        self.result = self.annotator.solve()
+        self.result = self.annotator.solve(tracks=self.latest_tracks)
         self.solved_frames = len(self.frames)
         msg = self._assignments_msg(self.result, final)
         self.pub_assignments.publish(msg)
