@@ -39,7 +39,8 @@ class PipelineConfig:
     Attributes:
         segmenter: Name in the segmenter registry (``classical``, ``onnx``).
         segmenter_options: Keyword options for the segmenter (e.g. ``model`` for onnx).
-        matcher: Name in the matcher registry (``paper``, ``paper-unweighted``, ...).
+        matcher: Name in the matcher registry (``coherent``, ``paper``, ``paper-unweighted``,
+            ``robust``).
         registration: Instance registration (paper III-A).
         profiles: Spatial profiles and w(t) (paper III-B).
         match: Similarity matching (paper III-C).
@@ -49,7 +50,7 @@ class PipelineConfig:
 
     segmenter: str = 'classical'
     segmenter_options: Mapping[str, Any] = field(default_factory=dict)
-    matcher: str = 'paper'
+    matcher: str = 'coherent'
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     profiles: ProfileConfig = field(default_factory=ProfileConfig)
     match: MatchConfig = field(default_factory=MatchConfig)

@@ -23,7 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--labels', type=Path, help='label map: JSON/YAML {EPC or prefix: class}')
     parser.add_argument('--segmenter', default='classical', help='segmenter name (classical, onnx)')
     parser.add_argument('--model', type=Path, help='ONNX model for --segmenter onnx')
-    parser.add_argument('--matcher', default='paper', help='matcher name (paper, paper-unweighted)')
+    parser.add_argument('--matcher', default='coherent',
+                        help='matcher name: coherent (default), paper, paper-unweighted, robust')
     parser.add_argument('--no-overlays', action='store_true', help='skip the overlay pictures')
     parser.add_argument('--overlay-stride', type=int, default=5, help='overlay every n-th frame')
     parser.add_argument('--no-report', action='store_true', help='skip report.png')

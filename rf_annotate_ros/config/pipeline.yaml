@@ -1,5 +1,6 @@
-# Pipeline parameters shared by instance_registrar and matcher (the paper's defaults).
-# Give this file to both nodes: online and offline then give the same answer.
+# Pipeline parameters shared by instance_registrar and matcher (generated from PipelineConfig
+# by scripts/gen_pipeline_yaml.py). Give this file to both nodes: online and offline then give
+# the same answer.
 /**:
   ros__parameters:
     pipeline:
@@ -7,8 +8,8 @@
       segmenter: classical
       # Keyword options for the segmenter (e.g. ``model`` for onnx).
       segmenter_options: '{}'
-      # Name in the matcher registry (``paper``, ``paper-unweighted``, ...).
-      matcher: paper
+      # Name in the matcher registry (``coherent``, ``paper``, ``paper-unweighted``, ``robust``).
+      matcher: coherent
       # Instance registration (paper III-A).
       registration:
         # Depth beyond this is not back-projected into P_t (the paper: 1.5 m).
@@ -32,6 +33,20 @@
         chamfer_trim: 0.1
         # Query points drawn from a cloud to estimate a Chamfer distance.
         chamfer_samples: 500
+        # A point this close to a cloud lies on it.
+        inlier_distance_m: 0.01
+        # A match also needs this share of the instance's points on the candidate (the rest may be
+        # newly revealed surface) ...
+        min_inlier_fraction: 0.5
+        # ... at most this share on another candidate but not on this one (an instance joining two
+        # known objects is no match for either) ...
+        max_conflict_fraction: 0.15
+        # ... and this share of the candidate's visible points on the instance.
+        min_reverse_inlier_fraction: 0.6
+        # An instance that matches no candidate is added to one as a part of it when this share of
+        # its points lies on it (and few on others); also the share that makes a final candidate
+        # lie on another one.
+        min_part_inlier_fraction: 0.85
         # Candidates of X-hat seen in less than this share of the frames in which they should have
         # been visible are pruned from X.
         min_visible_fraction: 0.3
