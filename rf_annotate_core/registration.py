@@ -54,10 +54,23 @@ class RegistrationConfig:
         max_points_per_instance: Cap on the points of one frame instance after downsampling.
         max_track_points: Cap on the points of one candidate cloud in X-hat.
         min_instance_pixels: Labelled regions with fewer pixels are not instances.
+        pixel_stride: Only every ``pixel_stride``-th pixel along rows and columns is
+            back-projected (the voxel grid is coarser than the pixels anyway).
         chamfer_threshold_m: A frame instance matches a candidate of X-hat when its Chamfer
             distances to it (both directions, see the module docs) are below this.
         chamfer_trim: Share of the largest nearest-neighbour distances left out of each
             trimmed-mean Chamfer distance, in [0, 1).
+        chamfer_samples: Query points drawn from a cloud to estimate a Chamfer distance.
+        inlier_distance_m: A point this close to a cloud lies on it.
+        min_inlier_fraction: A match also needs this share of the instance's points on the
+            candidate (the rest may be newly revealed surface) ...
+        max_conflict_fraction: ... at most this share on another candidate but not on this
+            one (an instance joining two known objects is no match for either) ...
+        min_reverse_inlier_fraction: ... and this share of the candidate's visible points on
+            the instance.
+        min_part_inlier_fraction: An instance that matches no candidate is added to one as a
+            part of it when this share of its points lies on it (and few on others); also
+            the share that makes a final candidate lie on another one.
         min_visible_fraction: Candidates of X-hat seen in less than this share of the frames in
             which they should have been visible are pruned from X.
         min_seen_frames: Candidates seen in fewer frames are pruned from X.
@@ -78,10 +91,17 @@ class RegistrationConfig:
     voxel_size_m: float = 0.005
     max_points_per_instance: int = 1500
     max_track_points: int = 6000
-    min_instance_pixels: int = 150
+    min_instance_pixels: int = 40
+    pixel_stride: int = 2
     chamfer_threshold_m: float = 0.02
     chamfer_trim: float = 0.1
-    min_visible_fraction: float = 0.3
+    chamfer_samples: int = 500
+    inlier_distance_m: float = 0.01
+    min_inlier_fraction: float = 0.5
+    max_conflict_fraction: float = 0.15
+    min_reverse_inlier_fraction: float = 0.6
+    min_part_inlier_fraction: float = 0.85
+    min_visible_fraction: float = 0.5
     min_seen_frames: int = 3
     visible_point_fraction: float = 0.25
     occlusion_margin_m: float = 0.03
@@ -91,12 +111,17 @@ class RegistrationConfig:
 
     def __post_init__(self) -> None:
         positive = ('depth_cutoff_m', 'voxel_size_m', 'max_points_per_instance',
-                    'max_track_points', 'chamfer_threshold_m', 'merge_threshold_m')
+                    'max_track_points', 'pixel_stride', 'chamfer_threshold_m', 'chamfer_samples',
+                    'inlier_distance_m', 'merge_threshold_m')
         for name in positive:
             if not getattr(self, name) > 0:
                 msg = f'RegistrationConfig.{name} must be > 0, got {getattr(self, name)!r}'
                 raise ConfigError(msg)
-        for name in ('chamfer_trim', 'min_visible_fraction', 'visible_point_fraction'):
+        fractions = ('chamfer_trim', 'min_visible_fraction', 'visible_point_fraction',
+                     'min_inlier_fraction', 'max_conflict_fraction',
+                     'min_reverse_inlier_fraction',
+                     'min_part_inlier_fraction')
+        for name in fractions:
             value = getattr(self, name)
             if not 0.0 <= value < 1.0 + (name != 'chamfer_trim'):
                 msg = f'RegistrationConfig.{name} must be a fraction in [0, 1], got {value!r}'
@@ -179,6 +204,21 @@ def chamfer_distance(a: NDArray[np.floating], b: NDArray[np.floating], *,
     return 0.5 * (forward + float(np.mean(cKDTree(pa).query(pb)[0])))
 
 
+def nearest_distances(points: FloatArray, tree: cKDTree, upper_bound: float = _INF,
+                      ) -> FloatArray:
+    """(n,) distance of each point to the nearest point of the cloud indexed by ``tree`` (m).
+
+    Distances beyond ``upper_bound`` are not resolved and come back as ``upper_bound`` (which
+    makes far clouds cheap).
+    """
+    if points.shape[0] == 0:
+        return np.zeros(0)
+    if tree.n == 0:
+        return np.full(points.shape[0], upper_bound)
+    dist = tree.query(points, distance_upper_bound=upper_bound)[0]
+    return np.minimum(np.asarray(dist, dtype=np.float64), upper_bound)
+
+
 def trimmed_chamfer(points: FloatArray, tree: cKDTree, trim: float,
                     upper_bound: float = _INF) -> float:
     """Trimmed one-sided Chamfer distance from ``points`` to the cloud indexed by ``tree`` (m).
@@ -187,16 +227,19 @@ def trimmed_chamfer(points: FloatArray, tree: cKDTree, trim: float,
         points: (n, 3) query points.
         tree: KD-tree of the target cloud.
         trim: Share of the largest nearest-neighbour distances left out, in [0, 1).
-        upper_bound: Distances are only resolved up to this (larger ones count as this),
-            which makes far clouds cheap.
+        upper_bound: Distances are only resolved up to this (larger ones count as this).
 
     Returns:
         Mean of the smallest ``(1 - trim)`` share of the distances; inf with no points.
     """
     if points.shape[0] == 0 or tree.n == 0:
         return _INF
-    dist = tree.query(points, distance_upper_bound=upper_bound)[0]
-    dist = np.minimum(dist, upper_bound)
+    return _trimmed_mean(nearest_distances(points, tree, upper_bound), trim)
+
+
+def _trimmed_mean(dist: FloatArray, trim: float) -> float:
+    if dist.size == 0:
+        return _INF
     keep = max(1, int(np.ceil((1.0 - trim) * dist.size)))
     if keep < dist.size:
         dist = np.partition(dist, keep - 1)[:keep]
@@ -247,7 +290,12 @@ def backproject_instances(frame: RGBDFrame, labels: NDArray[np.integer],
         raise ConfigError(msg)
     lab = lab.astype(np.int64)
     pixel_counts = np.bincount(np.clip(lab, 0, None).ravel())
-    usable = (lab > 0) & np.isfinite(depth) & (depth > 0) & (depth <= config.depth_cutoff_m)
+    usable = np.zeros(lab.shape, dtype=bool)
+    step = config.pixel_stride
+    sub = lab[::step, ::step]
+    dsub = depth[::step, ::step]
+    usable[::step, ::step] = ((sub > 0) & np.isfinite(dsub) & (dsub > 0)
+                              & (dsub <= config.depth_cutoff_m))
     pts = apply(frame.t_world_camera, backproject(depth, frame.intrinsics, mask=usable))
     ids = lab[usable]
     order = np.argsort(ids, kind='stable')
@@ -342,9 +390,7 @@ class InstanceRegistrar:
         Does not change the registrar: more frames may be added and the tracks read again.
         """
         cfg = self.config
-        kept = [_snapshot(c) for c in self._candidates
-                if c.seen >= cfg.min_seen_frames
-                and c.seen >= cfg.min_visible_fraction * max(c.expected, c.seen)]
+        kept = [_snapshot(c) for c in self._candidates if self._established(c)]
         kept = _merge_duplicates(kept, cfg)
         kept = _resolve_parts(kept, cfg)
         return sorted(kept, key=lambda t: t.track_id)
@@ -365,35 +411,81 @@ class InstanceRegistrar:
         return _View(cand.points[unhidden], fraction)
 
     def _match(self, instances: list[FrameInstance], views: list[_View]) -> list[int]:
-        """Candidate id per instance (-1: none) from full matches, then part matches."""
+        """Candidate id per instance (-1: none): full matches first, then part matches."""
         cfg = self.config
         n, m = len(instances), len(self._candidates)
-        forward = np.full((n, m), _INF)
-        reverse = np.full((n, m), _INF)
-        trees = [cKDTree(inst.points_world) for inst in instances]
-        thr = cfg.chamfer_threshold_m
-        for i, inst in enumerate(instances):
-            lo, hi = inst.points_world.min(axis=0), inst.points_world.max(axis=0)
-            for j, cand in enumerate(self._candidates):
-                if _box_gap(lo, hi, cand.lo, cand.hi) > thr:
-                    continue
-                forward[i, j] = trimmed_chamfer(inst.points_world, cand.tree, cfg.chamfer_trim,
-                                                4 * thr)
-                if views[j].visible_points.shape[0] >= 10:
-                    reverse[i, j] = trimmed_chamfer(views[j].visible_points, trees[i],
-                                                    cfg.chamfer_trim, 4 * thr)
         assigned = [-1] * n
-        full = np.maximum(forward, reverse)
-        if n and m:
-            cost = np.where(full < thr, full, 1e6)
-            rows, cols = linear_sum_assignment(cost)
-            for i, j in zip(rows, cols):
-                if cost[i, j] < thr:
-                    assigned[i] = self._candidates[j].track_id
+        if n == 0 or m == 0:
+            return assigned
+        scores = [self._scores(inst, views) for inst in instances]
+        forward = np.array([sc[0] for sc in scores])
+        reverse = np.array([sc[1] for sc in scores])
+        inlier = np.array([sc[2] for sc in scores])
+        conflict = np.array([sc[3] for sc in scores])
+        thr = cfg.chamfer_threshold_m
+        clean = (conflict <= cfg.max_conflict_fraction) & (forward < thr)
+        full_ok = (clean & (inlier >= cfg.min_inlier_fraction) & (reverse[..., 0] < thr)
+                   & (reverse[..., 1] >= cfg.min_reverse_inlier_fraction))
+        cost = np.where(full_ok, forward + reverse[..., 0], 1e6)
+        for i, j in zip(*linear_sum_assignment(cost)):
+            if full_ok[i, j]:
+                assigned[i] = self._candidates[j].track_id
+        part_ok = clean & (inlier >= cfg.min_part_inlier_fraction)
         for i in range(n):
-            if assigned[i] < 0 and m and float(forward[i].min()) < thr:
-                assigned[i] = self._candidates[int(np.argmin(forward[i]))].track_id
+            if assigned[i] < 0 and np.any(part_ok[i]):
+                j = int(np.argmax(np.where(part_ok[i], inlier[i], -1.0)))
+                assigned[i] = self._candidates[j].track_id
         return assigned
+
+    def _scores(self, inst: FrameInstance, views: list[_View],
+                ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Closeness of one instance to every candidate.
+
+        Returns:
+            forward: (m,) trimmed Chamfer distance instance -> candidate, over the instance
+                points that do not lie on another candidate only.
+            reverse: (m, 2) trimmed Chamfer distance and inlier share of the candidate's
+                visible points -> instance.
+            inlier: (m,) share of instance points on the candidate.
+            conflict: (m,) share of instance points on another established candidate (one
+                that would survive pruning now) but not on this one.
+        """
+        cfg = self.config
+        m = len(self._candidates)
+        bound = 4 * cfg.chamfer_threshold_m
+        pts = _cap(inst.points_world, cfg.chamfer_samples, self._rng)
+        lo, hi = inst.points_world.min(axis=0), inst.points_world.max(axis=0)
+        dist = np.full((m, pts.shape[0]), bound)
+        reverse = np.tile([_INF, 0.0], (m, 1))
+        near = np.zeros(m, dtype=bool)
+        tree = cKDTree(inst.points_world)
+        for j, cand in enumerate(self._candidates):
+            if _box_gap(lo, hi, cand.lo, cand.hi) > bound:
+                continue
+            near[j] = True
+            dist[j] = nearest_distances(pts, cand.tree, bound)
+            visible = _cap(views[j].visible_points, cfg.chamfer_samples, self._rng)
+            if visible.shape[0] >= 10:
+                d = nearest_distances(visible, tree, bound)
+                reverse[j] = (_trimmed_mean(d, cfg.chamfer_trim),
+                              float(np.mean(d < cfg.inlier_distance_m)))
+        on = dist < cfg.inlier_distance_m
+        established = np.array([self._established(c) for c in self._candidates])
+        on_known = on & established[:, None]
+        on_other = on_known.sum(axis=0)[None, :] - on_known > 0
+        inlier = on.mean(axis=1)
+        conflict = np.mean(~on & on_other, axis=1)
+        forward = np.full(m, _INF)
+        for k in np.flatnonzero(near).tolist():
+            own = ~on_other[k] | on[k]
+            if np.any(own):
+                forward[k] = _trimmed_mean(dist[k][own], cfg.chamfer_trim)
+        return forward, reverse, inlier, conflict
+
+    def _established(self, cand: _Candidate) -> bool:
+        cfg = self.config
+        return (cand.seen >= cfg.min_seen_frames
+                and cand.seen >= cfg.min_visible_fraction * max(cand.expected, 1))
 
     def _start(self, inst: FrameInstance) -> int:
         cand = _Candidate(self._next_id, inst.points_world, cKDTree(inst.points_world))
@@ -483,7 +575,7 @@ def _combine(keep: Track, other: Track, cfg: RegistrationConfig) -> Track:
 
 
 def _merge_duplicates(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
-    """Merge pairs whose symmetric Chamfer distance is below the merge threshold."""
+    """Merge pairs that lie on each other's surface both ways (one object tracked twice)."""
     out = list(tracks)
     merged = True
     while merged:
@@ -491,7 +583,8 @@ def _merge_duplicates(tracks: list[Track], cfg: RegistrationConfig) -> list[Trac
         trees = [cKDTree(t.points) for t in out]
         for i in range(len(out)):
             for j in range(i + 1, len(out)):
-                if _symmetric(out[i], out[j], trees[i], trees[j], cfg) < cfg.merge_threshold_m:
+                if (_on_surface(out[i], out[j], trees[j], cfg)
+                        and _on_surface(out[j], out[i], trees[i], cfg)):
                     first, second = sorted((out[i], out[j]), key=lambda t: -t.seen_count)
                     out[i] = _combine(first, second, cfg)
                     del out[j]
@@ -502,28 +595,20 @@ def _merge_duplicates(tracks: list[Track], cfg: RegistrationConfig) -> list[Trac
     return out
 
 
-def _symmetric(a: Track, b: Track, tree_a: cKDTree, tree_b: cKDTree,
-               cfg: RegistrationConfig) -> float:
-    bound = 4 * cfg.merge_threshold_m
-    if _box_gap(a.points.min(0), a.points.max(0), b.points.min(0), b.points.max(0)) > bound:
-        return _INF
-    return 0.5 * (trimmed_chamfer(a.points, tree_b, cfg.chamfer_trim, bound)
-                  + trimmed_chamfer(b.points, tree_a, cfg.chamfer_trim, bound))
-
-
 def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
     """Settle tracks lying on the surface of a larger one, by how often each was seen.
 
     A track whose points all lie on a larger track's surface is either a fragment of that
-    object (the larger one was seen more often: merge the fragment into it) or the larger one
-    is several objects segmented as one (some part was seen on its own more often: drop it).
+    object (the larger one was seen at least as often: merge the fragment into it) or the
+    larger one is several objects segmented as one (a part was seen on its own more often:
+    drop the larger one).
     """
     out = sorted(tracks, key=lambda t: -t.points.shape[0])
     k = 0
     while k < len(out):
         big = out[k]
         tree = cKDTree(big.points)
-        parts = [t for t in out[k + 1:] if _lies_on(t, big, tree, cfg)]
+        parts = [t for t in out[k + 1:] if _on_surface(t, big, tree, cfg)]
         if not parts:
             k += 1
             continue
@@ -537,9 +622,12 @@ def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
     return out
 
 
-def _lies_on(part: Track, big: Track, tree: cKDTree, cfg: RegistrationConfig) -> bool:
+def _on_surface(part: Track, big: Track, tree: cKDTree, cfg: RegistrationConfig) -> bool:
+    """Whether ``part``'s points lie on ``big``'s cloud (merge threshold, part inlier share)."""
     bound = 4 * cfg.merge_threshold_m
     if _box_gap(part.points.min(0), part.points.max(0), big.points.min(0),
                 big.points.max(0)) > bound:
         return False
-    return trimmed_chamfer(part.points, tree, cfg.chamfer_trim, bound) < cfg.merge_threshold_m
+    dist = nearest_distances(part.points, tree, bound)
+    return (_trimmed_mean(dist, cfg.chamfer_trim) < cfg.merge_threshold_m
+            and float(np.mean(dist < cfg.inlier_distance_m)) >= cfg.min_part_inlier_fraction)

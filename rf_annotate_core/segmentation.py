@@ -31,6 +31,8 @@ for the support.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any, Protocol, runtime_checkable
@@ -43,6 +45,7 @@ from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
 
 LabelImage = NDArray[np.int32]
+_REFERENCE_ROWS = 480
 
 
 @runtime_checkable
@@ -115,6 +118,8 @@ def make_segmenter(name: str, **options: object) -> Segmenter:
 class ClassicalConfig:
     """Parameters of the classical RGB-D segmenter (lengths in m, sizes in px at 640x480).
 
+    Pixel sizes are given for 480-row images and scale with the image height.
+
     Attributes:
         depth_cutoff_m: Depth beyond this is ignored (the paper culls beyond 1.5 m).
         depth_noise_m: Depth noise sigma at 1 m; it grows with z^2 (D435-like: 1.5 mm).
@@ -132,8 +137,11 @@ class ClassicalConfig:
         crease_step_px: Distance between the two pixels whose normals are compared.
         crease_threshold: Concavity (n_q - n_p) . (X_q - X_p) / |X_q - X_p| below minus this
             cuts; about 2 sin(theta / 2) for a crease of angle theta.
-        chroma_edge: Jump of normalised chromaticity (r, g) that cuts.
+        chroma_edge: Jump of chromaticity rgb / (r + g + b) that cuts, on bright pixels ...
+        chroma_noise: ... plus this divided by r + g + b (0..765) of the darker pixel.
         intensity_edge: Jump of log brightness that cuts where normals agree within 15 deg.
+        erode_px: The uncut pixels are eroded by this many pixels before connected components
+            are taken, so objects touching in a narrow neck (tangent cylinder tops) separate.
         min_area_fraction: Components smaller than this fraction of the image are not
             instances (their pixels may be grown into a neighbour).
         max_object_extent_m: Components whose 3-D bounding box diagonal exceeds this are
@@ -161,8 +169,10 @@ class ClassicalConfig:
     crease_step_px: int = 4
     crease_threshold: float = 0.35
     chroma_edge: float = 0.035
+    chroma_noise: float = 6.0
     intensity_edge: float = 0.25
-    min_area_fraction: float = 6e-4
+    erode_px: int = 1
+    min_area_fraction: float = 2.5e-4
     max_object_extent_m: float = 0.6
     regrow_radius_px: int = 6
     regrow_colour_tolerance: int = 40
@@ -177,11 +187,36 @@ class ClassicalConfig:
                 msg = f'ClassicalConfig.{name} must be > 0, got {getattr(self, name)!r}'
                 raise ConfigError(msg)
         if not 0.0 <= self.min_area_fraction < 1.0:
-            msg = f'ClassicalConfig.min_area_fraction must be in [0, 1), got {self.min_area_fraction}'
+            msg = ('ClassicalConfig.min_area_fraction must be in [0, 1), '
+                   f'got {self.min_area_fraction}')
+            raise ConfigError(msg)
+        if self.erode_px < 0 or self.regrow_radius_px < 0:
+            msg = (f'ClassicalConfig.erode_px and regrow_radius_px must be >= 0, got '
+                   f'{self.erode_px} and {self.regrow_radius_px}')
             raise ConfigError(msg)
         if self.up_world is not None and len(self.up_world) != 3:
             msg = f'ClassicalConfig.up_world must be 3 numbers or None, got {self.up_world!r}'
             raise ConfigError(msg)
+
+
+    def scaled_to(self, height: int) -> ClassicalConfig:
+        """The parameters for images of ``height`` rows: pixel sizes scale from 480 rows."""
+        return _scaled(self, int(height))
+
+
+@functools.lru_cache(maxsize=16)
+def _scaled(config: ClassicalConfig, height: int) -> ClassicalConfig:
+    if height == _REFERENCE_ROWS:
+        return config
+    k = height / _REFERENCE_ROWS
+
+    def px(value: int, least: int) -> int:
+        return max(least, round(value * k))
+
+    return dataclasses.replace(
+        config, normal_window_px=px(config.normal_window_px, 2),
+        normal_step_px=px(config.normal_step_px, 1), crease_step_px=px(config.crease_step_px, 1),
+        regrow_radius_px=px(config.regrow_radius_px, 1), erode_px=px(config.erode_px, 0))
 
 
 @dataclass(frozen=True)
@@ -212,8 +247,8 @@ class ClassicalSegmenter:
 
     def segment(self, frame: RGBDFrame) -> LabelImage:
         """(H, W) int32 instance labels of ``frame`` (0 = background)."""
-        cfg = self.config
         depth = np.asarray(frame.depth, dtype=np.float32)
+        cfg = self.config.scaled_to(depth.shape[0])
         color = np.asarray(frame.color)
         if depth.ndim != 2 or color.shape != (*depth.shape, 3):
             msg = (f'Frame {frame.index}: colour {color.shape} and depth {depth.shape} must be '
@@ -280,8 +315,11 @@ def _segment_crop(c: _Crop, cfg: ClassicalConfig, min_area: int) -> LabelImage:
     normals = _normals(pts, cfg.normal_step_px)
     cut = _depth_edges(c.z, c.above, cfg)
     cut |= _crease_edges(pts, normals, c.above, cfg.crease_step_px, cfg.crease_threshold)
-    cut |= _colour_edges(c.color, normals, c.above, cfg.chroma_edge, cfg.intensity_edge)
-    seeds, _ = ndimage.label(c.above & ~cut)
+    cut |= _colour_edges(c.color, normals, c.above, cfg)
+    core = c.above & ~cut
+    if cfg.erode_px > 0:
+        core = ndimage.binary_erosion(core, iterations=cfg.erode_px)
+    seeds, _ = ndimage.label(core)
     seeds = _drop_small(seeds.astype(np.int32), min_area)
     seeds = _drop_large(seeds, c.rays.points(c.z), cfg.max_object_extent_m)
     grow = (c.above | c.near_plane | ~c.valid) & (seeds == 0)
@@ -414,12 +452,32 @@ def _pairs(a: NDArray[Any], step: int, axis: int) -> tuple[NDArray[Any], NDArray
 
 def _depth_edges(z: NDArray[np.float32], mask: NDArray[np.bool_], cfg: ClassicalConfig,
                  ) -> NDArray[np.bool_]:
+    """Both pixels of neighbouring pairs whose depth jumps.
+
+    The step between p and p + 1 is compared with the mean step of the pairs either side, so a
+    steep but smooth surface (a face seen at a grazing angle, where each pixel steps far in
+    depth) is not cut, while an occluding contour is.
+    """
     cut = np.zeros(z.shape, dtype=bool)
     for axis in (-2, -1):
         zp, zq = _pairs(z, 1, axis)
         mp, mq = _pairs(mask, 1, axis)
+        both = mp & mq
+        step = np.where(both, zq - zp, np.float32(0.0))
+        slope_sum = np.zeros_like(step)
+        slope_n = np.zeros_like(step)
+        before_s, after_s = _pairs(step, 1, axis)
+        before_b, after_b = _pairs(both.astype(np.float32), 1, axis)
+        sb, sa = _pairs(slope_sum, 1, axis)
+        nb, na = _pairs(slope_n, 1, axis)
+        sa += before_s
+        na += before_b
+        sb += after_s
+        nb += after_b
+        slope = slope_sum / np.maximum(slope_n, np.float32(1.0))
         zm = np.maximum(zp, zq)
-        jump = mp & mq & (np.abs(zp - zq) > cfg.depth_edge_m + cfg.depth_edge_per_m2 * zm * zm)
+        limit = cfg.depth_edge_m + cfg.depth_edge_per_m2 * zm * zm
+        jump = both & (np.abs(step - slope) > limit)
         cp, cq = _pairs(cut, 1, axis)
         cp |= jump
         cq |= jump
@@ -447,26 +505,61 @@ def _crease_edges(pts: NDArray[np.float32], normals: NDArray[np.float32],
 
 
 def _colour_edges(color: NDArray[np.uint8], normals: NDArray[np.float32],
-                  mask: NDArray[np.bool_], chroma_edge: float, intensity_edge: float,
-                  ) -> NDArray[np.bool_]:
-    rgb = np.stack([ndimage.uniform_filter(color[..., k].astype(np.float32), size=3,
-                                           mode='nearest') for k in range(3)])
-    total = rgb[0] + rgb[1] + rgb[2] + np.float32(30.0)
-    chroma = rgb[:2] / total
-    log_i = np.log(total)
+                  mask: NDArray[np.bool_], cfg: ClassicalConfig) -> NDArray[np.bool_]:
+    """Pixels p where chromaticity, or brightness on a smooth surface, differs between the
+    pixels either side of p.
+
+    Chromaticity rgb / (r + g + b) does not change with shading under white light, so only a
+    change of albedo moves it; the threshold grows as the pixels darken, where sensor noise
+    moves it more. Colour is averaged over 3 pixels along the edge direction only, and p - 1
+    is compared with p + 1, so an edge blurred over two pixels still shows its whole jump.
+    """
+    rgb = color.astype(np.float32)
     cut = np.zeros(mask.shape, dtype=bool)
     cos_same = np.float32(np.cos(np.deg2rad(15.0)))
-    for axis in (-2, -1):
-        cp_, cq_ = _pairs(chroma, 1, axis)
-        lp, lq = _pairs(log_i, 1, axis)
-        np_, nq = _pairs(normals, 1, axis)
-        mp, mq = _pairs(mask, 1, axis)
-        dchroma = np.maximum(np.abs(cp_[0] - cq_[0]), np.abs(cp_[1] - cq_[1]))
-        same_normal = _dot(np_, nq) > cos_same
-        edge = (dchroma > chroma_edge) | (same_normal & (np.abs(lp - lq) > intensity_edge))
-        cp, _ = _pairs(cut, 1, axis)
-        cp |= mp & mq & edge
+    for axis, along in ((-2, 1), (-1, 0)):
+        smooth = np.stack([ndimage.uniform_filter1d(rgb[..., k], 3, axis=along, mode='nearest')
+                           for k in range(3)])
+        total = smooth[0] + smooth[1] + smooth[2] + np.float32(3.0)
+        chroma = smooth / total
+        log_i = np.log(total + np.float32(30.0))
+        cp_, cq_ = _pairs(chroma, 2, axis)
+        tp, tq = _pairs(total, 2, axis)
+        lp, lq = _pairs(log_i, 2, axis)
+        mp, mq = _pairs(mask, 2, axis)
+        diff = np.abs(cp_ - cq_)
+        dchroma = np.maximum(np.maximum(diff[0], diff[1]), diff[2])
+        limit = cfg.chroma_edge + cfg.chroma_noise / np.minimum(tp, tq)
+        flat = _middle(_flat_across(normals, cfg.crease_step_px, axis, cos_same), axis)
+        edge = (dchroma > limit) | (flat & (np.abs(lp - lq) > cfg.intensity_edge))
+        middle = _middle(cut, axis)
+        middle |= mp & mq & edge
     return cut
+
+
+def _middle(a: NDArray[Any], axis: int) -> NDArray[Any]:
+    """View of ``a`` at p + 1 for the pairs (p, p + 2) along image ``axis``."""
+    if axis == -2:
+        return a[..., 1:-1, :]
+    return a[..., 1:-1]
+
+
+def _flat_across(normals: NDArray[np.float32], step: int, axis: int, cos_limit: np.float32,
+                 ) -> NDArray[np.bool_]:
+    """Pixels p whose normals at p - step - 1 and p + step + 1 agree within ``cos_limit``.
+
+    Normals are taken from smoothed depth, so right at a crease both neighbours see the same
+    blurred normal; comparing normals further out tells a brightness change on one smooth
+    surface (an albedo edge) from shading that changes across a crease.
+    """
+    out = np.zeros(normals.shape[1:], dtype=bool)
+    a, b = _pairs(normals, 2 * step + 2, axis)
+    agree = _dot(a, b) > cos_limit
+    if axis == -2:
+        out[step + 1:step + 1 + agree.shape[0]] = agree
+    else:
+        out[:, step + 1:step + 1 + agree.shape[1]] = agree
+    return out
 
 
 def _drop_small(labels: LabelImage, min_area: int) -> LabelImage:
@@ -487,7 +580,7 @@ def _drop_large(labels: LabelImage, pts: NDArray[np.float32], max_extent: float,
             continue
         inside = np.flatnonzero(labels[box] == k)
         inside = inside[::max(1, inside.size // max_samples)]
-        p = pts[(slice(None), *box)].reshape(3, -1)[:, inside]
+        p = pts[:, box[0], box[1]].reshape(3, -1)[:, inside]
         if float(np.linalg.norm(p.max(axis=1) - p.min(axis=1))) > max_extent:
             if out is labels:
                 out = labels.copy()

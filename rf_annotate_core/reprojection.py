@@ -1,0 +1,85 @@
+"""Label reprojection (paper III-D): give every frame's instances the label of their track.
+
+For frame I_t, each instance of P_t is compared with each registered instance of G (the final
+tracks) by Chamfer distance and takes the best match's label; painting the frame's segmentation
+with those labels gives the labelled image. The distance is one-sided, instance -> track, as a
+trimmed mean (see :mod:`rf_annotate_core.registration`): a frame sees only the near side of an
+object whose track holds every side.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.registration import FrameInstance, Track, trimmed_chamfer
+
+_UINT16_MAX = 65535
+
+
+def assign_instances_to_tracks(instances: list[FrameInstance], tracks: list[Track], *,
+                               max_distance_m: float = 0.02, trim: float = 0.1,
+                               ) -> dict[int, int]:
+    """Track of each frame instance by trimmed one-sided Chamfer distance.
+
+    Args:
+        instances: Instances of one frame (their ``points_world``).
+        tracks: Final tracks (the instances of G).
+        max_distance_m: An instance farther than this from every track gets 0 (m).
+        trim: Share of the largest nearest-neighbour distances ignored, in [0, 1).
+
+    Returns:
+        Frame label -> track id, 0 where no track is close enough. Several instances may map
+        to one track (an object split by an occluder).
+    """
+    if not max_distance_m > 0 or not 0.0 <= trim < 1.0:
+        msg = (f'assign_instances_to_tracks needs max_distance_m > 0 and trim in [0, 1), got '
+               f'{max_distance_m!r} and {trim!r}')
+        raise ConfigError(msg)
+    boxes = [(t.points.min(axis=0), t.points.max(axis=0)) for t in tracks if t.points.size]
+    usable = [t for t in tracks if t.points.size]
+    trees = [cKDTree(t.points) for t in usable]
+    out: dict[int, int] = {}
+    for inst in instances:
+        best, best_id = max_distance_m, 0
+        if inst.points_world.size:
+            lo, hi = inst.points_world.min(axis=0), inst.points_world.max(axis=0)
+            for track, tree, (tlo, thi) in zip(usable, trees, boxes):
+                gap = np.maximum(0.0, np.maximum(lo - thi, tlo - hi))
+                if float(np.linalg.norm(gap)) >= best:
+                    continue
+                d = trimmed_chamfer(inst.points_world, tree, trim, 2 * max_distance_m)
+                if d < best:
+                    best, best_id = d, track.track_id
+        out[inst.label] = best_id
+    return out
+
+
+def paint_labels(seg_labels: NDArray[np.integer], label_to_value: Mapping[int, int],
+                 ) -> NDArray[np.uint16]:
+    """Replace segmentation ids by output values with one lookup table.
+
+    Args:
+        seg_labels: (H, W) non-negative segmentation ids (0 background).
+        label_to_value: Segmentation id -> output value in 0..65535; ids not in it become 0.
+
+    Returns:
+        (H, W) uint16 image of output values (0 = unlabelled).
+    """
+    seg = np.asarray(seg_labels)
+    if seg.size and int(seg.min()) < 0:
+        msg = f'paint_labels: segmentation ids must be >= 0, got {int(seg.min())}'
+        raise ConfigError(msg)
+    bad = {k: v for k, v in label_to_value.items() if not 0 <= int(v) <= _UINT16_MAX or k < 0}
+    if bad:
+        msg = f'paint_labels: ids must be >= 0 and values in 0..65535, got {bad}'
+        raise ConfigError(msg)
+    top = max([int(seg.max()) if seg.size else 0, *label_to_value.keys(), 0])
+    lut = np.zeros(top + 1, dtype=np.uint16)
+    for k, v in label_to_value.items():
+        lut[int(k)] = int(v)
+    return lut[seg]
