@@ -96,6 +96,22 @@ def register_segmenter(name: str, factory: SegmenterFactory | None = None,
     return _register
 
 
+PLUGIN_MODULES: tuple[str, ...] = ('rf_annotate_core.onnx_segmenter',)
+"""Modules that register segmenters when imported; imported on demand by
+:func:`make_segmenter` (they import this module, so this one cannot import them)."""
+
+
+def _load_plugins() -> None:
+    import importlib
+
+    for module in PLUGIN_MODULES:
+        try:
+            importlib.import_module(module)
+        except ModuleNotFoundError as err:
+            if err.name != module:
+                raise
+
+
 def make_segmenter(name: str, **options: object) -> Segmenter:
     """Build the segmenter registered as ``name`` with keyword ``options``.
 
@@ -104,6 +120,9 @@ def make_segmenter(name: str, **options: object) -> Segmenter:
             not accepted by that segmenter.
     """
     factory = SEGMENTERS.get(name)
+    if factory is None:
+        _load_plugins()
+        factory = SEGMENTERS.get(name)
     if factory is None:
         msg = f'Unknown segmenter {name!r}; known segmenters: {", ".join(sorted(SEGMENTERS))}'
         raise ConfigError(msg)

@@ -23,6 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--labels', type=Path, help='label map: JSON/YAML {EPC or prefix: class}')
     parser.add_argument('--segmenter', default='classical', help='segmenter name (classical, onnx)')
     parser.add_argument('--model', type=Path, help='ONNX model for --segmenter onnx')
+    parser.add_argument('--segmenter-option', action='append', default=[], metavar='KEY=VALUE',
+                        help='segmenter option, repeatable (e.g. providers=cuda, output=labels)')
     parser.add_argument('--matcher', default='coherent',
                         help='matcher name: coherent (default), paper, paper-unweighted, robust')
     parser.add_argument('--no-overlays', action='store_true', help='skip the overlay pictures')
@@ -41,10 +43,26 @@ def _config(args: argparse.Namespace) -> Any:
     from rf_annotate_core.pipeline import PipelineConfig
 
     options: dict[str, Any] = {}
+    for item in args.segmenter_option:
+        key, sep, value = item.partition('=')
+        if not sep or not key:
+            msg = f'--segmenter-option {item!r}: expected KEY=VALUE'
+            raise ConfigError(msg)
+        options[key] = _option_value(value)
     if args.model is not None:
         options['model'] = str(args.model)
     return PipelineConfig(segmenter=args.segmenter, segmenter_options=options,
                           matcher=args.matcher)
+
+
+def _option_value(text: str) -> Any:
+    """A KEY=VALUE option's value: JSON when it parses (numbers, true/false), else the text."""
+    import json
+
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
 
 
 def _options(args: argparse.Namespace) -> Any:
