@@ -81,6 +81,10 @@ class RegistrationConfig:
             pixel is hidden (by another object or by its own near side).
         merge_threshold_m: Two final candidates whose Chamfer distance (or, for a candidate
             lying on another one's surface, one-sided distance) is below this are one object.
+        handover_overlap: Two final candidates that share at least this share of the smaller
+            one's points ...
+        handover_max_together: ... and were seen in the same frame in at most this share of
+            the frames of the less seen one are one object whose candidate was started again.
         drop_after_frames: A candidate seen in fewer than ``min_seen_frames`` frames and missed
             in this many frames where it should have been visible is forgotten while streaming
             (it could no longer reach ``min_visible_fraction``); 0 keeps every candidate.
@@ -106,6 +110,8 @@ class RegistrationConfig:
     visible_point_fraction: float = 0.25
     occlusion_margin_m: float = 0.03
     merge_threshold_m: float = 0.015
+    handover_overlap: float = 0.15
+    handover_max_together: float = 0.25
     drop_after_frames: int = 30
     seed: int = 0
 
@@ -119,7 +125,7 @@ class RegistrationConfig:
                 raise ConfigError(msg)
         fractions = ('chamfer_trim', 'min_visible_fraction', 'visible_point_fraction',
                      'min_inlier_fraction', 'max_conflict_fraction',
-                     'min_reverse_inlier_fraction',
+                     'min_reverse_inlier_fraction', 'handover_overlap', 'handover_max_together',
                      'min_part_inlier_fraction')
         for name in fractions:
             value = getattr(self, name)
@@ -393,6 +399,7 @@ class InstanceRegistrar:
         kept = [_snapshot(c) for c in self._candidates if self._established(c)]
         kept = _merge_duplicates(kept, cfg)
         kept = _resolve_parts(kept, cfg)
+        kept = _merge_handovers(kept, cfg)
         return sorted(kept, key=lambda t: t.track_id)
 
     def _view(self, cand: _Candidate, frame: RGBDFrame) -> _View:
@@ -593,6 +600,42 @@ def _merge_duplicates(tracks: list[Track], cfg: RegistrationConfig) -> list[Trac
             if merged:
                 break
     return out
+
+
+def _merge_handovers(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
+    """Merge pairs that share surface but were (almost) never seen in the same frame.
+
+    That is one object whose candidate was lost (it left the view or turned a new side to the
+    camera) and started again; two objects side by side share little surface and are seen
+    together in most frames.
+    """
+    out = sorted(tracks, key=lambda t: -t.seen_count)
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                if _handover(out[i], out[j], cfg):
+                    out[i] = _combine(out[i], out[j], cfg)
+                    del out[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return out
+
+
+def _handover(a: Track, b: Track, cfg: RegistrationConfig) -> bool:
+    together = np.intersect1d(a.frame_indices, b.frame_indices).size
+    if together > cfg.handover_max_together * min(a.seen_count, b.seen_count):
+        return False
+    small, big = sorted((a, b), key=lambda t: t.points.shape[0])
+    bound = 4 * cfg.inlier_distance_m
+    if _box_gap(small.points.min(0), small.points.max(0), big.points.min(0),
+                big.points.max(0)) > bound:
+        return False
+    dist = nearest_distances(small.points, cKDTree(big.points), bound)
+    return float(np.mean(dist < cfg.inlier_distance_m)) >= cfg.handover_overlap
 
 
 def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:

@@ -158,7 +158,9 @@ class ClassicalConfig:
             cuts; about 2 sin(theta / 2) for a crease of angle theta.
         chroma_edge: Jump of chromaticity rgb / (r + g + b) that cuts, on bright pixels ...
         chroma_noise: ... plus this divided by r + g + b (0..765) of the darker pixel.
-        intensity_edge: Jump of log brightness that cuts where normals agree within 15 deg.
+        intensity_edge: Jump of log brightness that cuts where the surface normals a few
+            pixels either side agree within ``flat_angle_deg`` (an albedo edge, not shading).
+        flat_angle_deg: See ``intensity_edge`` (deg).
         erode_px: The uncut pixels are eroded by this many pixels before connected components
             are taken, so objects touching in a narrow neck (tangent cylinder tops) separate.
         min_area_fraction: Components smaller than this fraction of the image are not
@@ -190,6 +192,7 @@ class ClassicalConfig:
     chroma_edge: float = 0.035
     chroma_noise: float = 6.0
     intensity_edge: float = 0.25
+    flat_angle_deg: float = 15.0
     erode_px: int = 1
     min_area_fraction: float = 2.5e-4
     max_object_extent_m: float = 0.6
@@ -535,7 +538,7 @@ def _colour_edges(color: NDArray[np.uint8], normals: NDArray[np.float32],
     """
     rgb = color.astype(np.float32)
     cut = np.zeros(mask.shape, dtype=bool)
-    cos_same = np.float32(np.cos(np.deg2rad(15.0)))
+    cos_same = np.float32(np.cos(np.deg2rad(cfg.flat_angle_deg)))
     for axis, along in ((-2, 1), (-1, 0)):
         smooth = np.stack([ndimage.uniform_filter1d(rgb[..., k], 3, axis=along, mode='nearest')
                            for k in range(3)])

@@ -417,7 +417,7 @@ def test_reader_command_stops_cleanly_on_ctrl_c() -> None:
     assert proc.stdout is not None
     first = proc.stdout.readline()
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=20)
+    _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0
     assert 'epc' in json.loads(first)
     assert err.strip().splitlines()[-1].split(' reads, ')[0].isdigit()

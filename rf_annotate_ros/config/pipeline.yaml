@@ -21,7 +21,7 @@
         # Cap on the points of one candidate cloud in X-hat.
         max_track_points: 6000
         # Labelled regions with fewer pixels are not instances.
-        min_instance_pixels: 150
+        min_instance_pixels: 40
         # Only every ``pixel_stride``-th pixel along rows and columns is back-projected (the voxel
         # grid is coarser than the pixels anyway).
         pixel_stride: 2
@@ -49,7 +49,7 @@
         min_part_inlier_fraction: 0.85
         # Candidates of X-hat seen in less than this share of the frames in which they should have
         # been visible are pruned from X.
-        min_visible_fraction: 0.3
+        min_visible_fraction: 0.5
         # Candidates seen in fewer frames are pruned from X.
         min_seen_frames: 3
         # A candidate should have been visible in a frame when at least this share of its points
@@ -62,6 +62,11 @@
         # Two final candidates whose Chamfer distance (or, for a candidate lying on another one's
         # surface, one-sided distance) is below this are one object.
         merge_threshold_m: 0.015
+        # Two final candidates that share at least this share of the smaller one's points ...
+        handover_overlap: 0.15
+        # ... and were seen in the same frame in at most this share of the frames of the less seen
+        # one are one object whose candidate was started again.
+        handover_max_together: 0.25
         # A candidate seen in fewer than ``min_seen_frames`` frames and missed in this many frames
         # where it should have been visible is forgotten while streaming (it could no longer reach
         # ``min_visible_fraction``); 0 keeps every candidate.
