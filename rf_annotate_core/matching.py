@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 
 from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.plugins import import_plugins
 from rf_annotate_core.profiles import (
     ProfileConfig,
     differential,
@@ -484,21 +485,11 @@ def register_matcher(matcher: Matcher) -> Matcher:
     return matcher
 
 
-def _load_plugins() -> None:
-    import importlib
-
-    for module in PLUGIN_MODULES:
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as err:
-            if err.name != module:
-                raise
-
 
 def get_matcher(name: str) -> Matcher:
     """The registered matcher called ``name``."""
     if name not in MATCHERS:
-        _load_plugins()
+        import_plugins(PLUGIN_MODULES)
     try:
         return MATCHERS[name]
     except KeyError:

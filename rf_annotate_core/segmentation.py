@@ -42,10 +42,13 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.plugins import import_plugins
 from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
 
 LabelImage = NDArray[np.int32]
 _REFERENCE_ROWS = 480
+_PREVIEW_POINTS = 300
+_PREVIEW_KEEP = 12
 
 
 @runtime_checkable
@@ -101,16 +104,6 @@ PLUGIN_MODULES: tuple[str, ...] = ('rf_annotate_core.onnx_segmenter',)
 :func:`make_segmenter` (they import this module, so this one cannot import them)."""
 
 
-def _load_plugins() -> None:
-    import importlib
-
-    for module in PLUGIN_MODULES:
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as err:
-            if err.name != module:
-                raise
-
 
 def make_segmenter(name: str, **options: object) -> Segmenter:
     """Build the segmenter registered as ``name`` with keyword ``options``.
@@ -121,7 +114,7 @@ def make_segmenter(name: str, **options: object) -> Segmenter:
     """
     factory = SEGMENTERS.get(name)
     if factory is None:
-        _load_plugins()
+        import_plugins(PLUGIN_MODULES)
         factory = SEGMENTERS.get(name)
     if factory is None:
         msg = f'Unknown segmenter {name!r}; known segmenters: {", ".join(sorted(SEGMENTERS))}'
@@ -190,7 +183,7 @@ class ClassicalConfig:
     crease_step_px: int = 4
     crease_threshold: float = 0.35
     chroma_edge: float = 0.035
-    chroma_noise: float = 6.0
+    chroma_noise: float = 10.0
     intensity_edge: float = 0.25
     flat_angle_deg: float = 15.0
     erode_px: int = 1
@@ -302,16 +295,18 @@ class _Rays:
 
     ru: NDArray[np.float32]
     rv: NDArray[np.float32]
+    fx: float
+    fy: float
 
     @classmethod
     def of(cls, intrinsics: CameraIntrinsics, shape: tuple[int, ...]) -> _Rays:
         h, w = shape[:2]
         ru = ((np.arange(w) - intrinsics.cx) / intrinsics.fx).astype(np.float32)[None, :]
         rv = ((np.arange(h) - intrinsics.cy) / intrinsics.fy).astype(np.float32)[:, None]
-        return cls(ru, rv)
+        return cls(ru, rv, intrinsics.fx, intrinsics.fy)
 
     def crop(self, box: tuple[slice, slice]) -> _Rays:
-        return _Rays(self.ru[:, box[1]], self.rv[box[0], :])
+        return _Rays(self.ru[:, box[1]], self.rv[box[0], :], self.fx, self.fy)
 
     def points(self, z: NDArray[np.float32]) -> NDArray[np.float32]:
         """(3, h, w) camera-frame points of a depth image."""
@@ -333,8 +328,9 @@ class _Crop:
 
 
 def _segment_crop(c: _Crop, cfg: ClassicalConfig, min_area: int) -> LabelImage:
-    pts = c.rays.points(_smoothed_depth(c.z, c.above, cfg.normal_window_px))
-    normals = _normals(pts, cfg.normal_step_px)
+    zs = _smoothed_depth(c.z, c.above, cfg.normal_window_px)
+    pts = c.rays.points(zs)
+    normals = _normals(zs, c.rays, cfg.normal_step_px)
     cut = _depth_edges(c.z, c.above, cfg)
     cut |= _crease_edges(pts, normals, c.above, cfg.crease_step_px, cfg.crease_threshold)
     cut |= _colour_edges(c.color, normals, c.above, cfg)
@@ -378,14 +374,11 @@ def fit_support_plane(depth: NDArray[np.float32], valid: NDArray[np.bool_],
     v, u = np.divmod(idx, depth.shape[1])
     pts = backproject_pixels(u, v, depth.ravel()[idx], intrinsics)
     normals, offsets = _plane_hypotheses(pts, config.plane_iterations, rng)
-    counts = (np.abs(pts @ normals.T + offsets) < config.plane_distance_m).sum(axis=0)
-    if config.up_world is not None:
-        up = np.asarray(t_world_camera, dtype=np.float64)[:3, :3].T @ np.asarray(config.up_world)
-        up /= max(float(np.linalg.norm(up)), 1e-12)
-        level = np.abs(normals @ up) >= np.cos(np.deg2rad(config.max_plane_tilt_deg))
-        if np.any(level & (counts >= 3)):
-            counts = np.where(level, counts, -1)
-    best = int(np.argmax(counts))
+    level = _level(normals, t_world_camera, config)
+    preview = _prefer(_inlier_counts(pts[:_PREVIEW_POINTS], normals, offsets, config), level)
+    keep = np.argsort(-preview, kind='stable')[:_PREVIEW_KEEP]
+    normals, offsets, level = normals[keep], offsets[keep], level[keep]
+    best = int(np.argmax(_prefer(_inlier_counts(pts, normals, offsets, config), level)))
     normal, offset = normals[best], float(offsets[best])
     for _ in range(2):
         inliers = pts[np.abs(pts @ normal + offset) < config.plane_distance_m]
@@ -394,6 +387,28 @@ def fit_support_plane(depth: NDArray[np.float32], valid: NDArray[np.bool_],
         normal, offset = _least_squares_plane(inliers, normal)
     fraction = float(np.mean(np.abs(pts @ normal + offset) < config.plane_distance_m))
     return Plane(normal, offset, fraction)
+
+
+def _inlier_counts(pts: NDArray[np.float64], normals: NDArray[np.float64],
+                   offsets: NDArray[np.float64], config: ClassicalConfig) -> NDArray[np.int64]:
+    return (np.abs(pts @ normals.T + offsets) < config.plane_distance_m).sum(axis=0)
+
+
+def _level(normals: NDArray[np.float64], t_world_camera: NDArray[np.float64],
+           config: ClassicalConfig) -> NDArray[np.bool_]:
+    """Which plane normals (camera frame) lie within the tilt limit of the world's up axis."""
+    if config.up_world is None:
+        return np.ones(normals.shape[0], dtype=bool)
+    up = np.asarray(t_world_camera, dtype=np.float64)[:3, :3].T @ np.asarray(config.up_world)
+    up /= max(float(np.linalg.norm(up)), 1e-12)
+    return np.abs(normals @ up) >= np.cos(np.deg2rad(config.max_plane_tilt_deg))
+
+
+def _prefer(counts: NDArray[np.int64], level: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """Inlier counts with non-level planes ranked last, if a level plane has any support."""
+    if np.any(level & (counts >= 3)):
+        return np.where(level, counts, -1)
+    return counts
 
 
 def backproject_pixels(u: NDArray[np.integer], v: NDArray[np.integer],
@@ -450,19 +465,20 @@ def _smoothed_depth(z: NDArray[np.float32], mask: NDArray[np.bool_], window: int
     return np.where(weight > 0, total / np.maximum(weight, np.float32(1e-6)), z)
 
 
-def _normals(pts: NDArray[np.float32], step: int) -> NDArray[np.float32]:
-    """(3, h, w) unit normals from central differences of (3, h, w) points, facing the camera."""
-    du = np.zeros_like(pts)
-    dv = np.zeros_like(pts)
-    du[:, :, step:-step] = pts[:, :, 2 * step:] - pts[:, :, :-2 * step]
-    dv[:, step:-step] = pts[:, 2 * step:] - pts[:, :-2 * step]
-    n = np.stack([du[1] * dv[2] - du[2] * dv[1],
-                  du[2] * dv[0] - du[0] * dv[2],
-                  du[0] * dv[1] - du[1] * dv[0]])
-    norm = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
-    facing = n[0] * pts[0] + n[1] * pts[1] + n[2] * pts[2]
-    n *= np.where(facing > 0, -1.0, 1.0).astype(np.float32) / np.maximum(norm, np.float32(1e-12))
-    return n
+def _normals(z: NDArray[np.float32], rays: _Rays, step: int) -> NDArray[np.float32]:
+    """(3, h, w) unit normals of a depth image, facing the camera.
+
+    For P = z (x', y', 1) with x' = (u - cx) / fx, y' = (v - cy) / fy, the cross product of
+    dP/du and dP/dv is parallel to (a, b, -(x' a + y' b + z)) with a = fx dz/du and
+    b = fy dz/dv; the depth gradient comes from central differences over ``step`` pixels.
+    """
+    a = np.zeros_like(z)
+    b = np.zeros_like(z)
+    a[:, step:-step] = (z[:, 2 * step:] - z[:, :-2 * step]) * np.float32(rays.fx / (2 * step))
+    b[step:-step] = (z[2 * step:] - z[:-2 * step]) * np.float32(rays.fy / (2 * step))
+    c = -(rays.ru * a + rays.rv * b + z)
+    inv = np.float32(1.0) / np.maximum(np.sqrt(a * a + b * b + c * c), np.float32(1e-12))
+    return np.stack([a * inv, b * inv, c * inv])
 
 
 def _pairs(a: NDArray[Any], step: int, axis: int) -> tuple[NDArray[Any], NDArray[Any]]:
@@ -533,27 +549,26 @@ def _colour_edges(color: NDArray[np.uint8], normals: NDArray[np.float32],
 
     Chromaticity rgb / (r + g + b) does not change with shading under white light, so only a
     change of albedo moves it; the threshold grows as the pixels darken, where sensor noise
-    moves it more. Colour is averaged over 3 pixels along the edge direction only, and p - 1
-    is compared with p + 1, so an edge blurred over two pixels still shows its whole jump.
+    moves it more. Comparing p - 1 with p + 1 sees the whole jump of an edge blurred over two
+    pixels.
     """
-    rgb = color.astype(np.float32)
+    rgb = np.moveaxis(color, -1, 0).astype(np.float32)
+    total = rgb[0] + rgb[1] + rgb[2] + np.float32(3.0)
+    chroma = rgb / total
+    log_i = np.log(total + np.float32(30.0))
+    noise = np.float32(cfg.chroma_noise) / total
     cut = np.zeros(mask.shape, dtype=bool)
     cos_same = np.float32(np.cos(np.deg2rad(cfg.flat_angle_deg)))
-    for axis, along in ((-2, 1), (-1, 0)):
-        smooth = np.stack([ndimage.uniform_filter1d(rgb[..., k], 3, axis=along, mode='nearest')
-                           for k in range(3)])
-        total = smooth[0] + smooth[1] + smooth[2] + np.float32(3.0)
-        chroma = smooth / total
-        log_i = np.log(total + np.float32(30.0))
+    for axis in (-2, -1):
         cp_, cq_ = _pairs(chroma, 2, axis)
-        tp, tq = _pairs(total, 2, axis)
+        np_, nq_ = _pairs(noise, 2, axis)
         lp, lq = _pairs(log_i, 2, axis)
         mp, mq = _pairs(mask, 2, axis)
         diff = np.abs(cp_ - cq_)
         dchroma = np.maximum(np.maximum(diff[0], diff[1]), diff[2])
-        limit = cfg.chroma_edge + cfg.chroma_noise / np.minimum(tp, tq)
+        edge = dchroma > np.maximum(np_, nq_) + np.float32(cfg.chroma_edge)
         flat = _middle(_flat_across(normals, cfg.crease_step_px, axis, cos_same), axis)
-        edge = (dchroma > limit) | (flat & (np.abs(lp - lq) > cfg.intensity_edge))
+        edge |= flat & (np.abs(lp - lq) > cfg.intensity_edge)
         middle = _middle(cut, axis)
         middle |= mp & mq & edge
     return cut
