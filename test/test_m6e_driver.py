@@ -411,9 +411,12 @@ def test_reader_command_without_a_port_asks_for_one(capsys: pytest.CaptureFixtur
 
 def test_reader_command_stops_cleanly_on_ctrl_c() -> None:
     env = dict(os.environ, PYTHONPATH=str(REPO))
+    # A test run started in the background inherits an ignored SIGINT, and Python then
+    # installs no KeyboardInterrupt handler: give the child the default disposition.
     proc = subprocess.Popen([sys.executable, '-m', 'rf_annotate_core.cli', 'reader', '--emulate',
                              '--json'], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env, cwd=REPO)
+                            text=True, env=env, cwd=REPO,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     assert proc.stdout is not None
     first = proc.stdout.readline()
     proc.send_signal(signal.SIGINT)
