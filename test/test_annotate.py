@@ -1,10 +1,9 @@
 """Bag replay: annotate the shipped recordings end to end and score them like the paper.
 
 Floors are regression guards set below the scores measured when they were written with the
-default (coherent) matcher: instance recall 1.00 / 0.75 / 1.00, matching precision
-1.00 / 0.75 / 1.00, mask F 0.98 / 0.68 / 0.95 (free / touching / stacked; in `touching` one
-object is split into two tracks). One wrong assignment out of four or five tags stays above
-the touching and stacked precision floors.
+default (coherent) matcher: instance recall 1.00 / 1.00 / 1.00, matching precision
+1.00 / 1.00 / 1.00, mask F 0.98 / 0.90 / 0.95 (free / touching / stacked). One wrong
+assignment out of four or five tags stays above the touching and stacked precision floors.
 """
 
 from __future__ import annotations
@@ -24,7 +23,7 @@ from rf_annotate_core.output import read_png16
 
 FLOORS = {  # instance recall, matching precision, mask F
     'free': (0.95, 0.99, 0.90),
-    'touching': (0.70, 0.70, 0.60),
+    'touching': (0.95, 0.74, 0.80),
     'stacked': (0.95, 0.74, 0.85),
 }
 
