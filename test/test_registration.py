@@ -1,0 +1,216 @@
+"""Tests of Chamfer distances, back-projection and streaming instance registration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+from test_segmentation import (
+    BLUE,
+    GREEN,
+    RED,
+    YELLOW,
+    Box,
+    Cylinder,
+    Tabletop,
+    camera_at,
+    intrinsics,
+)
+
+from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.registration import (
+    InstanceRegistrar,
+    RegistrationConfig,
+    Track,
+    backproject_instances,
+    chamfer_distance,
+    voxel_downsample,
+)
+from rf_annotate_core.types import RGBDFrame
+
+OBJECTS: list[Box | Cylinder] = [
+    Box((0.12, 0.08, 0.10), (-0.15, 0.05), RED, yaw=0.4),
+    Cylinder(0.04, 0.15, (0.10, 0.12), GREEN),
+    Box((0.06, 0.06, 0.06), (0.05, -0.15), BLUE, yaw=-0.2)]
+SCENE = Tabletop(OBJECTS)
+INTR = intrinsics(320, 240)
+
+
+def patch(spacing: float = 0.002, size: float = 0.2) -> NDArray[np.float64]:
+    """A square grid of points in the plane z = 0 (m)."""
+    g = np.arange(0.0, size, spacing)
+    x, y = np.meshgrid(g, g)
+    return np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+
+
+def sequence(n: int = 30, seed: int = 0) -> list[tuple[RGBDFrame, NDArray[np.int32]]]:
+    """Frames of SCENE from a camera sweeping 1.2 rad around it, with ground-truth labels."""
+    return [SCENE.render(camera_at(0.3 + 1.2 * k / (n - 1), distance=0.75 + 0.1 * np.sin(k)),
+                         INTR, index=k, seed=seed) for k in range(n)]
+
+
+def relabelled(labels: NDArray[np.int32], rng: np.random.Generator,
+               ) -> tuple[NDArray[np.int32], dict[int, int]]:
+    """Labels with the object ids shuffled (as a segmenter numbers them), and object -> label."""
+    ids = np.arange(1, len(OBJECTS) + 1)
+    new = rng.permutation(ids) + 10
+    lut = np.zeros(len(OBJECTS) + 1, dtype=np.int32)
+    lut[ids] = new
+    return lut[labels], {int(k): int(v) for k, v in zip(ids, new)}
+
+
+def world_disc(frame: RGBDFrame, centre: tuple[float, float, float], radius: float,
+               ) -> NDArray[np.bool_]:
+    """Pixels whose back-projected world point lies within ``radius`` of ``centre`` (m)."""
+    cam = np.linalg.inv(frame.t_world_camera) @ np.array([*centre, 1.0])
+    z = frame.depth
+    u, v = np.meshgrid(np.arange(z.shape[1]), np.arange(z.shape[0]))
+    x = (u - frame.intrinsics.cx) * z / frame.intrinsics.fx
+    y = (v - frame.intrinsics.cy) * z / frame.intrinsics.fy
+    near = (x - cam[0]) ** 2 + (y - cam[1]) ** 2 + (z - cam[2]) ** 2 < radius**2
+    return near & (z > 0)
+
+
+def nearest_object(track: Track) -> int:
+    return int(np.argmin([np.linalg.norm(track.centroid - o.centre) for o in OBJECTS])) + 1
+
+
+# -- Chamfer distance --------------------------------------------------------------------------
+
+@pytest.mark.parametrize('one_sided', [False, True])
+def test_chamfer_distance_of_a_patch_and_its_copy_shifted_along_its_normal_is_the_shift(
+        one_sided: bool) -> None:
+    rot = Rotation.from_euler('xyz', [0.3, -0.5, 1.1]).as_matrix()
+    a = patch() @ rot.T
+    b = (patch() + np.array([0.0, 0.0, 0.007])) @ rot.T
+    assert chamfer_distance(a, b, one_sided=one_sided) == pytest.approx(0.007, abs=1e-9)
+
+
+def test_chamfer_distance_of_a_cloud_with_itself_is_zero_and_with_no_points_is_infinite() -> None:
+    a = patch()
+    assert chamfer_distance(a, a) == 0.0
+    assert chamfer_distance(a, np.zeros((0, 3))) == float('inf')
+
+
+def test_one_sided_chamfer_of_a_part_to_its_whole_is_zero_but_not_the_reverse() -> None:
+    whole = patch()
+    part = whole[whole[:, 0] < 0.05]
+    assert chamfer_distance(part, whole, one_sided=True) == 0.0
+    assert chamfer_distance(whole, part, one_sided=True) > 0.04
+    assert chamfer_distance(part, whole) > 0.02
+
+
+def test_chamfer_distance_rejects_arrays_that_are_not_n_by_3() -> None:
+    with pytest.raises(ConfigError, match=r'\(n, 3\)'):
+        chamfer_distance(np.zeros((4, 2)), np.zeros((4, 3)))
+
+
+def test_voxel_downsample_keeps_the_mean_point_of_each_voxel() -> None:
+    pts = np.array([[0.001, 0.001, 0.001], [0.003, 0.003, 0.003], [0.012, 0.0, 0.0]])
+    out = voxel_downsample(pts, 0.005)
+    np.testing.assert_allclose(out, [[0.002, 0.002, 0.002], [0.012, 0.0, 0.0]])
+
+
+# -- back-projection ---------------------------------------------------------------------------
+
+def test_backproject_instances_drops_depth_beyond_the_cutoff() -> None:
+    frame, _ = Tabletop([]).render(camera_at(0.0, distance=1.0), INTR, noise=False)
+    labels = np.ones(frame.depth.shape, dtype=np.int32)
+    near = backproject_instances(frame, labels, RegistrationConfig(depth_cutoff_m=1.1))
+    assert near
+    assert np.all(np.linalg.norm(near[0].points_world - frame.t_world_camera[:3, 3], axis=1)
+                  < 1.1 / np.cos(np.deg2rad(40)))
+    assert backproject_instances(frame, labels, RegistrationConfig(depth_cutoff_m=0.5)) == []
+
+
+def test_backproject_instances_rejects_labels_of_another_size() -> None:
+    frame, _ = Tabletop([]).render(camera_at(0.0), INTR, noise=False)
+    with pytest.raises(ConfigError, match='differ in size'):
+        backproject_instances(frame, np.zeros((10, 10), dtype=np.int32), RegistrationConfig())
+
+
+# -- registrar ---------------------------------------------------------------------------------
+
+def test_registrar_keeps_one_track_per_object_with_consistent_ids_and_prunes_a_spurious_one(
+        ) -> None:
+    rng = np.random.default_rng(5)
+    reg = InstanceRegistrar()
+    ids_of_object: dict[int, set[int]] = {k: set() for k in range(1, len(OBJECTS) + 1)}
+    spurious_ids = set()
+    for frame, truth in sequence():
+        labels, label_of = relabelled(truth, rng)
+        if frame.index in (10, 11):
+            labels[world_disc(frame, (0.25, -0.25, 0.0), 0.025)] = 99
+        for inst, cid in reg.add_frame(frame, labels):
+            if inst.label == 99:
+                spurious_ids.add(cid)
+            else:
+                obj = next(k for k, v in label_of.items() if v == inst.label)
+                ids_of_object[obj].add(cid)
+    assert all(len(v) == 1 for v in ids_of_object.values()), ids_of_object
+    tracks = reg.tracks()
+    assert sorted(t.track_id for t in tracks) == sorted(next(iter(v))
+                                                       for v in ids_of_object.values())
+    assert len(spurious_ids) == 1
+    assert not spurious_ids & {t.track_id for t in tracks}
+    assert sorted(nearest_object(t) for t in tracks) == [1, 2, 3]
+    for t in tracks:
+        assert t.seen_count == 30
+        assert t.expected_count == 30
+        np.testing.assert_array_equal(t.frame_indices, np.arange(30))
+        assert t.frame_centroids.shape == (30, 3)
+        assert np.linalg.norm(t.centroid - OBJECTS[nearest_object(t) - 1].centre) < 0.06
+
+
+def test_tracks_can_be_read_mid_stream_without_changing_the_registrar() -> None:
+    reg = InstanceRegistrar()
+    frames = sequence(12)
+    for frame, truth in frames[:8]:
+        reg.add_frame(frame, truth)
+    before = reg.candidate_count
+    first = reg.tracks()
+    assert [t.track_id for t in reg.tracks()] == [t.track_id for t in first]
+    assert reg.candidate_count == before
+    for frame, truth in frames[8:]:
+        reg.add_frame(frame, truth)
+    assert [t.seen_count for t in reg.tracks()] == [12, 12, 12]
+
+
+def test_an_object_split_in_two_in_some_frames_stays_one_track() -> None:
+    reg = InstanceRegistrar()
+    for frame, truth in sequence(20):
+        labels = truth.copy()
+        if 5 <= frame.index < 9:
+            cols = np.arange(labels.shape[1])[None, :]
+            box = labels == 1
+            cut = int(np.median(np.nonzero(box)[1]))
+            labels[box & (cols >= cut)] = 8
+        reg.add_frame(frame, labels)
+    assert sorted(nearest_object(t) for t in reg.tracks()) == [1, 2, 3]
+
+
+def test_two_objects_segmented_as_one_in_a_few_frames_stay_two_tracks() -> None:
+    reg = InstanceRegistrar()
+    for frame, truth in sequence(20):
+        labels = truth.copy()
+        if frame.index in (6, 7, 12):
+            labels[labels == 3] = 1
+        reg.add_frame(frame, labels)
+    tracks = reg.tracks()
+    assert sorted(nearest_object(t) for t in tracks) == [1, 2, 3]
+    assert {t.seen_count for t in tracks} == {17, 20}
+
+
+def test_an_object_first_seen_on_the_far_side_of_the_sweep_gets_its_own_track() -> None:
+    scene = Tabletop([*OBJECTS, Box((0.05, 0.05, 0.12), (0.3, -0.3), YELLOW)])
+    reg = InstanceRegistrar()
+    for k in range(16):
+        frame, truth = scene.render(camera_at(0.2 * k, distance=0.8), INTR, index=k)
+        reg.add_frame(frame, truth)
+    assert len(reg.tracks()) == 4
+
+
+def test_registration_config_rejects_a_non_positive_voxel_size() -> None:
+    with pytest.raises(ConfigError, match='voxel_size_m'):
+        RegistrationConfig(voxel_size_m=0.0)
