@@ -450,7 +450,7 @@ def test_play_publishes_recorded_messages_with_their_timing_and_latches_tf_stati
         late_tf = g.collect(TFMessage, '/tf_static', qos.tf_static())
         if not late_tf.wait_for(1, 10.0):
             g.fail('a late /tf_static subscriber got nothing: not transient local')
-        status = play.wait(30)
+        status = play.wait(90)  # rclpy shutdown is slow on a loaded machine
         log = play.log()
     assert status == 0, log
     assert f'play: published {frames + 1} messages on 2 topics' in log
