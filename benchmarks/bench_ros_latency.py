@@ -17,6 +17,7 @@ itself inside ``unshare -n`` when needed).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -46,8 +47,12 @@ def simulate(frames: int, width: int, height: int) -> Path:
     return bag
 
 
-def run_rate(bag: Path, rate: float, tmp: Path) -> dict[str, float]:
-    """Play ``bag`` at ``rate`` through the graph; latency figures (s) and drop counts."""
+def run_rate(bag: Path, rate: float, tmp: Path, max_rows: int = 0) -> dict[str, float]:
+    """Play ``bag`` at ``rate`` through the graph; latency figures (s) and drop counts.
+
+    ``max_rows`` > 0 has the registrar segment frames taller than that at a fraction of their
+    resolution (``ClassicalConfig.max_rows``).
+    """
     from rf_annotate_ros import qos
 
     with rh.graph(tmp / f'rate{rate:g}', f'bench{rate:g}', print_logs=False) as g:
@@ -56,7 +61,9 @@ def run_rate(bag: Path, rate: float, tmp: Path) -> dict[str, float]:
         colours = g.collect(Image, COLOR, qos.sensor())
         masks = g.collect(Image, MASK, qos.output())
         g.start_node('matcher', {'finalize_after_idle_s': 0.0})
-        g.start_node('instance_registrar')
+        g.start_node('instance_registrar',
+                     {'pipeline.segmenter_options': json.dumps({'max_rows': max_rows})}
+                     if max_rows else None)
         g.start_node('camera_pose_bridge')
         g.start_node('rfid_reader', {'source': 'replay', 'bag': str(bag), 'rate': rate,
                                      'wait_for_subscribers': 2})
@@ -93,6 +100,9 @@ def main() -> int:
     parser.add_argument('--width', type=int, default=640)
     parser.add_argument('--height', type=int, default=480)
     parser.add_argument('--rates', type=float, nargs='+', default=[1.0, 2.0])
+    parser.add_argument('--max-rows', type=int, default=0,
+                        help='segment frames taller than this at a fraction of their resolution '
+                             '(0: full resolution, the default of the pipeline)')
     args = parser.parse_args()
     if not rh.private_netns():
         reason = rh.unshare_problem()
@@ -108,10 +118,12 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for rate in args.rates:
             print(f'playing {bag.name} at {rate:g}x ...', flush=True)
-            rows.append((rate, run_rate(bag, rate, Path(tmp))))
+            rows.append((rate, run_rate(bag, rate, Path(tmp), args.max_rows)))
     load = ', '.join(f'{x:.1f}' for x in os.getloadavg())
+    seg = (f'segmentation at <= {args.max_rows} rows' if args.max_rows
+           else 'full-resolution segmentation')
     print(f'\nlatency colour -> labelled mask, {args.width}x{args.height}, {args.frames} frames '
-          f'at 15 Hz; {os.cpu_count()} cores, load average {load}')
+          f'at 15 Hz, {seg}; {os.cpu_count()} cores, load average {load}')
     print(f'{"rate":>5} {"colour s":>9} {"masks":>7} {"dropped":>8} {"median s":>9} '
           f'{"p95 s":>8} {"max s":>8}')
     for rate, r in rows:

@@ -112,22 +112,26 @@ def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None
         n_color = sum(c.msgcount for c in rec._connections(options.topics.color,
                                                            ('sensor_msgs/msg/Image',)))
         thumbs: dict[int, bytes] = {}
+        thumbs_s = 0.0
         decode_s = time.perf_counter() - t0
+        t_loop = time.perf_counter()
         for frame in _progress(rec.frames(), n_color, options.progress, bag.name):
             t1 = time.perf_counter()
             annotator.add_frame(frame)
+            t2 = time.perf_counter()
             if options.overlays and frame.index % max(1, options.overlay_stride) == 0:
                 thumbs[frame.index] = out_mod.jpeg_bytes(frame.color)
+            thumbs_s += time.perf_counter() - t2
             decode_s -= time.perf_counter() - t1
-        decode_s += time.perf_counter() - t0
+        decode_s += time.perf_counter() - t_loop
         if not annotator.records:
             msg = f'{bag}: no usable frames'
             raise BagError(msg)
         result = annotator.solve()
         t_write = time.perf_counter()
         tags = write_output(out, bag, annotator, result, options, thumbs)
-        timings = {'bag decode': max(0.0, decode_s - sum(annotator.timings.values())),
-                   **annotator.timings, 'output writing': time.perf_counter() - t_write}
+        timings = {'bag decode': decode_s, **annotator.timings,
+                   'output writing': time.perf_counter() - t_write + thumbs_s}
         matched_ids = set(result.epc_of_track)
         return AnnotateSummary(
             bag=bag, out=out, frames=len(annotator.records), recording_s=_span_s(annotator),
@@ -151,6 +155,10 @@ def _progress(items: Any, total: int, enabled: bool, name: str) -> Any:
     from tqdm import tqdm
 
     return tqdm(items, total=total, desc=f'annotate {name}', unit='frame', leave=False)
+
+
+SHEET_PICTURES = 12
+"""Overlays on the contact sheet ``overlays/summary.jpg``, evenly spaced over the scene."""
 
 
 def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneResult,
@@ -177,31 +185,34 @@ def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneR
     images: list[dict[str, Any]] = []
     annotations: list[dict[str, Any]] = []
     sheet: list[NDArray[np.uint8]] = []
+    overlaid = sorted(thumbs)
+    on_sheet = set(overlaid[::max(1, len(overlaid) // SHEET_PICTURES)][:SHEET_PICTURES])
     with OutputDirectory(out) as od:
         for rec in annotator.records:
-            labels = annotator.labelled_mask(rec, result)
+            seg = rec.labels()
+            labels = annotator.labelled_mask(rec, result, seg)
             name = f'{rec.index:06d}.png'
             out_mod.write_png16(od.path(out_mod.MASKS, name), labels)
             out_mod.write_png16(od.path(out_mod.TRACK_MASKS, name),
-                                annotator.track_mask(rec, result))
+                                annotator.track_mask(rec, result, seg))
             h, w = rec.shape
             images.append({'id': rec.index + 1, 'file_name': f'{out_mod.MASKS}/{name}',
                            'width': w, 'height': h, 'stamp_ns': int(rec.stamp_ns)})
             annotations.extend(_annotations(rec.index + 1, labels, result, category_id,
                                             label_map, track_of_epc, len(annotations)))
             if rec.index in thumbs:
-                pic = out_mod.overlay_image(out_mod.from_jpeg(thumbs[rec.index]), labels, names,
-                                            len(result.epcs))
+                pic = out_mod.overlay_image(out_mod.from_jpeg(thumbs.pop(rec.index)), labels,
+                                            names, len(result.epcs))
                 from PIL import Image
 
                 Image.fromarray(pic).save(od.path(out_mod.OVERLAYS, f'{rec.index:06d}.jpg'),
                                           quality=90)
-                sheet.append(pic)
+                if rec.index in on_sheet:  # keep only the contact sheet's few pictures
+                    sheet.append(out_mod.thumbnail(pic))
         if sheet:
             from PIL import Image
 
-            step = max(1, len(sheet) // 12)
-            Image.fromarray(out_mod.contact_sheet(sheet[::step][:12])).save(
+            Image.fromarray(out_mod.contact_sheet(sheet)).save(
                 od.path(out_mod.OVERLAYS, 'summary.jpg'), quality=90)
         od.write_json('annotations.json', {
             'info': {'description': f'RF-Annotate labels of {bag.name}', 'version': '1.0'},
@@ -225,15 +236,16 @@ def _annotations(image_id: int, labels: NDArray[np.uint16], result: SceneResult,
                  category_id: dict[str, int], label_map: LabelMap, track_of_epc: dict[str, int],
                  first_id: int) -> list[dict[str, Any]]:
     anns: list[dict[str, Any]] = []
-    for value in np.unique(labels):
-        if value == 0:
-            continue
+    counts = np.bincount(labels.ravel())
+    present = np.flatnonzero(counts)
+    labels_t = np.ascontiguousarray(labels.T)  # masks come out column-major, as RLE wants
+    for value in present[present > 0].tolist():
         epc = result.epcs[int(value) - 1]
-        mask = labels == value
+        mask = (labels_t == value).T
         tid = track_of_epc[epc]
         anns.append({'id': first_id + len(anns) + 1, 'image_id': image_id,
                      'category_id': category_id[label_map.category_of(epc)],
-                     'segmentation': out_mod.encode_rle(mask), 'area': int(mask.sum()),
+                     'segmentation': out_mod.encode_rle(mask), 'area': int(counts[value]),
                      'bbox': out_mod.bbox_of(mask), 'iscrowd': 0, 'epc': epc,
                      'track_id': int(tid), 'score': round(result.confidence_of_track[tid], 4),
                      'label': int(value)})

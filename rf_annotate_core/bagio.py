@@ -165,39 +165,33 @@ class Recording:
 
     def _read_static(self) -> StaticScene:
         t = self.topics
+        tf_conns = self._connections(t.tf_static, ('tf2_msgs/msg/TFMessage',))
+        pose_conns = self._connections(t.pose, POSE_TYPES)
+        tag_conns = self._connections(t.tag_reads, (TAG_READ_ARRAY,))
+        kind = {t.tf_static: 'tf', t.pose: 'pose', t.tag_reads: 'tags'}
         tree = TransformTree()
-        for _c, msg in self._messages(self._connections(t.tf_static, ('tf2_msgs/msg/TFMessage',))):
-            for parent, child, tf in cv.tf_message_to_edges(msg):
-                tree.add(parent, child, tf)
         poses = PoseBuffer(max_gap_ns=self.sync.max_pose_gap_ns)
         tracker = t.tracker_frame
-        for _c, msg in self._messages(self._connections(t.pose, POSE_TYPES)):
-            stamp, _parent, child, pose = cv.pose_message_to_matrix(msg)
-            tracker = tracker or child
-            if not np.all(np.isfinite(pose)):
-                self.stats.skip('pose with NaN', f'{t.pose} at {stamp} ns')
-                continue
-            poses.add(stamp, pose)
+        parts: list[TagReads] = []
+        antenna = ''
+        # one pass over the bag for all three topics (each pass decompresses every chunk)
+        for conn, msg in self._messages(tf_conns + pose_conns + tag_conns):
+            what = kind[conn.topic]
+            if what == 'tf':
+                for parent, child, tf in cv.tf_message_to_edges(msg):
+                    tree.add(parent, child, tf)
+            elif what == 'pose':
+                child = self._add_pose(poses, msg)
+                tracker = tracker or child
+            else:
+                antenna = antenna or str(msg.header.frame_id)
+                parts.append(self._tag_reads(msg))
         if len(poses) < 2:
             msg_ = f'{self.path}: {t.pose} has {len(poses)} usable poses; at least 2 are needed'
             raise BagError(msg_)
         if not tracker:
             msg_ = f'{self.path}: {t.pose} carries no child frame; set the tracker frame'
             raise BagError(msg_)
-        reads, antenna = self._read_tags()
-        return StaticScene(poses, tree, reads, tracker, antenna)
-
-    def _read_tags(self) -> tuple[TagReads, str]:
-        t = self.topics
-        parts: list[TagReads] = []
-        antenna = ''
-        for _c, msg in self._messages(self._connections(t.tag_reads, (TAG_READ_ARRAY,))):
-            antenna = antenna or str(msg.header.frame_id)
-            got = cv.tag_read_array_to_reads(msg, t.tag_reads)
-            dropped = len(msg.reads) - len(got)
-            for _ in range(dropped):
-                self.stats.skip('tag read without phase or frequency', t.tag_reads)
-            parts.append(got)
         reads = TagReads.concatenate(parts)
         if len(reads) == 0:
             msg_ = f'{self.path}: no usable tag reads on {t.tag_reads}'
@@ -206,7 +200,23 @@ class Recording:
             msg_ = f'{self.path}: {t.tag_reads} header.frame_id (the antenna frame) is empty'
             raise BagError(msg_)
         self.stats.tag_reads = len(reads)
-        return reads, antenna
+        return StaticScene(poses, tree, reads, tracker, antenna)
+
+    def _add_pose(self, poses: PoseBuffer, msg: Any) -> str:
+        """Add one pose message; its child frame (the tracker frame) or ''."""
+        stamp, _parent, child, pose = cv.pose_message_to_matrix(msg)
+        if not np.all(np.isfinite(pose)):
+            self.stats.skip('pose with NaN', f'{self.topics.pose} at {stamp} ns')
+            return ''
+        poses.add(stamp, pose)
+        return str(child or '')
+
+    def _tag_reads(self, msg: Any) -> TagReads:
+        t = self.topics
+        got = cv.tag_read_array_to_reads(msg, t.tag_reads)
+        for _ in range(len(msg.reads) - len(got)):
+            self.stats.skip('tag read without phase or frequency', t.tag_reads)
+        return got
 
     def frames(self) -> Iterator[RGBDFrame]:
         """Second pass: synchronised RGB-D frames with world poses, in colour-stamp order."""

@@ -79,7 +79,10 @@ def encode_rle(mask: NDArray[np.bool_]) -> dict[str, Any]:
     """Compressed RLE of a binary mask, pycocotools' encoding (``counts`` as str)."""
     from pycocotools import mask as mask_utils
 
-    rle = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
+    m = np.asarray(mask)
+    if m.dtype == np.bool_ and m.flags.f_contiguous:
+        m = m.view(np.uint8)  # already pycocotools' column-major layout: no copy
+    rle = mask_utils.encode(np.asfortranarray(m, dtype=np.uint8))
     return {'size': [int(rle['size'][0]), int(rle['size'][1])],
             'counts': rle['counts'].decode('ascii')}
 
@@ -93,9 +96,15 @@ def bbox_of(mask: NDArray[np.bool_]) -> list[int]:
     return [int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)]
 
 
+PNG_COMPRESS_LEVEL = 1
+"""zlib level of the label PNGs: label images are flat, so level 1 is nearly as small as 6
+and several times faster to write."""
+
+
 def write_png16(path: Path, labels: NDArray[np.integer]) -> None:
     """Write a 16-bit single-channel PNG."""
-    Image.fromarray(np.ascontiguousarray(labels, dtype=np.uint16)).save(path, optimize=False)
+    Image.fromarray(np.ascontiguousarray(labels, dtype=np.uint16)).save(
+        path, format='PNG', compress_level=PNG_COMPRESS_LEVEL)
 
 
 def read_png16(path: str | Path) -> NDArray[np.uint16]:
@@ -121,25 +130,42 @@ def palette(n: int) -> NDArray[np.uint8]:
 def overlay_image(rgb: NDArray[np.uint8], labels: NDArray[np.integer],
                   names: Mapping[int, str], n_labels: int) -> NDArray[np.uint8]:
     """Colour image with labelled masks tinted, outlined and named."""
-    colours = palette(max(n_labels, int(labels.max(initial=0))))
-    lab = np.asarray(labels, dtype=np.int64)
-    tint = colours[lab]
-    out = rgb.astype(np.float32)
+    lab = np.asarray(labels)
+    top = int(lab.max(initial=0))
+    colours = palette(max(n_labels, top)).astype(np.uint16)
+    out = np.array(rgb, dtype=np.uint8, copy=True)
     has = lab > 0
-    out[has] = 0.45 * out[has] + 0.55 * tint[has]
+    if top > 0:
+        tinted = (45 * out[has].astype(np.uint16) + 55 * colours[lab[has]] + 50) // 100
+        out[has] = tinted.astype(np.uint8)
     edge = np.zeros_like(has)
     edge[:-1] |= lab[:-1] != lab[1:]
     edge[:, :-1] |= lab[:, :-1] != lab[:, 1:]
-    out[edge & (has | np.roll(has, 1, 0) | np.roll(has, 1, 1))] = 255.0
-    img = Image.fromarray(np.clip(out, 0, 255).astype(np.uint8))
+    out[edge & (has | np.roll(has, 1, 0) | np.roll(has, 1, 1))] = 255
+    img = Image.fromarray(out)
     draw = ImageDraw.Draw(img)
-    for value, name in names.items():
-        ys, xs = np.nonzero(lab == value)
-        if ys.size:
-            x, y = int(np.median(xs)), int(np.median(ys))
-            draw.text((x + 1, y + 1), name, fill=(0, 0, 0), anchor='mm')
-            draw.text((x, y), name, fill=(255, 255, 255), anchor='mm')
+    for value, (x, y) in _label_centres(lab, has, names).items():
+        name = names[value]
+        draw.text((x + 1, y + 1), name, fill=(0, 0, 0), anchor='mm')
+        draw.text((x, y), name, fill=(255, 255, 255), anchor='mm')
     return np.asarray(img)
+
+
+def _label_centres(lab: NDArray[np.integer], has: NDArray[np.bool_],
+                   names: Mapping[int, str]) -> dict[int, tuple[int, int]]:
+    """(x, y) mean pixel of each named label present in ``lab`` (px)."""
+    values = lab[has].astype(np.int64)
+    if values.size == 0:
+        return {}
+    ys, xs = np.nonzero(has)
+    counts = np.bincount(values)
+    sx = np.bincount(values, weights=xs)
+    sy = np.bincount(values, weights=ys)
+    out = {}
+    for value in names:
+        if 0 < value < counts.size and counts[value]:
+            out[value] = (int(sx[value] / counts[value]), int(sy[value] / counts[value]))
+    return out
 
 
 def jpeg_bytes(rgb: NDArray[np.uint8], quality: int = 85) -> bytes:
@@ -155,14 +181,19 @@ def from_jpeg(data: bytes) -> NDArray[np.uint8]:
         return np.asarray(img.convert('RGB'))
 
 
+def thumbnail(image: NDArray[np.uint8], width: int = 320) -> NDArray[np.uint8]:
+    """An RGB image scaled to ``width`` columns (aspect kept)."""
+    pil = Image.fromarray(image)
+    if pil.width == width:
+        return np.asarray(pil)
+    h = max(1, round(pil.height * width / pil.width))
+    return np.asarray(pil.resize((width, h)))
+
+
 def contact_sheet(images: list[NDArray[np.uint8]], columns: int = 4,
                   width: int = 320) -> NDArray[np.uint8]:
     """Grid of thumbnails, for a first look at a whole sequence."""
-    thumbs = []
-    for im in images:
-        pil = Image.fromarray(im)
-        h = max(1, round(pil.height * width / pil.width))
-        thumbs.append(np.asarray(pil.resize((width, h))))
+    thumbs = [thumbnail(im, width) for im in images]
     if not thumbs:
         return np.zeros((1, 1, 3), dtype=np.uint8)
     h = max(t.shape[0] for t in thumbs)

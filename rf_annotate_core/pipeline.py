@@ -8,6 +8,7 @@ compressed per-frame label images and downsampled instance clouds are kept, neve
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import zlib
 from collections import defaultdict
@@ -27,7 +28,7 @@ from rf_annotate_core.registration import (
     RegistrationConfig,
     Track,
 )
-from rf_annotate_core.reprojection import assign_instances_to_tracks, paint_labels
+from rf_annotate_core.reprojection import Reprojector, paint_labels
 from rf_annotate_core.segmentation import Segmenter, make_segmenter
 from rf_annotate_core.types import FloatArray, RGBDFrame, TagReads
 
@@ -46,6 +47,8 @@ class PipelineConfig:
         match: Similarity matching (paper III-C).
         reproject_max_distance_m: Largest Chamfer distance from a frame instance to the track
             it is labelled with (paper III-D) (m).
+        reproject_samples: Points of each frame instance kept for the reprojection (a seeded
+            sample; 0 keeps all), so memory grows by a few kB per frame, not by the clouds.
     """
 
     segmenter: str = 'classical'
@@ -55,6 +58,35 @@ class PipelineConfig:
     profiles: ProfileConfig = field(default_factory=ProfileConfig)
     match: MatchConfig = field(default_factory=MatchConfig)
     reproject_max_distance_m: float = 0.03
+    reproject_samples: int = 256
+
+    def __post_init__(self) -> None:
+        if self.reproject_samples < 0 or not self.reproject_max_distance_m > 0:
+            msg = ('PipelineConfig: reproject_samples must be >= 0 and reproject_max_distance_m '
+                   f'> 0, got {self.reproject_samples} and {self.reproject_max_distance_m}')
+            raise ConfigError(msg)
+
+
+_UNCAPPED = 1 << 40
+
+
+def reference_config(config: PipelineConfig | None = None) -> PipelineConfig:
+    """The straightforward path of ``config``: the speed benchmark's reference.
+
+    Segmentation at full resolution, every pixel back-projected, no point caps or sub-samples
+    (voxel-downsampled clouds only) and exhaustive nearest-neighbour search; the labels it
+    gives are the ones the fast path approximates.
+    """
+    config = config or PipelineConfig()
+    options = dict(config.segmenter_options)
+    if config.segmenter == 'classical':
+        options['max_rows'] = 0
+    registration = dataclasses.replace(
+        config.registration, pixel_stride=1, max_sample_rows=0, brute_force=True,
+        max_points_per_instance=_UNCAPPED, max_track_points=_UNCAPPED,
+        chamfer_samples=_UNCAPPED)
+    return dataclasses.replace(config, segmenter_options=options, registration=registration,
+                               reproject_samples=0)
 
 
 @dataclass(frozen=True)
@@ -129,7 +161,8 @@ class SceneAnnotator:
         self.records: list[FrameRecord] = []
         self._reads: list[TagReads] = []
         self.timings: defaultdict[str, float] = defaultdict(float)
-        """Seconds spent per stage (segmentation, registration, matching, reprojection)."""
+        """Seconds spent per stage (segmentation, registration, profiles, matching,
+        reprojection)."""
 
     @property
     def segmenter(self) -> Segmenter:
@@ -158,10 +191,25 @@ class SceneAnnotator:
         record = FrameRecord(
             index=len(self.records), stamp_ns=frame.stamp_ns, shape=seg.shape[:2],
             labels_z=zlib.compress(np.ascontiguousarray(seg, dtype=np.uint16).tobytes(), 1),
-            instances=tuple(inst for inst, _cid in matched),
+            instances=self.thinned(frame.index, [inst for inst, _cid in matched]),
             t_world_camera=frame.t_world_camera, t_world_antenna=frame.t_world_antenna)
         self.records.append(record)
         return record
+
+    def thinned(self, index: int, instances: list[FrameInstance]) -> tuple[FrameInstance, ...]:
+        """The instances of frame ``index`` as a frame record keeps them: at most
+        ``reproject_samples`` points each (a sample seeded by the frame index)."""
+        n = self.config.reproject_samples
+        if n == 0 or all(i.points_world.shape[0] <= n for i in instances):
+            return tuple(instances)
+        rng = np.random.default_rng([self.config.registration.seed, max(index, 0)])
+        out = []
+        for inst in instances:
+            pts = inst.points_world
+            if pts.shape[0] > n:
+                pts = pts[np.sort(rng.choice(pts.shape[0], size=n, replace=False))]
+            out.append(dataclasses.replace(inst, points_world=pts))
+        return tuple(out)
 
     def add_reads(self, reads: TagReads) -> None:
         """Add tag reads (any batch size, any order)."""
@@ -196,26 +244,31 @@ class SceneAnnotator:
         inputs = build_match_inputs(tracks=list(tracks), reads=reads, epcs=list(epcs),
                                     frame_stamps_ns=stamps, antenna_positions=antenna,
                                     config=self.config.profiles)
+        t_profiles = time.perf_counter()
         match = chosen.match(inputs, self.config.match)
         epc_of_track = {tracks[a.track_index].track_id: epcs[a.tag_index] for a in match.pairs}
         conf = {tracks[a.track_index].track_id: float(a.confidence) for a in match.pairs}
         t1 = time.perf_counter()
-        frame_tracks = tuple(
-            assign_instances_to_tracks(list(r.instances), list(tracks),
-                                       max_distance_m=self.config.reproject_max_distance_m)
-            for r in self.records)
-        self.timings['profiles+matching'] += t1 - t0
+        reprojector = Reprojector(list(tracks),
+                                  max_distance_m=self.config.reproject_max_distance_m,
+                                  index=self.config.registration.index)
+        frame_tracks = tuple(reprojector.assign(list(r.instances)) for r in self.records)
+        self.timings['profiles'] += t_profiles - t0
+        self.timings['matching'] += t1 - t_profiles
         self.timings['reprojection'] += time.perf_counter() - t1
         return SceneResult(tracks, epcs, match, epc_of_track, conf, frame_tracks, name)
 
-    def track_mask(self, record: FrameRecord, result: SceneResult) -> NDArray[np.uint16]:
-        """(H, W) track ids of one frame (0 = no track)."""
-        return paint_labels(record.labels(), result.frame_tracks[record.index])
+    def track_mask(self, record: FrameRecord, result: SceneResult,
+                   seg: NDArray[np.uint16] | None = None) -> NDArray[np.uint16]:
+        """(H, W) track ids of one frame (0 = no track); ``seg``: its labels, if decoded."""
+        seg = record.labels() if seg is None else seg
+        return paint_labels(seg, result.frame_tracks[record.index])
 
-    def labelled_mask(self, record: FrameRecord, result: SceneResult) -> NDArray[np.uint16]:
-        """(H, W) EPC labels of one frame (0 = unlabelled)."""
+    def labelled_mask(self, record: FrameRecord, result: SceneResult,
+                      seg: NDArray[np.uint16] | None = None) -> NDArray[np.uint16]:
+        """(H, W) EPC labels of one frame (0 = unlabelled); ``seg``: its labels, if decoded."""
         label_of_track = result.label_of_track
         mapping = {inst: label_of_track.get(tid, 0)
                    for inst, tid in result.frame_tracks[record.index].items()}
-        return paint_labels(record.labels(), mapping)
+        return paint_labels(record.labels() if seg is None else seg, mapping)
 

@@ -31,6 +31,7 @@ candidate.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,10 +39,51 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from rf_annotate_core.errors import ConfigError
-from rf_annotate_core.geometry import apply, backproject, invert, project
+from rf_annotate_core.geometry import apply, invert, project
 from rf_annotate_core.types import FloatArray, RGBDFrame
 
 _INF = float('inf')
+
+
+class BruteForceIndex:
+    """Exact nearest neighbours by exhaustive search, with the part of cKDTree's interface
+    the registrar uses (``n``, ``data``, ``mins``, ``maxes``, ``query``)."""
+
+    _CHUNK = 256
+
+    def __init__(self, points: NDArray[np.floating]) -> None:
+        self.data = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        self.n = int(self.data.shape[0])
+        self.mins = self.data.min(axis=0) if self.n else np.zeros(3)
+        self.maxes = self.data.max(axis=0) if self.n else np.zeros(3)
+        self._sq = np.einsum('ij,ij->i', self.data, self.data)
+
+    def query(self, x: NDArray[np.floating], k: int = 1, *, distance_upper_bound: float = _INF,
+              ) -> tuple[FloatArray, NDArray[np.int64]]:
+        """Distance to and index of the nearest point of each query point (k = 1 only);
+        inf and ``n`` beyond ``distance_upper_bound``, as cKDTree."""
+        if k != 1:
+            msg = f'BruteForceIndex.query supports k = 1 only, got {k}'
+            raise ConfigError(msg)
+        q = np.asarray(x, dtype=np.float64).reshape(-1, 3)
+        dist = np.full(q.shape[0], _INF)
+        idx = np.full(q.shape[0], self.n, dtype=np.int64)
+        if self.n == 0:
+            return dist, idx
+        for a in range(0, q.shape[0], self._CHUNK):
+            block = q[a:a + self._CHUNK]
+            d2 = (np.einsum('ij,ij->i', block, block)[:, None] + self._sq[None, :]
+                  - 2.0 * block @ self.data.T)
+            best = np.argmin(d2, axis=1)
+            # recompute the winners exactly (the expansion above loses digits)
+            exact = np.linalg.norm(block - self.data[best], axis=1)
+            near = exact <= distance_upper_bound
+            dist[a:a + block.shape[0]] = np.where(near, exact, _INF)
+            idx[a:a + block.shape[0]] = np.where(near, best, self.n)
+        return dist, idx
+
+
+SpatialIndex: TypeAlias = 'cKDTree | BruteForceIndex'
 
 
 @dataclass(frozen=True)
@@ -55,7 +97,10 @@ class RegistrationConfig:
         max_track_points: Cap on the points of one candidate cloud in X-hat.
         min_instance_pixels: Labelled regions with fewer pixels are not instances.
         pixel_stride: Only every ``pixel_stride``-th pixel along rows and columns is
-            back-projected (the voxel grid is coarser than the pixels anyway).
+            back-projected (the voxel grid is coarser than the pixels anyway) ...
+        max_sample_rows: ... and at most this many rows: the stride grows with the image
+            (4 at 480 rows), so the cost per frame does not depend on the camera resolution;
+            0 = ``pixel_stride`` only.
         chamfer_threshold_m: A frame instance matches a candidate of X-hat when its Chamfer
             distances to it (both directions, see the module docs) are below this.
         chamfer_trim: Share of the largest nearest-neighbour distances left out of each
@@ -89,6 +134,8 @@ class RegistrationConfig:
             in this many frames where it should have been visible is forgotten while streaming
             (it could no longer reach ``min_visible_fraction``); 0 keeps every candidate.
         seed: Seed of the point sub-sampling.
+        brute_force: Nearest neighbours by exhaustive search instead of KD-trees (the
+            reference path of the speed benchmark; same answers, much slower).
     """
 
     depth_cutoff_m: float = 1.5
@@ -97,9 +144,10 @@ class RegistrationConfig:
     max_track_points: int = 6000
     min_instance_pixels: int = 40
     pixel_stride: int = 2
+    max_sample_rows: int = 120
     chamfer_threshold_m: float = 0.02
     chamfer_trim: float = 0.1
-    chamfer_samples: int = 500
+    chamfer_samples: int = 250
     inlier_distance_m: float = 0.01
     min_inlier_fraction: float = 0.5
     max_conflict_fraction: float = 0.15
@@ -114,6 +162,17 @@ class RegistrationConfig:
     handover_max_together: float = 0.25
     drop_after_frames: int = 30
     seed: int = 0
+    brute_force: bool = False
+
+    def stride_for(self, rows: int) -> int:
+        """Back-projection stride for images of ``rows`` rows."""
+        if self.max_sample_rows == 0:
+            return self.pixel_stride
+        return max(self.pixel_stride, -(-int(rows) // self.max_sample_rows))
+
+    def index(self, points: FloatArray) -> SpatialIndex:
+        """Nearest-neighbour index of a cloud (KD-tree, or exhaustive with ``brute_force``)."""
+        return BruteForceIndex(points) if self.brute_force else cKDTree(points)
 
     def __post_init__(self) -> None:
         positive = ('depth_cutoff_m', 'voxel_size_m', 'max_points_per_instance',
@@ -132,6 +191,9 @@ class RegistrationConfig:
             if not 0.0 <= value < 1.0 + (name != 'chamfer_trim'):
                 msg = f'RegistrationConfig.{name} must be a fraction in [0, 1], got {value!r}'
                 raise ConfigError(msg)
+        if self.max_sample_rows < 0:
+            msg = f'RegistrationConfig.max_sample_rows must be >= 0, got {self.max_sample_rows}'
+            raise ConfigError(msg)
         if self.min_seen_frames < 1 or self.drop_after_frames < 0 or self.min_instance_pixels < 1:
             msg = ('RegistrationConfig: min_seen_frames and min_instance_pixels must be >= 1 '
                    f'and drop_after_frames >= 0, got {self.min_seen_frames}, '
@@ -210,7 +272,7 @@ def chamfer_distance(a: NDArray[np.floating], b: NDArray[np.floating], *,
     return 0.5 * (forward + float(np.mean(cKDTree(pa).query(pb)[0])))
 
 
-def nearest_distances(points: FloatArray, tree: cKDTree, upper_bound: float = _INF,
+def nearest_distances(points: FloatArray, tree: SpatialIndex, upper_bound: float = _INF,
                       ) -> FloatArray:
     """(n,) distance of each point to the nearest point of the cloud indexed by ``tree`` (m).
 
@@ -225,7 +287,7 @@ def nearest_distances(points: FloatArray, tree: cKDTree, upper_bound: float = _I
     return np.minimum(np.asarray(dist, dtype=np.float64), upper_bound)
 
 
-def trimmed_chamfer(points: FloatArray, tree: cKDTree, trim: float,
+def trimmed_chamfer(points: FloatArray, tree: SpatialIndex, trim: float,
                     upper_bound: float = _INF) -> float:
     """Trimmed one-sided Chamfer distance from ``points`` to the cloud indexed by ``tree`` (m).
 
@@ -269,11 +331,22 @@ def voxel_downsample(points: NDArray[np.floating], voxel_size: float) -> FloatAr
     cells -= cells.min(axis=0)
     span = cells.max(axis=0) + 1
     keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
+    size = int(np.prod(span))
+    if size <= max(_DENSE_VOXELS, 8 * p.shape[0]):
+        # few cells: count in a dense grid (no sort); occupied cells come out in key order
+        counts = np.bincount(keys, minlength=size)
+        occupied = np.flatnonzero(counts)
+        sums = np.stack([np.bincount(keys, weights=p[:, k], minlength=size)[occupied]
+                         for k in range(3)], axis=1)
+        return sums / counts[occupied, None]
     _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
     sums = np.stack([np.bincount(inverse, weights=p[:, k], minlength=counts.size)
                      for k in range(3)], axis=1)
     return sums / counts[:, None]
+
+
+_DENSE_VOXELS = 1 << 17
 
 
 def backproject_instances(frame: RGBDFrame, labels: NDArray[np.integer],
@@ -294,16 +367,17 @@ def backproject_instances(frame: RGBDFrame, labels: NDArray[np.integer],
     if lab.shape != depth.shape:
         msg = f'Frame {frame.index}: labels {lab.shape} and depth {depth.shape} differ in size'
         raise ConfigError(msg)
-    lab = lab.astype(np.int64)
-    pixel_counts = np.bincount(np.clip(lab, 0, None).ravel())
-    usable = np.zeros(lab.shape, dtype=bool)
-    step = config.pixel_stride
+    pixel_counts = np.bincount(np.clip(lab, 0, None).ravel().astype(np.int64))
+    step = config.stride_for(lab.shape[0])
     sub = lab[::step, ::step]
-    dsub = depth[::step, ::step]
-    usable[::step, ::step] = ((sub > 0) & np.isfinite(dsub) & (dsub > 0)
-                              & (dsub <= config.depth_cutoff_m))
-    pts = apply(frame.t_world_camera, backproject(depth, frame.intrinsics, mask=usable))
-    ids = lab[usable]
+    dsub = np.asarray(depth[::step, ::step], dtype=np.float64)
+    usable = ((sub > 0) & np.isfinite(dsub) & (dsub > 0) & (dsub <= config.depth_cutoff_m))
+    rows, cols = np.nonzero(usable)
+    z = dsub[rows, cols]
+    k = frame.intrinsics
+    cam = np.stack([(cols * step - k.cx) * z / k.fx, (rows * step - k.cy) * z / k.fy, z], axis=1)
+    pts = apply(frame.t_world_camera, cam)
+    ids = sub[rows, cols].astype(np.int64)
     order = np.argsort(ids, kind='stable')
     ids, pts = ids[order], pts[order]
     bounds = np.flatnonzero(np.diff(ids)) + 1
@@ -326,7 +400,7 @@ def backproject_instances(frame: RGBDFrame, labels: NDArray[np.integer],
 class _Candidate:
     track_id: int
     points: FloatArray
-    tree: cKDTree
+    tree: SpatialIndex
     frames: list[int] = field(default_factory=list)
     centroids: list[FloatArray] = field(default_factory=list)
     expected: int = 0
@@ -463,19 +537,12 @@ class InstanceRegistrar:
         pts = _cap(inst.points_world, cfg.chamfer_samples, self._rng)
         lo, hi = inst.points_world.min(axis=0), inst.points_world.max(axis=0)
         dist = np.full((m, pts.shape[0]), bound)
-        reverse = np.tile([_INF, 0.0], (m, 1))
         near = np.zeros(m, dtype=bool)
-        tree = cKDTree(inst.points_world)
         for j, cand in enumerate(self._candidates):
             if _box_gap(lo, hi, cand.lo, cand.hi) > bound:
                 continue
             near[j] = True
             dist[j] = nearest_distances(pts, cand.tree, bound)
-            visible = _cap(views[j].visible_points, cfg.chamfer_samples, self._rng)
-            if visible.shape[0] >= 10:
-                d = nearest_distances(visible, tree, bound)
-                reverse[j] = (_trimmed_mean(d, cfg.chamfer_trim),
-                              float(np.mean(d < cfg.inlier_distance_m)))
         on = dist < cfg.inlier_distance_m
         established = np.array([self._established(c) for c in self._candidates])
         on_known = on & established[:, None]
@@ -487,6 +554,18 @@ class InstanceRegistrar:
             own = ~on_other[k] | on[k]
             if np.any(own):
                 forward[k] = _trimmed_mean(dist[k][own], cfg.chamfer_trim)
+        # the reverse direction only decides full matches: skip it where the forward one fails
+        reverse = np.tile([_INF, 0.0], (m, 1))
+        need = ((forward < cfg.chamfer_threshold_m) & (inlier >= cfg.min_inlier_fraction)
+                & (conflict <= cfg.max_conflict_fraction))
+        tree: SpatialIndex | None = None
+        for j in np.flatnonzero(need).tolist():
+            visible = _cap(views[j].visible_points, cfg.chamfer_samples, self._rng)
+            if visible.shape[0] >= 10:
+                tree = cfg.index(inst.points_world) if tree is None else tree
+                d = nearest_distances(visible, tree, bound)
+                reverse[j] = (_trimmed_mean(d, cfg.chamfer_trim),
+                              float(np.mean(d < cfg.inlier_distance_m)))
         return forward, reverse, inlier, conflict
 
     def _established(self, cand: _Candidate) -> bool:
@@ -495,7 +574,7 @@ class InstanceRegistrar:
                 and cand.seen >= cfg.min_visible_fraction * max(cand.expected, 1))
 
     def _start(self, inst: FrameInstance) -> int:
-        cand = _Candidate(self._next_id, inst.points_world, cKDTree(inst.points_world))
+        cand = _Candidate(self._next_id, inst.points_world, self.config.index(inst.points_world))
         self._next_id += 1
         self._candidates.append(cand)
         return cand.track_id
@@ -530,7 +609,7 @@ class InstanceRegistrar:
         if cand.seen > 0:
             merged = voxel_downsample(np.concatenate([cand.points, new]), cfg.voxel_size_m)
             cand.points = _cap(merged, cfg.max_track_points, self._rng)
-            cand.tree = cKDTree(cand.points)
+            cand.tree = cfg.index(cand.points)
         weights = np.array([p.points_world.shape[0] for p in parts], dtype=np.float64)
         centroid = np.average(np.stack([p.centroid for p in parts]), axis=0, weights=weights)
         cand.frames.append(int(frame_index) if frame_index is not None else cand.seen)
@@ -587,7 +666,7 @@ def _merge_duplicates(tracks: list[Track], cfg: RegistrationConfig) -> list[Trac
     merged = True
     while merged:
         merged = False
-        trees = [cKDTree(t.points) for t in out]
+        trees = [cfg.index(t.points) for t in out]
         for i in range(len(out)):
             for j in range(i + 1, len(out)):
                 if (_on_surface(out[i], out[j], trees[j], cfg)
@@ -634,7 +713,7 @@ def _handover(a: Track, b: Track, cfg: RegistrationConfig) -> bool:
     if _box_gap(small.points.min(0), small.points.max(0), big.points.min(0),
                 big.points.max(0)) > bound:
         return False
-    dist = nearest_distances(small.points, cKDTree(big.points), bound)
+    dist = nearest_distances(small.points, cfg.index(big.points), bound)
     return float(np.mean(dist < cfg.inlier_distance_m)) >= cfg.handover_overlap
 
 
@@ -650,7 +729,7 @@ def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
     k = 0
     while k < len(out):
         big = out[k]
-        tree = cKDTree(big.points)
+        tree = cfg.index(big.points)
         parts = [t for t in out[k + 1:] if _on_surface(t, big, tree, cfg)]
         if not parts:
             k += 1
@@ -665,7 +744,7 @@ def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
     return out
 
 
-def _on_surface(part: Track, big: Track, tree: cKDTree, cfg: RegistrationConfig) -> bool:
+def _on_surface(part: Track, big: Track, tree: SpatialIndex, cfg: RegistrationConfig) -> bool:
     """Whether ``part``'s points lie on ``big``'s cloud (merge threshold, part inlier share)."""
     bound = 4 * cfg.merge_threshold_m
     if _box_gap(part.points.min(0), part.points.max(0), big.points.min(0),

@@ -9,20 +9,64 @@ object whose track holds every side.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from rf_annotate_core.errors import ConfigError
-from rf_annotate_core.registration import FrameInstance, Track, trimmed_chamfer
+from rf_annotate_core.registration import FrameInstance, SpatialIndex, Track, trimmed_chamfer
+from rf_annotate_core.types import FloatArray
 
 _UINT16_MAX = 65535
 
 
+class Reprojector:
+    """Labels frame instances with their track (paper III-D); track indexes are built once.
+
+    Args:
+        tracks: Final tracks (the instances of G).
+        max_distance_m: An instance farther than this from every track gets 0 (m).
+        trim: Share of the largest nearest-neighbour distances ignored, in [0, 1).
+        index: Builds the nearest-neighbour index of a track cloud (KD-tree by default).
+    """
+
+    def __init__(self, tracks: list[Track], *, max_distance_m: float = 0.02, trim: float = 0.1,
+                 index: Callable[[FloatArray], SpatialIndex] = cKDTree) -> None:
+        if not max_distance_m > 0 or not 0.0 <= trim < 1.0:
+            msg = (f'Reprojection needs max_distance_m > 0 and trim in [0, 1), got '
+                   f'{max_distance_m!r} and {trim!r}')
+            raise ConfigError(msg)
+        self.max_distance_m = max_distance_m
+        self.trim = trim
+        self._tracks = [t for t in tracks if t.points.size]
+        self._boxes = [(t.points.min(axis=0), t.points.max(axis=0)) for t in self._tracks]
+        self._trees = [index(t.points) for t in self._tracks]
+
+    def assign(self, instances: list[FrameInstance]) -> dict[int, int]:
+        """Frame label -> track id of one frame's instances, 0 where no track is close
+        enough; several instances may map to one track (an object split by an occluder)."""
+        out: dict[int, int] = {}
+        for inst in instances:
+            best, best_id = self.max_distance_m, 0
+            if inst.points_world.size:
+                lo, hi = inst.points_world.min(axis=0), inst.points_world.max(axis=0)
+                for track, tree, (tlo, thi) in zip(self._tracks, self._trees, self._boxes):
+                    gap = np.maximum(0.0, np.maximum(lo - thi, tlo - hi))
+                    if float(np.linalg.norm(gap)) >= best:
+                        continue
+                    d = trimmed_chamfer(inst.points_world, tree, self.trim,
+                                        2 * self.max_distance_m)
+                    if d < best:
+                        best, best_id = d, track.track_id
+            out[inst.label] = best_id
+        return out
+
+
 def assign_instances_to_tracks(instances: list[FrameInstance], tracks: list[Track], *,
                                max_distance_m: float = 0.02, trim: float = 0.1,
+                               index: Callable[[FloatArray], SpatialIndex] = cKDTree,
                                ) -> dict[int, int]:
     """Track of each frame instance by trimmed one-sided Chamfer distance.
 
@@ -31,32 +75,15 @@ def assign_instances_to_tracks(instances: list[FrameInstance], tracks: list[Trac
         tracks: Final tracks (the instances of G).
         max_distance_m: An instance farther than this from every track gets 0 (m).
         trim: Share of the largest nearest-neighbour distances ignored, in [0, 1).
+        index: Builds the nearest-neighbour index of a track cloud (KD-tree by default).
 
     Returns:
         Frame label -> track id, 0 where no track is close enough. Several instances may map
-        to one track (an object split by an occluder).
+        to one track (an object split by an occluder). For many frames, build one
+        :class:`Reprojector` instead.
     """
-    if not max_distance_m > 0 or not 0.0 <= trim < 1.0:
-        msg = (f'assign_instances_to_tracks needs max_distance_m > 0 and trim in [0, 1), got '
-               f'{max_distance_m!r} and {trim!r}')
-        raise ConfigError(msg)
-    boxes = [(t.points.min(axis=0), t.points.max(axis=0)) for t in tracks if t.points.size]
-    usable = [t for t in tracks if t.points.size]
-    trees = [cKDTree(t.points) for t in usable]
-    out: dict[int, int] = {}
-    for inst in instances:
-        best, best_id = max_distance_m, 0
-        if inst.points_world.size:
-            lo, hi = inst.points_world.min(axis=0), inst.points_world.max(axis=0)
-            for track, tree, (tlo, thi) in zip(usable, trees, boxes):
-                gap = np.maximum(0.0, np.maximum(lo - thi, tlo - hi))
-                if float(np.linalg.norm(gap)) >= best:
-                    continue
-                d = trimmed_chamfer(inst.points_world, tree, trim, 2 * max_distance_m)
-                if d < best:
-                    best, best_id = d, track.track_id
-        out[inst.label] = best_id
-    return out
+    return Reprojector(tracks, max_distance_m=max_distance_m, trim=trim,
+                       index=index).assign(instances)
 
 
 def paint_labels(seg_labels: NDArray[np.integer], label_to_value: Mapping[int, int],
@@ -71,7 +98,7 @@ def paint_labels(seg_labels: NDArray[np.integer], label_to_value: Mapping[int, i
         (H, W) uint16 image of output values (0 = unlabelled).
     """
     seg = np.asarray(seg_labels)
-    if seg.size and int(seg.min()) < 0:
+    if seg.size and seg.dtype.kind != 'u' and int(seg.min()) < 0:
         msg = f'paint_labels: segmentation ids must be >= 0, got {int(seg.min())}'
         raise ConfigError(msg)
     bad = {k: v for k, v in label_to_value.items() if not 0 <= int(v) <= _UINT16_MAX or k < 0}

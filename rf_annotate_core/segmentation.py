@@ -166,6 +166,11 @@ class ClassicalConfig:
             to the instance pixel it joins.
         regrow_depth_m: Largest depth difference of a grown pixel (with depth) to that pixel.
         seed: Seed of the RANSAC sampling (each frame uses the same seed: deterministic).
+        max_rows: Frames with more rows are segmented at an integer fraction of their
+            resolution (every k-th pixel, k = ceil(rows / max_rows)) and the labels are
+            scaled back up along the full-resolution edges: 240 makes a 640x480 frame cost
+            what a 320x240 one does (about 4x less), at the price of the finest seams (two
+            touching objects of one colour); 0 (the default) segments at full resolution.
     """
 
     depth_cutoff_m: float = 1.5
@@ -193,8 +198,12 @@ class ClassicalConfig:
     regrow_colour_tolerance: int = 40
     regrow_depth_m: float = 0.03
     seed: int = 0
+    max_rows: int = 0
 
     def __post_init__(self) -> None:
+        if self.max_rows < 0:
+            msg = f'ClassicalConfig.max_rows must be >= 0 (0 = full size), got {self.max_rows}'
+            raise ConfigError(msg)
         positive = ('depth_cutoff_m', 'plane_distance_m', 'plane_iterations', 'plane_max_points',
                     'normal_window_px', 'normal_step_px', 'crease_step_px', 'max_object_extent_m')
         for name in positive:
@@ -262,6 +271,13 @@ class ClassicalSegmenter:
 
     def segment(self, frame: RGBDFrame) -> LabelImage:
         """(H, W) int32 instance labels of ``frame`` (0 = background)."""
+        rows = np.asarray(frame.depth).shape[0]
+        step = -(-rows // self.config.max_rows) if self.config.max_rows else 1
+        if step <= 1:
+            return self._segment(frame)
+        return upsample_labels(self._segment(decimate_frame(frame, step)), frame, step)
+
+    def _segment(self, frame: RGBDFrame) -> LabelImage:
         depth = np.asarray(frame.depth, dtype=np.float32)
         cfg = self.config.scaled_to(depth.shape[0])
         color = np.asarray(frame.color)
@@ -287,6 +303,66 @@ class ClassicalSegmenter:
         min_area = max(1, round(cfg.min_area_fraction * depth.size))
         out[box] = _segment_crop(crop, cfg, min_area)
         return out
+
+
+def decimate_frame(frame: RGBDFrame, step: int) -> RGBDFrame:
+    """The frame sampled at every ``step``-th pixel (block centres), intrinsics to match.
+
+    Pixel (i, j) of the result is pixel (step * i + o, step * j + o) of ``frame`` with
+    o = step // 2, so depth is never averaged across an object's edge.
+    """
+    o = step // 2
+    k = frame.intrinsics
+    depth = np.ascontiguousarray(np.asarray(frame.depth)[o::step, o::step])
+    color = np.ascontiguousarray(np.asarray(frame.color)[o::step, o::step])
+    intr = CameraIntrinsics(k.fx / step, k.fy / step, (k.cx - o) / step, (k.cy - o) / step,
+                            depth.shape[1], depth.shape[0])
+    return dataclasses.replace(frame, color=color, depth=depth, intrinsics=intr)
+
+
+def upsample_labels(labels: LabelImage, frame: RGBDFrame, step: int) -> LabelImage:
+    """(H, W) labels of ``frame`` from those of its :func:`decimate_frame` (joint upsampling).
+
+    Each pixel takes the label of one of the (up to) four samples around it; where those
+    disagree (a band along every edge) it takes the sample closest in depth and colour, so
+    edges follow the full-resolution image rather than the sample grid.
+    """
+    depth = np.asarray(frame.depth, dtype=np.float32)
+    color = np.asarray(frame.color)
+    h, w = depth.shape
+    o = step // 2
+    hs, ws = labels.shape
+    r0 = np.clip((np.arange(h) - o) // step, 0, hs - 1)
+    c0 = np.clip((np.arange(w) - o) // step, 0, ws - 1)
+    r1, c1 = np.minimum(r0 + 1, hs - 1), np.minimum(c0 + 1, ws - 1)
+    corners = [(r0, c0), (r0, c1), (r1, c0), (r1, c1)]
+    cand = np.stack([labels[r[:, None], c[None, :]] for r, c in corners])
+    out = np.ascontiguousarray(cand[0])
+    band = np.any(cand != cand[:1], axis=0)
+    if not np.any(band):
+        return out
+    vv, uu = np.nonzero(band)
+    z = depth[vv, uu]
+    rgb = color[vv, uu].astype(np.float32)
+    small_z = depth[o::step, o::step][:hs, :ws]
+    small_c = color[o::step, o::step][:hs, :ws].astype(np.float32)
+    cost = np.empty((4, vv.size), dtype=np.float32)
+    for k, (r, c) in enumerate(corners):
+        rs, cs = r[vv], c[uu]
+        zs = small_z[rs, cs]
+        both = (z > 0) & (zs > 0)
+        dz = np.where(both, np.abs(z - zs), np.where((z > 0) == (zs > 0), 0.0,
+                                                        _UPSAMPLE_MISSING_DEPTH_M))
+        dc = np.abs(rgb - small_c[rs, cs]).sum(axis=1)
+        cost[k] = dz / _UPSAMPLE_DEPTH_UNIT_M + dc / _UPSAMPLE_COLOUR_UNIT
+    best = np.argmin(cost, axis=0)
+    out[vv, uu] = cand[best, vv, uu]
+    return out
+
+
+_UPSAMPLE_DEPTH_UNIT_M = 0.01
+_UPSAMPLE_COLOUR_UNIT = 60.0
+_UPSAMPLE_MISSING_DEPTH_M = 0.05
 
 
 @dataclass(frozen=True)

@@ -103,6 +103,8 @@ class InstanceRegistrarNode(Node):
         frame = dataclasses.replace(frame, index=self.frames)
         labels = self.annotator.segmenter.segment(frame)
         matched = self.annotator.registrar.add_frame(frame, labels)
+        kept = self.annotator.thinned(frame.index, [inst for inst, _cid in matched])
+        matched = [(inst, cid) for inst, (_full, cid) in zip(kept, matched)]
         self.world_frame = str(msg.world_frame)
         self.pub_instances.publish(cv.frame_instances_msg(
             header=msg.header, frame_index=self.frames, world_frame=self.world_frame,

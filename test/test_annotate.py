@@ -9,6 +9,7 @@ assignment out of four or five tags stays above the touching and stacked precisi
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -121,3 +122,34 @@ def test_cli_errors_are_one_line_with_exit_status_2(tmp_path, args, message):
     assert message in lines[0]
     assert 'Traceback' not in proc.stderr
     assert not (tmp_path / 'o').exists()
+
+
+def test_many_bags_with_jobs_finish_the_good_ones_and_report_the_bad_one(tmp_path):
+    bag = tmp_path / 'bags' / 'one'
+    bag.parent.mkdir()
+    sim = subprocess.run([sys.executable, '-m', 'rf_annotate_core.cli', 'simulate', '--out',
+                          str(bag), '--clutter', 'free', '--seed', '3', '--objects', '2',
+                          '--frames', '24', '--width', '128', '--height', '96', '--no-progress'],
+                         capture_output=True, text=True, timeout=300)
+    assert sim.returncode == 0, sim.stderr
+    twin = tmp_path / 'bags' / 'two'
+    shutil.copytree(bag, twin)
+    bad = tmp_path / 'bags' / 'broken'
+    bad.mkdir()
+    (bad / 'metadata.yaml').write_text('rosbag2_bagfile_information: [not, a, bag\n')
+    root = tmp_path / 'out'
+    proc = subprocess.run([sys.executable, '-m', 'rf_annotate_core.cli', 'annotate', str(bag),
+                           str(bad), str(twin), '--out-root', str(root), '--jobs', '2',
+                           '--no-progress', '--no-report'],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2, proc.stderr
+    assert 'Traceback' not in proc.stderr
+    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith('ERROR:')]
+    assert len(errors) == 1, proc.stderr
+    assert 'broken' in errors[0]
+    assert '2/3 bags annotated' in proc.stdout
+    for name in ('one', 'two'):
+        coco = json.loads((root / name / 'annotations.json').read_text())
+        assert len(coco['images']) == 24
+    assert not (root / 'broken').exists()
+    assert sorted(p.name for p in root.iterdir()) == ['one', 'two']

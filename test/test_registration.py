@@ -214,3 +214,45 @@ def test_an_object_first_seen_on_the_far_side_of_the_sweep_gets_its_own_track() 
 def test_registration_config_rejects_a_non_positive_voxel_size() -> None:
     with pytest.raises(ConfigError, match='voxel_size_m'):
         RegistrationConfig(voxel_size_m=0.0)
+
+
+# -- speed paths -------------------------------------------------------------------------------
+
+def test_brute_force_index_finds_the_same_nearest_points_as_the_kd_tree() -> None:
+    from scipy.spatial import cKDTree
+
+    from rf_annotate_core.registration import BruteForceIndex
+
+    rng = np.random.default_rng(3)
+    cloud = rng.uniform(0.0, 0.2, size=(700, 3))
+    queries = rng.uniform(-0.05, 0.25, size=(600, 3))
+    for bound in (np.inf, 0.01):
+        d_kd, i_kd = cKDTree(cloud).query(queries, distance_upper_bound=bound)
+        d_bf, i_bf = BruteForceIndex(cloud).query(queries, distance_upper_bound=bound)
+        np.testing.assert_allclose(d_bf, d_kd, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(i_bf, i_kd)
+    empty = BruteForceIndex(np.zeros((0, 3)))
+    assert empty.n == 0
+    assert np.all(np.isinf(empty.query(queries)[0]))
+
+
+def test_brute_force_registration_gives_the_kd_tree_tracks() -> None:
+    frames = sequence(12)
+    fast = InstanceRegistrar()
+    slow = InstanceRegistrar(RegistrationConfig(brute_force=True))
+    for frame, truth in frames:
+        ids_fast = [cid for _i, cid in fast.add_frame(frame, truth)]
+        ids_slow = [cid for _i, cid in slow.add_frame(frame, truth)]
+        assert ids_fast == ids_slow
+    a, b = fast.tracks(), slow.tracks()
+    assert [t.track_id for t in a] == [t.track_id for t in b]
+    for ta, tb in zip(a, b):
+        np.testing.assert_allclose(ta.points, tb.points, atol=1e-12)
+
+
+def test_the_back_projection_stride_grows_with_the_image_rows() -> None:
+    cfg = RegistrationConfig()
+    assert [cfg.stride_for(r) for r in (120, 168, 240, 480, 720)] == [2, 2, 2, 4, 6]
+    assert RegistrationConfig(max_sample_rows=0).stride_for(480) == cfg.pixel_stride
+    with pytest.raises(ConfigError, match='max_sample_rows'):
+        RegistrationConfig(max_sample_rows=-1)

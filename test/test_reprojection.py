@@ -9,6 +9,7 @@ from test_segmentation import camera_at
 
 from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.registration import (
+    FrameInstance,
     InstanceRegistrar,
     RegistrationConfig,
     Track,
@@ -93,3 +94,17 @@ def test_paint_labels_rejects_values_or_ids_out_of_range(seg: np.ndarray, mappin
                                                         match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         paint_labels(seg, mapping)
+
+
+def test_a_reprojector_built_once_assigns_as_the_one_shot_function(tracks: list[Track]) -> None:
+    from rf_annotate_core.reprojection import Reprojector
+
+    rng = np.random.default_rng(4)
+    reprojector = Reprojector(tracks, max_distance_m=0.02)
+    for k in range(5):
+        instances = [FrameInstance(k, 1 + j, t.points[rng.choice(len(t.points), 80)]
+                                   + rng.normal(0, 0.002, (80, 3)), t.centroid, 80)
+                     for j, t in enumerate(tracks)]
+        assert reprojector.assign(instances) == assign_instances_to_tracks(
+            instances, tracks, max_distance_m=0.02)
+        assert reprojector.assign(instances) == {1 + j: t.track_id for j, t in enumerate(tracks)}

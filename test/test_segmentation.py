@@ -299,3 +299,49 @@ def test_depth_beyond_the_cutoff_is_ignored() -> None:
     scene = Tabletop([Box((0.10, 0.10, 0.10), (0.0, 0.0), RED)])
     frame, _ = scene.render(camera_at(0.0, distance=1.0), intrinsics(), seed=2)
     assert not ClassicalSegmenter(ClassicalConfig(depth_cutoff_m=0.6)).segment(frame).any()
+
+
+# -- reduced-resolution segmentation -----------------------------------------------------------
+
+def test_a_decimated_frame_projects_world_points_to_the_sampled_pixels() -> None:
+    from rf_annotate_core.geometry import project
+    from rf_annotate_core.segmentation import decimate_frame
+
+    scene = Tabletop([Box((0.10, 0.10, 0.10), (0.0, 0.0), RED)])
+    frame, _ = scene.render(camera_at(0.3), intrinsics())
+    small = decimate_frame(frame, 2)
+    assert small.depth.shape == (240, 320)
+    assert small.color.shape == (240, 320, 3)
+    np.testing.assert_array_equal(small.depth, frame.depth[1::2, 1::2])
+    point = np.array([[0.03, -0.02, 0.7]])
+    full_uv = project(point, frame.intrinsics)[0][0]
+    small_uv = project(point, small.intrinsics)[0][0]
+    np.testing.assert_allclose(2 * small_uv + 1, full_uv, atol=1e-9)
+
+
+def test_labels_scaled_up_follow_the_full_resolution_edges() -> None:
+    from rf_annotate_core.segmentation import decimate_frame, upsample_labels
+
+    scene = Tabletop([Box((0.10, 0.10, 0.10), (0.0, 0.0), RED),
+                      Cylinder(0.04, 0.12, (0.0, 0.12), BLUE)])
+    frame, truth = scene.render(camera_at(0.4), intrinsics())
+    small = decimate_frame(frame, 2)
+    up = upsample_labels(truth[1::2, 1::2], frame, 2)
+    nearest = np.repeat(np.repeat(truth[1::2, 1::2], 2, axis=0), 2, axis=1)
+    wrong_joint = int(np.sum(up != truth))
+    wrong_nearest = int(np.sum(nearest != truth))
+    assert small.depth.shape == (240, 320)
+    assert wrong_joint < 0.5 * wrong_nearest, (wrong_joint, wrong_nearest)
+
+
+def test_segmenting_at_half_resolution_still_finds_free_objects() -> None:
+    scene = Tabletop([Box((0.10, 0.08, 0.10), (-0.12, 0.0), RED, yaw=0.3),
+                      Cylinder(0.04, 0.12, (0.10, 0.08), GREEN),
+                      Box((0.06, 0.06, 0.08), (0.08, -0.12), BLUE, yaw=-0.4)])
+    frame, truth = scene.render(camera_at(0.5), intrinsics(), seed=4)
+    labels = ClassicalSegmenter(ClassicalConfig(max_rows=240)).segment(frame)
+    assert labels.shape == truth.shape
+    for k in range(1, int(truth.max()) + 1):
+        assert best_iou(labels, truth == k) > 0.9, k
+    with pytest.raises(ConfigError, match='max_rows'):
+        ClassicalConfig(max_rows=-1)

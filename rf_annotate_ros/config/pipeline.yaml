@@ -23,8 +23,11 @@
         # Labelled regions with fewer pixels are not instances.
         min_instance_pixels: 40
         # Only every ``pixel_stride``-th pixel along rows and columns is back-projected (the voxel
-        # grid is coarser than the pixels anyway).
+        # grid is coarser than the pixels anyway) ...
         pixel_stride: 2
+        # ... and at most this many rows: the stride grows with the image (4 at 480 rows), so the
+        # cost per frame does not depend on the camera resolution; 0 = ``pixel_stride`` only.
+        max_sample_rows: 120
         # A frame instance matches a candidate of X-hat when its Chamfer distances to it (both
         # directions, see the module docs) are below this.
         chamfer_threshold_m: 0.02
@@ -32,7 +35,7 @@
         # distance, in [0, 1).
         chamfer_trim: 0.1
         # Query points drawn from a cloud to estimate a Chamfer distance.
-        chamfer_samples: 500
+        chamfer_samples: 250
         # A point this close to a cloud lies on it.
         inlier_distance_m: 0.01
         # A match also needs this share of the instance's points on the candidate (the rest may be
@@ -73,6 +76,9 @@
         drop_after_frames: 30
         # Seed of the point sub-sampling.
         seed: 0
+        # Nearest neighbours by exhaustive search instead of KD-trees (the reference path of the
+        # speed benchmark; same answers, much slower).
+        brute_force: false
       # Spatial profiles and w(t) (paper III-B).
       profiles:
         # The paper's threshold sigma on the normalised variance in w(t) (eq. w).
@@ -112,3 +118,6 @@
       # Largest Chamfer distance from a frame instance to the track it is labelled with (paper
       # III-D) (m).
       reproject_max_distance_m: 0.03
+      # Points of each frame instance kept for the reprojection (a seeded sample; 0 keeps all), so
+      # memory grows by a few kB per frame, not by the clouds.
+      reproject_samples: 256
