@@ -13,7 +13,9 @@ import io
 import json
 import os
 import shutil
+import struct
 import tempfile
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -100,11 +102,39 @@ PNG_COMPRESS_LEVEL = 1
 """zlib level of the label PNGs: label images are flat, so level 1 is nearly as small as 6
 and several times faster to write."""
 
+_PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
+
+
+def png16_bytes(labels: NDArray[np.integer]) -> bytes:
+    """A 16-bit greyscale PNG of ``labels`` (H, W) in 0..65535.
+
+    Every row is stored with PNG's "Up" filter (its byte-wise difference to the row above), so
+    the long runs of equal labels compress to almost nothing at zlib level 1.
+    """
+    lab = np.asarray(labels)
+    if lab.ndim != 2 or lab.size == 0:
+        msg = f'png16_bytes needs a non-empty (H, W) label image, got shape {lab.shape}'
+        raise ConfigError(msg)
+    h, w = lab.shape
+    rows = np.ascontiguousarray(lab, dtype='>u2').view(np.uint8).reshape(h, 2 * w)
+    filtered = np.empty((h, 2 * w + 1), dtype=np.uint8)
+    filtered[:, 0] = 2  # Up
+    filtered[0, 1:] = rows[0]
+    np.subtract(rows[1:], rows[:-1], out=filtered[1:, 1:])
+    ihdr = struct.pack('>IIBBBBB', w, h, 16, 0, 0, 0, 0)  # 16-bit greyscale, no interlace
+    idat = zlib.compress(filtered.tobytes(), PNG_COMPRESS_LEVEL)
+    return b''.join([_PNG_SIGNATURE, _chunk(b'IHDR', ihdr), _chunk(b'IDAT', idat),
+                     _chunk(b'IEND', b'')])
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return (struct.pack('>I', len(data)) + kind + data
+            + struct.pack('>I', zlib.crc32(kind + data) & 0xFFFFFFFF))
+
 
 def write_png16(path: Path, labels: NDArray[np.integer]) -> None:
-    """Write a 16-bit single-channel PNG."""
-    Image.fromarray(np.ascontiguousarray(labels, dtype=np.uint16)).save(
-        path, format='PNG', compress_level=PNG_COMPRESS_LEVEL)
+    """Write a 16-bit single-channel PNG (see :func:`png16_bytes`)."""
+    Path(path).write_bytes(png16_bytes(labels))
 
 
 def read_png16(path: str | Path) -> NDArray[np.uint16]:
