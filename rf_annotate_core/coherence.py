@@ -104,6 +104,12 @@ class CoherenceConfig:
         min_informative_reads: Fewest reads in counted stretches for a tag to be matched.
         temperature: Divides log-likelihood differences in the confidence (>= 1: reads are
             not independent).
+        full_tracks: With more tracks than this, each tag first ranks the tracks by the
+            likelihood at ``rank_candidates`` of their coarse candidates and fits only the best
+            ``full_tracks`` of them fully (the others keep the ranking's likelihood, far below:
+            they cannot win), so the cost per tag stops growing with the scene; 0 fits all.
+        rank_candidates: Coarse candidates per track of that ranking (the centroid and others
+            spread over the cloud).
     """
 
     candidate_voxel_m: float = 0.02
@@ -124,6 +130,8 @@ class CoherenceConfig:
     distractor_llr: float = 40.0
     min_informative_reads: float = 20.0
     temperature: float = 4.0
+    full_tracks: int = 6
+    rank_candidates: int = 8
 
     def __post_init__(self) -> None:
         if self.candidate_voxel_m <= 0 or self.max_candidates < 1 or self.segment_s <= 0:
@@ -138,6 +146,10 @@ class CoherenceConfig:
             msg = (f'CoherenceConfig needs surface_tolerance_m >= 0, distractor_llr > 0 and '
                    f'temperature > 0, got {self.surface_tolerance_m}, {self.distractor_llr}, '
                    f'{self.temperature}')
+            raise ConfigError(msg)
+        if self.full_tracks < 0 or self.rank_candidates < 1:
+            msg = (f'CoherenceConfig needs full_tracks >= 0 and rank_candidates >= 1, got '
+                   f'{self.full_tracks} and {self.rank_candidates}')
             raise ConfigError(msg)
 
 
@@ -371,10 +383,62 @@ def log_likelihood(ev: TagEvidence, points: FloatArray, kappa: float,
     out = np.empty(len(pts))
     chunk = max(1, 400_000 // max(ev.n_reads, 1))
     for a in range(0, len(pts), chunk):
-        res, _ = _residuals(ev, pts[a:a + chunk], kappa, config.outlier_share)
-        terms, _ = _read_terms(np.real(res), kappa, config.outlier_share)
-        out[a:a + chunk] = terms.sum(axis=0)
+        out[a:a + chunk] = _log_likelihood_block(ev, pts[a:a + chunk], kappa,
+                                                 config.outlier_share)
     return out
+
+
+def _log_likelihood_block(ev: TagEvidence, points: FloatArray, kappa: float, eps: float,
+                          ) -> FloatArray:
+    """(P,) LL at points (P, 3): :func:`_residuals` in real arithmetic (the hot path).
+
+    Only the real part of the residual enters the likelihood, so the phasors are kept as
+    cosine and sine arrays; distances come from one matrix product.
+    """
+    ant = ev.antenna
+    d2 = (np.einsum('ij,ij->i', ant, ant)[:, None] + np.einsum('ij,ij->i', points, points)[None]
+          - 2.0 * ant @ points.T)
+    phase = ev.angle[:, None] - ev.turns[:, None] * np.sqrt(np.maximum(d2, 0.0))
+    # single precision from here: phases of ~100 rad keep ~1e-5 rad, far below the read noise
+    phase32 = phase.astype(np.float32)
+    c, s = np.cos(phase32), np.sin(phase32)
+    starts = np.flatnonzero(np.r_[True, ev.segment[1:] != ev.segment[:-1]])
+    counts = np.diff(np.r_[starts, len(ev.segment)])
+    w: NDArray[np.float32] | None = None
+    cos_r = c
+    for k in range(_ROBUST_PASSES):
+        sc = np.add.reduceat(c if w is None else c * w, starts, axis=0)
+        ss = np.add.reduceat(s if w is None else s * w, starts, axis=0)
+        mag = np.hypot(sc, ss)
+        ok = mag > 1e-6
+        safe = np.where(ok, mag, np.float32(1.0))
+        mc = np.repeat(np.where(ok, sc / safe, np.float32(1.0)), counts, axis=0)
+        ms = np.repeat(np.where(ok, ss / safe, np.float32(0.0)), counts, axis=0)
+        cos_r = c * mc + s * ms
+        if k + 1 < _ROBUST_PASSES:
+            w = _inlier_share(cos_r, kappa, eps)
+    return _read_log_terms(cos_r, kappa, eps).sum(axis=0, dtype=np.float64)
+
+
+def _vm_terms(cos_r: NDArray[np.float32], kappa: float, eps: float,
+              ) -> tuple[NDArray[np.float32], np.float32]:
+    vm = np.exp(np.float32(kappa) * (cos_r - np.float32(1.0)))
+    vm *= np.float32((1.0 - eps) / (2.0 * np.pi * i0e(kappa)))
+    return vm, np.float32(eps / (2.0 * np.pi))
+
+
+def _inlier_share(cos_r: NDArray[np.float32], kappa: float, eps: float) -> NDArray[np.float32]:
+    """Inlier posterior of each read (single precision), as :func:`_read_terms`."""
+    vm, uniform = _vm_terms(cos_r, kappa, eps)
+    return vm / (vm + uniform)
+
+
+def _read_log_terms(cos_r: NDArray[np.float32], kappa: float, eps: float,
+                    ) -> NDArray[np.float32]:
+    """Per read log-likelihood (single precision), as :func:`_read_terms`."""
+    vm, uniform = _vm_terms(cos_r, kappa, eps)
+    vm += uniform
+    return np.log(vm)
 
 
 def coherence_at(ev: TagEvidence, point: FloatArray, kappa: float,
@@ -444,6 +508,27 @@ def _near_points(cloud: FloatArray, centre: FloatArray, info: FloatArray,
     return moved[order]
 
 
+def _spread(cands: FloatArray, n: int) -> FloatArray:
+    """``n`` candidates spread over the list (the first, the centroid, included)."""
+    if len(cands) <= n:
+        return cands
+    return cands[np.unique(np.linspace(0, len(cands) - 1, n).round().astype(np.int64))]
+
+
+def _tracks_to_fit(ev: TagEvidence, candidates: list[FloatArray],
+                   config: CoherenceConfig) -> list[int]:
+    """Indices of the tracks a tag is fitted to fully (all of them up to ``full_tracks``)."""
+    k = len(candidates)
+    if config.full_tracks == 0 or k <= config.full_tracks:
+        return list(range(k))
+    few = [_spread(c, config.rank_candidates) for c in candidates]
+    ll = log_likelihood(ev, np.vstack(few), _KAPPA_START, config)
+    owner = np.concatenate([np.full(len(c), i) for i, c in enumerate(few)])
+    best = np.full(k, -np.inf)
+    np.maximum.at(best, owner, ll)
+    return sorted(np.argsort(-best, kind='stable')[: config.full_tracks].tolist())
+
+
 def search_grid(clouds: list[FloatArray], centroids: FloatArray,
                 config: CoherenceConfig) -> FloatArray:
     """(G, 3) starting points of the free search: a grid over the tracks' box plus a margin."""
@@ -470,24 +555,32 @@ def fit_tag(ev: TagEvidence, surfaces: list[TrackSurface], candidates: list[Floa
     k = len(surfaces)
     if ev.n_reads == 0 or k == 0:
         return None
-    all_cands = np.vstack(candidates)
-    owner = np.concatenate([np.full(len(c), i) for i, c in enumerate(candidates)])
+    fitted = _tracks_to_fit(ev, candidates, config)
+    all_cands = np.vstack([candidates[i] for i in fitted])
+    owner = np.concatenate([np.full(len(candidates[i]), i) for i in fitted])
     ll0 = log_likelihood(ev, all_cands, _KAPPA_START, config)
     kappa = estimate_kappa(ev, all_cands[int(np.argmax(ll0))], config)
-    optima = []
-    for i in range(k):
+    optima = {}
+    for i in fitted:
         start = all_cands[int(np.argmax(np.where(owner == i, ll0, -np.inf)))]
         p, info = refine_position(ev, start, kappa, config)
-        optima.append((float(log_likelihood(ev, p[None, :], kappa, config)[0]), p, info))
+        optima[i] = (float(log_likelihood(ev, p[None, :], kappa, config)[0]), p, info)
+    free = list(optima.values())
     if grid is not None and len(grid):
         ll_grid = log_likelihood(ev, grid, kappa, config)
         for g in np.argsort(-ll_grid)[: config.free_starts]:
             p, info = refine_position(ev, grid[g], kappa, config)
-            optima.append((float(log_likelihood(ev, p[None, :], kappa, config)[0]), p, info))
-    best_ll, best_p, best_info = max(optima, key=lambda o: o[0])
+            free.append((float(log_likelihood(ev, p[None, :], kappa, config)[0]), p, info))
+    best_ll, best_p, best_info = max(free, key=lambda o: o[0])
     track_ll = np.full(k, -np.inf)
     track_pos = np.zeros((k, 3))
     for i in range(k):
+        if i not in optima:  # ranked out: its few ranking candidates at the tag's kappa
+            few = _spread(candidates[i], config.rank_candidates)
+            ll_few = log_likelihood(ev, few, kappa, config)
+            b = int(np.argmax(ll_few))
+            track_ll[i], track_pos[i] = ll_few[b], few[b]
+            continue
         mine = np.flatnonzero(owner == i)
         mine = mine[1:] if surfaces[i].tree is not None else mine
         points = [all_cands[mine[np.argsort(-ll0[mine])[:_COARSE_KEPT]]]]

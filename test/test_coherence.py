@@ -192,3 +192,21 @@ def test_scenes_without_tracks_or_tags_match_nothing():
 def test_invalid_configuration_is_refused_with_the_bad_value(kwargs, match):
     with pytest.raises(ConfigError, match=match):
         CoherenceConfig(**kwargs)
+
+
+def test_ranking_out_distant_tracks_keeps_the_assignment_of_a_full_fit():
+    rng = np.random.default_rng(8)
+    grid = np.array([[x, y, 0.03] for x in np.arange(-0.27, 0.28, 0.135)
+                     for y in (-0.09, 0.09)])  # ten 6 cm cubes, 7-12 cm apart
+    order = rng.permutation(len(grid))[:4]
+    tags = np.array([on_face(grid[i], 0.01 * (k - 1)) for k, i in enumerate(order)])
+    inputs = scene(grid, tags, seed=9)
+    ranked = CoherentMatcher(CoherenceConfig(full_tracks=3)).match(inputs, MatchConfig())
+    full = CoherentMatcher(CoherenceConfig(full_tracks=0)).match(inputs, MatchConfig())
+    truth = [(int(i), j) for j, i in enumerate(order)]
+    assert sorted((p.track_index, p.tag_index) for p in full.pairs) == sorted(truth)
+    assert sorted((p.track_index, p.tag_index) for p in ranked.pairs) == sorted(truth)
+    fitted = CoherentMatcher(CoherenceConfig(full_tracks=3)).scores(inputs).llr
+    every = CoherentMatcher(CoherenceConfig(full_tracks=0)).scores(inputs).llr
+    for i, j in truth:
+        assert fitted[i, j] == pytest.approx(every[i, j], abs=1e-6)
