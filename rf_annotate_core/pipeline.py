@@ -223,8 +223,16 @@ class SceneAnnotator:
             self._reads = [TagReads.concatenate(self._reads)]
         return self._reads[0] if self._reads else TagReads.empty()
 
+    def snapshot(self) -> SceneAnnotator:
+        """An annotator holding what this one holds now (frame records and reads), sharing
+        the config, to solve on in another thread while this one goes on receiving."""
+        copy = SceneAnnotator(self.config, self._segmenter)
+        copy.records = list(self.records)
+        copy._reads = [self.reads]
+        return copy
+
     def solve(self, matcher: str | None = None,
-              tracks: Sequence[Track] | None = None) -> SceneResult:
+              tracks: Sequence[Track] | None = None, *, reproject: bool = True) -> SceneResult:
         """Tracks, matching and per-frame track maps from everything added so far.
 
         Args:
@@ -232,6 +240,8 @@ class SceneAnnotator:
                 matchers on one registration).
             tracks: Tracks to use instead of this annotator's registrar's (the ROS matcher
                 node receives them from the registrar node).
+            reproject: Map every frame's instances to the tracks (``frame_tracks``); without,
+                ``frame_tracks`` is empty (a live solve labels each frame as it comes).
         """
         name = matcher or self.config.matcher
         chosen = self._matcher if matcher is None else get_matcher(matcher)
@@ -249,14 +259,18 @@ class SceneAnnotator:
         epc_of_track = {tracks[a.track_index].track_id: epcs[a.tag_index] for a in match.pairs}
         conf = {tracks[a.track_index].track_id: float(a.confidence) for a in match.pairs}
         t1 = time.perf_counter()
-        reprojector = Reprojector(list(tracks),
-                                  max_distance_m=self.config.reproject_max_distance_m,
-                                  index=self.config.registration.index)
-        frame_tracks = tuple(reprojector.assign(list(r.instances)) for r in self.records)
+        reprojector = self.reprojector(tracks)
+        frame_tracks = tuple(reprojector.assign(list(r.instances)) for r in self.records
+                             ) if reproject else ()
         self.timings['profiles'] += t_profiles - t0
         self.timings['matching'] += t1 - t_profiles
         self.timings['reprojection'] += time.perf_counter() - t1
         return SceneResult(tracks, epcs, match, epc_of_track, conf, frame_tracks, name)
+
+    def reprojector(self, tracks: Sequence[Track]) -> Reprojector:
+        """The reprojection (paper III-D) onto ``tracks`` with this pipeline's settings."""
+        return Reprojector(list(tracks), max_distance_m=self.config.reproject_max_distance_m,
+                           index=self.config.registration.index)
 
     def track_mask(self, record: FrameRecord, result: SceneResult,
                    seg: NDArray[np.uint16] | None = None) -> NDArray[np.uint16]:

@@ -1,15 +1,17 @@
 """matcher: tag reads + frame instances + tracks -> EPC-labelled masks and assignments.
 
 The matching (paper III-B/C: spatial profiles, w(t), reward, Hungarian) is re-solved by the
-pipeline every ``solve_every_frames`` frames on everything received so far; each frame's
-instances are mapped to the current tracks (III-D) and published as a labelled mask
-(16UC1, 0 = unlabelled), its labelled instances and an overlay. The sequence is finalised
+pipeline every ``solve_every_frames`` frames on everything received so far, in a background
+thread so that frames keep flowing while it runs; each frame's instances are mapped to the
+tracks of the latest solve (III-D) and published at once as a labelled mask (16UC1,
+0 = unlabelled), its labelled instances and an overlay. The sequence is finalised
 by the ``/rf_annotate/finalize`` service or after ``finalize_after_idle_s`` without frames:
 the final assignments then equal ``rf-annotate annotate`` on the same recording.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -24,7 +26,7 @@ from rf_annotate_core import output as out
 from rf_annotate_core.errors import ConfigError, MessageError
 from rf_annotate_core.pipeline import FrameRecord, PipelineConfig, SceneAnnotator, SceneResult
 from rf_annotate_core.registration import Track
-from rf_annotate_core.reprojection import assign_instances_to_tracks, paint_labels
+from rf_annotate_core.reprojection import Reprojector, paint_labels
 from rf_annotate_ros import qos
 from rf_annotate_ros._node_utils import (
     DropCounter,
@@ -148,6 +150,9 @@ class MatcherNode(Node):
         self.frames: list[_Frame] = []
         self.result: SceneResult | None = None
         self.solved_frames = 0
+        self._reprojector: tuple[SceneResult, Reprojector] | None = None
+        self._solver: threading.Thread | None = None
+        self._solved: tuple[SceneResult, int] | None = None
         self.final_frames = -1
         self.last_frame_time = time.monotonic()
         self.colours: OrderedDict[int, Any] = OrderedDict()
@@ -188,12 +193,15 @@ class MatcherNode(Node):
         self.annotator.add_record(record)
         self.frames.append(_Frame(msg.header, int(msg.frame_index)))
         self.last_frame_time = time.monotonic()
-        if self.result is None or len(self.frames) - self.solved_frames >= \
-                self.cfg.solve_every_frames:
-            self._solve(final=False)
+        self._adopt_live_solve()
+        if self.result is None:
+            self._solve(final=False)  # the first frame: nothing to label with yet
+        elif len(self.frames) - self.solved_frames >= self.cfg.solve_every_frames:
+            self._start_live_solve()
         self._publish_frame(record, self.pub_mask, self.pub_instances, overlay=True)
 
     def _check_idle(self) -> None:
+        self._adopt_live_solve()
         idle = self.cfg.finalize_after_idle_s
         if idle > 0 and self.frames and self.final_frames != len(self.frames) and \
                 time.monotonic() - self.last_frame_time >= idle:
@@ -227,8 +235,36 @@ class MatcherNode(Node):
         self.pub_assignments.publish(msg)
         return msg
 
+    def _start_live_solve(self) -> None:
+        if self._solver is not None and self._solver.is_alive():
+            return  # one at a time; the next frame asks again
+        snapshot, n, tracks = self.annotator.snapshot(), len(self.frames), self.latest_tracks
+
+        def work() -> None:
+            try:
+                self._solved = (snapshot.solve(tracks=tracks, reproject=False), n)
+            except Exception as err:  # keep labelling with the previous solve
+                self.get_logger().error(f'live solve on {n} frames failed: {err}')
+
+        self._solver = threading.Thread(target=work, name='live-solve', daemon=True)
+        self._solver.start()
+
+    def _adopt_live_solve(self) -> None:
+        """Take over a finished background solve (in the executor's thread)."""
+        done, self._solved = self._solved, None
+        if done is None:
+            return
+        self.result, self.solved_frames = done
+        self.pub_assignments.publish(self._assignments_msg(self.result, False))
+
+    def _wait_for_live_solve(self) -> None:
+        if self._solver is not None:
+            self._solver.join()
+            self._solver, self._solved = None, None
+
     def finalize(self) -> Any:
         """Solve on everything received, publish the final assignments (and masks)."""
+        self._wait_for_live_solve()
         msg = self._solve(final=True)
         self.final_frames = len(self.frames)
         result = self.result
@@ -248,6 +284,7 @@ class MatcherNode(Node):
 
         self.get_logger().info(f'reset after {len(self.frames)} frames')
         self.pub_reset.publish(Empty())
+        self._wait_for_live_solve()
         self._new_scene()
 
     # --- outputs ------------------------------------------------------------------------
@@ -256,9 +293,9 @@ class MatcherNode(Node):
         if record.index < len(result.frame_tracks):
             tracks_of = result.frame_tracks[record.index]
         else:
-            tracks_of = assign_instances_to_tracks(
-                list(record.instances), list(result.tracks),
-                max_distance_m=self.pipeline.reproject_max_distance_m)
+            if self._reprojector is None or self._reprojector[0] is not result:
+                self._reprojector = (result, self.annotator.reprojector(result.tracks))
+            tracks_of = self._reprojector[1].assign(list(record.instances))
         label_of_track = result.label_of_track
         return paint_labels(record.labels(), {inst: label_of_track.get(tid, 0)
                                               for inst, tid in tracks_of.items()})

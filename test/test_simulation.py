@@ -7,8 +7,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from rf_annotate_core import cli
+from rf_annotate_core.conversions import tag_read_array_to_reads
 from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.geometry import apply, invert, look_at, project
+from rf_annotate_core.ground_truth import load_ground_truth
 from rf_annotate_core.simulation import (
     DepthNoiseConfig,
     ReaderConfig,
@@ -19,10 +22,13 @@ from rf_annotate_core.simulation import (
     read_probability,
     render_frames,
     simulate_scene,
+    write_recording,
 )
+from rf_annotate_core.simulation.recording import TOPIC_TAG_READS
 from rf_annotate_core.simulation.render import depth_sigma
 from rf_annotate_core.simulation.rfid import hop_schedule, simulate_reads
 from rf_annotate_core.simulation.scene import TagSpec, _Placed, polygon_gap
+from rf_annotate_core.simulation.trajectory import NS_PER_S, make_path, with_pan
 from rf_annotate_core.types import CameraIntrinsics, wavelength
 
 INTR = CameraIntrinsics(300.0, 300.0, 159.5, 119.5, 320, 240)
@@ -70,11 +76,28 @@ def _footprints(scene):
     ({'n_frames': 1}, 'at least 2'),
     ({'clutter': 'messy'}, 'unknown clutter level'),
     ({'seed': -1}, 'seed'),
-    ({'n_objects': 10, 'n_untagged': 5}, 'at most'),
+    ({'n_objects': 15, 'n_untagged': 6}, 'at most 20 fit on the table'),
+    ({'n_objects': 21}, '21 objects, tagged and untagged'),
 ])
 def test_scene_config_rejects_impossible_parameters(kwargs, match):
     with pytest.raises(ConfigError, match=match):
         SceneConfig(**kwargs)
+
+
+def test_scene_config_takes_20_objects_tagged_and_untagged():
+    assert SceneConfig(n_objects=20).n_objects == 20
+    assert SceneConfig(n_objects=14, n_untagged=6).n_untagged == 6
+
+
+def test_cli_refuses_21_objects_in_one_line(tmp_path, capsys):
+    status = cli.main(['simulate', '--out', str(tmp_path / 'bag'), '--objects', '21',
+                       '--frames', '2', '--width', '32', '--height', '24', '--no-progress'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2
+    assert len(err) == 1
+    assert err[0].startswith('ERROR: ')
+    assert 'at most 20 fit on the table' in err[0]
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_intrinsics_scale_with_the_image_height():
@@ -95,17 +118,19 @@ def test_polygon_gap_of_two_squares_is_their_distance():
     assert polygon_gap(a, c) < 0
 
 
+@pytest.mark.parametrize('n_objects', [5, 20])
 @pytest.mark.parametrize('seed', [0, 1, 2])
-def test_free_scenes_keep_gaps_of_at_least_4_cm(seed):
-    scene = simulate_scene(_small(clutter='free', n_objects=5, seed=seed))
+def test_free_scenes_keep_gaps_of_at_least_4_cm(seed, n_objects):
+    scene = simulate_scene(_small(clutter='free', n_objects=n_objects, seed=seed))
     fps = [p.footprint() for p in _footprints(scene)]
     gaps = [polygon_gap(a, b) for i, a in enumerate(fps) for b in fps[i + 1:]]
     assert min(gaps) >= 0.04 - 1e-6
 
 
+@pytest.mark.parametrize('n_objects', [5, 20])
 @pytest.mark.parametrize('seed', [0, 1, 2])
-def test_touching_objects_each_touch_a_neighbour_without_overlap(seed):
-    scene = simulate_scene(_small(clutter='touching', n_objects=5, seed=seed))
+def test_touching_objects_each_touch_a_neighbour_without_overlap(seed, n_objects):
+    scene = simulate_scene(_small(clutter='touching', n_objects=n_objects, seed=seed))
     fps = [p.footprint() for p in _footprints(scene)]
     for i, a in enumerate(fps):
         gaps = [polygon_gap(a, b) for j, b in enumerate(fps) if j != i]
@@ -126,9 +151,10 @@ def test_touching_scenes_put_some_cuboids_side_by_side():
     assert aligned >= 2
 
 
+@pytest.mark.parametrize('n_objects', [5, 20])
 @pytest.mark.parametrize('seed', [0, 1, 2])
-def test_stacked_scenes_rest_objects_on_others_not_aligned(seed):
-    scene = simulate_scene(_small(clutter='stacked', n_objects=5, seed=seed))
+def test_stacked_scenes_rest_objects_on_others_not_aligned(seed, n_objects):
+    scene = simulate_scene(_small(clutter='stacked', n_objects=n_objects, seed=seed))
     placed = _footprints(scene)
     table = min(p.z_bottom for p in placed)
     tops = [p for p in placed if p.z_bottom > table + 1e-6]
@@ -181,6 +207,145 @@ def test_world_frame_starts_at_the_trackers_first_pose():
     assert scene.layout.table_normal == pytest.approx([0.0, 0.0, 1.0])
 
 
+# --- scenes of up to 20 objects ---------------------------------------------------------------
+
+def _in_room(scene, t_world_x):
+    """A world-frame pose expressed in the scene's room frame (table axes, z up)."""
+    return invert(scene.layout.t_world_room) @ t_world_x
+
+
+def _slab(scene, name):
+    return next(s for s in scene.layout.slabs if s.name == name)
+
+
+@pytest.mark.parametrize('clutter', ['free', 'touching', 'stacked'])
+def test_twenty_objects_stand_on_a_table_grown_to_hold_them(clutter):
+    scene = simulate_scene(_small(clutter=clutter, n_objects=14, n_untagged=6, seed=4))
+    objects = scene.layout.objects
+    assert [o.id for o in objects] == list(range(1, 21))
+    assert sum(o.epc is not None for o in objects) == 14
+    table = _slab(scene, 'table')
+    t_table = _in_room(scene, table.t_world_box)
+    top = t_table[2, 3] + table.size[2] / 2
+    half = np.array(table.size[:2]) / 2
+    assert np.all(half >= np.array(scene.config.layout.table_size_m) / 2 - 1e-12)
+    for o in objects:
+        t = _in_room(scene, o.t_world_object)
+        placed = _Placed(o.kind, o.size, t[0, 3], t[1, 3], float(np.arctan2(t[1, 0], t[0, 0])),
+                         t[2, 3] - o.height / 2)
+        inside = np.abs(placed.footprint() - t_table[:2, 3]) <= half - 0.05 + 1e-9
+        assert np.all(inside), f'object {o.id} leaves the table top'
+        assert placed.z_bottom >= top - 1e-9
+    wall = _in_room(scene, _slab(scene, 'wall').t_world_box)
+    assert wall[0, 3] > t_table[0, 3] + half[0] + 0.3
+
+
+def test_scenes_of_up_to_12_objects_keep_the_configured_table_and_path():
+    scene = simulate_scene(_small(clutter='free', n_objects=9, n_untagged=3, seed=2,
+                                  n_frames=200))
+    assert _slab(scene, 'table').size[:2] == scene.config.layout.table_size_m
+    dist = np.linalg.norm(scene.camera_poses[:, :3, 3] - scene.layout.centre, axis=1)
+    assert dist.min() >= 0.5 - 0.01
+    assert dist.max() <= 1.0 + 0.01
+
+
+def test_scenes_of_up_to_12_objects_do_not_pan():
+    scene = simulate_scene(_small(clutter='touching', n_objects=12, seed=3))
+    assert scene.motion.path.pan is None
+
+
+def test_free_20_object_scenes_pack_objects_in_a_band_with_gaps_of_4_to_5_cm_short_in_front():
+    for seed in range(3):
+        scene = simulate_scene(_small(clutter='free', n_objects=20, seed=seed))
+        placed = _footprints(scene)
+        fps = [p.footprint() for p in placed]
+        nearest = [min(polygon_gap(a, b) for j, b in enumerate(fps) if j != i)
+                   for i, a in enumerate(fps)]
+        assert min(nearest) >= 0.04 - 1e-6
+        assert max(nearest) <= 0.05 + 1e-6
+        xy = np.array([_in_room(scene, o.t_world_object)[:2, 3] for o in scene.layout.objects])
+        assert np.ptp(xy[:, 1]) > 1.5 * np.ptp(xy[:, 0])
+        heights = np.array([p.height for p in placed])
+        short = heights < np.median(heights)
+        assert xy[short, 0].mean() < xy[~short, 0].mean() - 0.05
+
+
+def _seen_by_the_camera(scene, min_pixels):
+    """Per frame: (20,) bools, object shows ``min_pixels`` ground-truth pixels; (20,) bools,
+    its centre projects into the image; (20,) distances of the centres from the camera (m)."""
+    intr = scene.intrinsics
+    renderer = Renderer(scene.layout.objects, scene.layout.slabs, intr)
+    centres = np.array([o.t_world_object[:3, 3] for o in scene.layout.objects])
+    shown, inside, dist = [], [], []
+    for cam in scene.camera_poses:
+        ids = renderer.geometry(cam)[1]
+        shown.append(np.bincount(ids, minlength=21)[1:21] >= min_pixels)
+        points = apply(invert(cam), centres)
+        uv, front = project(points, intr)
+        inside.append(front & np.all((uv >= 0) & (uv <= [intr.width - 1, intr.height - 1]),
+                                     axis=1))
+        dist.append(np.linalg.norm(points, axis=1))
+    return np.array(shown), np.array(inside), np.array(dist)
+
+
+@pytest.mark.parametrize('clutter', ['free', 'touching', 'stacked'])
+def test_a_20_object_recording_shows_each_object_in_30_percent_of_frames_within_1_3_m(clutter):
+    # 100 frames at 7.5 Hz span the time of 200 frames at 15 Hz; 13 pixels at 160x120 are
+    # 50 pixels at 320x240.
+    scene = simulate_scene(SceneConfig(clutter=clutter, n_objects=20, seed=3, width=160,
+                                       height=120, n_frames=100, fps=7.5))
+    shown, inside, dist = _seen_by_the_camera(scene, min_pixels=13)
+    share = shown.mean(axis=0)
+    assert share.min() >= 0.3, f'objects {np.flatnonzero(share < 0.3) + 1} are seen too rarely'
+    assert inside.any(axis=0).all()
+    assert dist[inside].max() <= 1.3
+    nearest = dist.min(axis=1)
+    assert nearest.min() >= 0.3
+    assert 0.5 <= np.median(nearest) <= 0.9
+    assert set(scene.reads.epcs) == {o.epc for o in scene.layout.objects}
+
+
+def test_a_20_object_path_pans_along_the_band_and_turns_outwards_at_its_ends():
+    scene = simulate_scene(SceneConfig(clutter='free', n_objects=20, seed=1, width=160,
+                                       height=120, n_frames=100, fps=7.5))
+    eye, target = scene.motion.path.eye_and_target(scene.frame_stamps_ns)
+    room = invert(scene.layout.t_world_room)
+    eye, target = apply(room, eye), apply(room, target)
+    ys = np.array([_in_room(scene, o.t_world_object)[1, 3] for o in scene.layout.objects])
+    assert np.ptp(target[:, 1]) > 0.6 * np.ptp(ys)
+    assert np.ptp(eye[:, 1]) < np.ptp(target[:, 1])
+    dist = np.linalg.norm(eye - target, axis=1)
+    assert dist.min() >= 0.7 - 0.01
+    assert dist.max() <= 1.0 + 0.01
+    speed = np.linalg.norm(np.diff(scene.camera_poses[:, :3, 3], axis=0), axis=1) * 7.5
+    assert speed.max() < 0.6
+
+
+def test_a_20_object_recording_shows_every_object_and_reads_every_tag(tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    from rf_annotate_core.typestore import typestore
+
+    # 30 frames at 2.5 Hz span most of the pan (12 s).
+    cfg = SceneConfig(clutter='touching', n_objects=20, seed=1, width=224, height=168,
+                      n_frames=30, fps=2.5)
+    summary = write_recording(cfg, tmp_path / 'twenty', progress=False)
+    gt = load_ground_truth(tmp_path / 'twenty')
+    assert [o.id for o in gt.objects] == list(range(1, 21))
+    masks = gt.masks()
+    assert masks.shape == (30, 168, 224)
+    pixels = np.array([(masks == i).sum(axis=(1, 2)).max() for i in range(1, 21)])
+    assert pixels.min() >= 20, f'objects {np.flatnonzero(pixels < 20) + 1} are hardly seen'
+    read: set[str] = set()
+    with AnyReader([tmp_path / 'twenty'], default_typestore=typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic == TOPIC_TAG_READS]
+        for conn, _, raw in reader.messages(connections=conns):
+            read |= set(tag_read_array_to_reads(reader.deserialize(raw, conn.msgtype)).epcs)
+    assert len(gt.epcs) == 20
+    assert read == set(gt.epcs)
+    assert summary.n_tags_read == 20
+
+
 # --- path and stamps -------------------------------------------------------------------------
 
 def test_path_keeps_distance_sweeps_sideways_and_looks_at_the_centre():
@@ -197,6 +362,25 @@ def test_path_keeps_distance_sweeps_sideways_and_looks_at_the_centre():
     assert off_axis.max() < 5.0
     speed = np.linalg.norm(np.diff(cams[:, :3, 3], axis=0), axis=1) * scene.config.fps
     assert speed.max() < 0.6
+
+
+def test_a_pan_moves_the_look_at_point_from_one_end_and_turns_the_camera_outwards():
+    path = make_path(start_ns=0, centre=np.zeros(3), t_world_room=np.eye(4),
+                     rng=np.random.default_rng(0))
+    panned = with_pan(path, amplitude_m=(0.1, 0.3), centre_m=(-0.05, 0.0),
+                      rng=np.random.default_rng(1))
+    stamps = np.arange(0, 28 * NS_PER_S, NS_PER_S // 20)
+    _, still = path.eye_and_target(stamps)
+    eye, target = panned.eye_and_target(stamps)
+    pan = target - still
+    assert pan[:, 2] == pytest.approx(np.zeros(len(stamps)), abs=1e-12)
+    assert abs(pan[0, 1]) == pytest.approx(0.3, abs=1e-9)
+    assert pan[:, 1].min() == pytest.approx(-0.3, abs=1e-3)
+    assert pan[:, 1].max() == pytest.approx(0.3, abs=1e-3)
+    assert pan[:, 0].min() >= -0.15 - 1e-9
+    assert pan[:, 0].max() <= 0.05 + 1e-9
+    assert np.ptp(pan[:, 0]) > 0.15
+    assert np.corrcoef(eye[:, 1] - target[:, 1], pan[:, 1])[0, 1] < -0.9
 
 
 def test_stamps_run_at_their_rates_and_poses_are_not_frame_aligned():

@@ -6,6 +6,13 @@ clutter levels of the paper's experiments (after ARID): ``free`` (gaps of at lea
 ``stacked`` (some objects resting on others, not perfectly aligned). Every tagged object
 carries one tag on a side face. Layout happens in a room frame (z up, floor at z = 0) and
 is then moved into the world (odometry) frame by one rigid transform.
+
+Scenes of up to ``BASE_TABLE_MAX_OBJECTS`` objects stand on the configured table (their
+layouts, and so their recordings, are fixed by the seed). Larger scenes are packed tightly
+into a band across the camera's view (room y), short objects in front of tall ones: largest
+footprint first, each next one set against an earlier one (touching, or at a small gap)
+where the band stays smallest. Their table grows to hold every footprint with a margin (the
+back wall moves back by as much).
 """
 
 from __future__ import annotations
@@ -27,6 +34,19 @@ _TOUCH_GAP_M = (0.0005, 0.003)
 _CONTACT_CLEARANCE_M = 0.0003
 _CIRCLE_VERTICES = 64
 _MAX_ATTEMPTS = 400
+BASE_TABLE_MAX_OBJECTS = 12
+"""Most objects (tagged and untagged) laid out on the configured table as drawn."""
+_TABLE_MARGIN_M = 0.05
+_PACK_ASPECT = 2.0
+"""Packed layouts grow this many times faster along room y (across the camera's view) than
+along x (towards the back wall)."""
+_PACK_PROPOSALS = 48
+_PACK_TIER = 1.5
+"""How far back (m) per metre of height above the mean an object's preferred place lies, so
+that short objects stand in front of tall ones (seen from the camera on -x)."""
+_PACK_SLIDE_STEPS = 24
+_PACKED_FREE_GAP_M = (0.04, 0.05)
+_PACKED_STACK_GAP_M = (0.01, 0.02)
 
 
 @dataclass(frozen=True)
@@ -39,8 +59,10 @@ class LayoutConfig:
         cylinder_height_m: Range of cylinder heights (m).
         cylinder_share: Probability that an object is a cylinder.
         table_height_m: Height of the table top above the floor (m).
-        table_size_m: Table top size (x, y) (m).
-        wall_distance_m: Range of the distance of the back wall from the scene centre (m).
+        table_size_m: Table top size (x, y) (m); scenes of more than
+            ``BASE_TABLE_MAX_OBJECTS`` objects grow it to hold their footprints.
+        wall_distance_m: Range of the distance of the back wall from the scene centre (m),
+            moved back by as much as the table grows.
         stacked_share: Share of objects resting on other objects in ``stacked`` scenes.
     """
 
@@ -274,8 +296,10 @@ def _layout_free(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.Gen
     return placed
 
 
-def _slide(anchor: _Placed, cand: _Placed, direction: FloatArray, gap: float) -> _Placed | None:
-    """Move ``cand`` from the anchor's centre along ``direction`` until its gap is ``gap``."""
+def _slide(anchor: _Placed, cand: _Placed, direction: FloatArray, gap: float, *,
+           steps: int = 40) -> _Placed | None:
+    """Move ``cand`` from the anchor's centre along ``direction`` until its gap is ``gap``
+    (bisection over 0-0.6 m in ``steps`` steps)."""
     def at(s: float) -> _Placed:
         return replace(cand, x=cand.x + direction[0] * s, y=cand.y + direction[1] * s)
 
@@ -283,7 +307,7 @@ def _slide(anchor: _Placed, cand: _Placed, direction: FloatArray, gap: float) ->
     if polygon_gap(anchor_fp, at(0.0).footprint()) >= 0:
         return None
     lo, hi = 0.0, 0.6
-    for _ in range(40):
+    for _ in range(steps):
         mid = (lo + hi) / 2
         if polygon_gap(anchor_fp, at(mid).footprint()) < gap:
             lo = mid
@@ -330,6 +354,127 @@ def _layout_touching(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random
     return placed
 
 
+def _reach(p: _Placed) -> float:
+    """Radius of a circle about the centre that holds the footprint (m)."""
+    return float(np.hypot(p.size[0], p.size[1]) / 2 if p.kind == 'cuboid' else p.size[0])
+
+
+def _core(p: _Placed) -> float:
+    """Radius of a circle about the centre that the footprint holds (m)."""
+    if p.kind == 'cuboid':
+        return float(min(p.size[0], p.size[1]) / 2)
+    return float(p.size[0] * np.cos(np.pi / _CIRCLE_VERTICES))
+
+
+def _blocked(cand: _Placed, others: list[_Placed], clearance: float) -> bool:
+    """Whether ``cand`` surely comes closer than ``clearance`` (m) to one of ``others`` at
+    its height (their core circles do)."""
+    return any(_vertical_overlap(cand, p)
+               and np.hypot(p.x - cand.x, p.y - cand.y) < _core(cand) + _core(p) + clearance
+               for p in others)
+
+
+def _clear_of(cand: _Placed, placed: list[_Placed], clearance: float) -> bool:
+    """Whether ``cand`` keeps at least ``clearance`` (m) to every object at its height."""
+    fp = cand.footprint()
+    for p in placed:
+        if not _vertical_overlap(cand, p):
+            continue
+        if np.hypot(p.x - cand.x, p.y - cand.y) - _reach(cand) - _reach(p) >= clearance:
+            continue
+        if polygon_gap(fp, p.footprint()) < clearance:
+            return False
+    return True
+
+
+def _proposal(anchor: _Placed, kind: str, size: tuple[float, ...], rng: np.random.Generator,
+              *, aligned: bool) -> tuple[_Placed, FloatArray]:
+    """An unslid candidate near ``anchor`` and the (2,) direction to slide it out along.
+
+    With ``aligned``, a cuboid next to a cuboid is mostly turned like it and slid out of one
+    of its faces (side by side); otherwise the yaw and direction are uniform.
+    """
+    if aligned and anchor.kind == 'cuboid' and kind == 'cuboid' and rng.random() < 0.75:
+        face = int(rng.integers(0, 4))
+        normal_angle = anchor.yaw + face * np.pi / 2
+        normal = np.array([np.cos(normal_angle), np.sin(normal_angle)])
+        tangent = np.array([-normal[1], normal[0]])
+        along = anchor.size[1] if face % 2 == 0 else anchor.size[0]
+        offset = rng.uniform(-0.35, 0.35) * along
+        yaw = anchor.yaw + rng.integers(0, 4) * np.pi / 2
+        return _Placed(kind, size, anchor.x + tangent[0] * offset, anchor.y + tangent[1] * offset,
+                       float(yaw), anchor.z_bottom), normal
+    a = rng.uniform(0, 2 * np.pi)
+    cand = _Placed(kind, size, anchor.x, anchor.y, rng.uniform(0, 2 * np.pi), anchor.z_bottom)
+    return cand, np.array([np.cos(a), np.sin(a)])
+
+
+def _band_cost(x: float, y: float, rise: float) -> float:
+    """How far an object at (x, y) (m) lies out of the packed band (m^2).
+
+    The iso-lines are ellipses ``_PACK_ASPECT`` times longer along y than along x, centred
+    ``_PACK_TIER * rise`` behind the origin for an object ``rise`` (m) taller than the mean.
+    """
+    return float((_PACK_ASPECT * (x - _PACK_TIER * rise)) ** 2 + y ** 2)
+
+
+def _layout_packed(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.Generator,
+                   *, z0: float, gap_m: tuple[float, float], clearance: float,
+                   aligned: bool) -> list[_Placed]:
+    """Pack objects tightly into a band along room y, largest footprint first.
+
+    Each object after the first (at the origin) gets ``_PACK_PROPOSALS`` proposals: an
+    earlier object (a cuboid prefers a cuboid), a side and a yaw. The proposals are tried in
+    the order of where they would roughly end up (``_band_cost``, which puts short objects in
+    front of tall ones), slid out of the earlier object to a gap drawn from ``gap_m``; the
+    first one that keeps ``clearance`` to every object is taken.
+
+    Args:
+        shapes: (kind, size) of each object.
+        rng: Random generator.
+        z0: Height of the table top (m).
+        gap_m: Range of the gap to the object it is set against (m).
+        clearance: Least gap to every other object (m), at most ``gap_m[0]``.
+        aligned: Put cuboids side by side (touching scenes).
+
+    Returns:
+        The placed objects in the order of ``shapes``.
+
+    Raises:
+        ConfigError: If an object finds no place.
+    """
+    drawn = [_Placed(k, s, 0.0, 0.0, 0.0, z0) for k, s in shapes]
+    order = [int(i) for i in np.argsort([-p.area() for p in drawn], kind='stable')]
+    mean_height = float(np.mean([p.height for p in drawn]))
+    kind, size = shapes[order[0]]
+    placed = [_Placed(kind, size, 0.0, 0.0, rng.uniform(0, 2 * np.pi), z0)]
+    for kind, size in (shapes[i] for i in order[1:]):
+        proposals = []
+        for _ in range(_PACK_PROPOSALS):
+            cuboids = [p for p in placed if p.kind == 'cuboid']
+            pool = (cuboids if aligned and kind == 'cuboid' and cuboids and rng.random() < 0.8
+                    else placed)
+            anchor = pool[int(rng.integers(0, len(pool)))]
+            cand, direction = _proposal(anchor, kind, size, rng, aligned=aligned)
+            gap = float(rng.uniform(*gap_m))
+            reach = float((anchor.footprint() @ direction).max()
+                          - (cand.footprint() @ direction).min()) + gap
+            far = replace(cand, x=cand.x + direction[0] * reach, y=cand.y + direction[1] * reach)
+            if not _blocked(far, [p for p in placed if p is not anchor], clearance):
+                proposals.append((_band_cost(far.x, far.y, far.height - mean_height), anchor,
+                                  cand, direction, gap))
+        for _, anchor, cand, direction, gap in sorted(proposals, key=lambda q: q[0]):
+            slid = _slide(anchor, cand, direction, gap, steps=_PACK_SLIDE_STEPS)
+            if slid is not None and _clear_of(slid, placed, clearance):
+                placed.append(slid)
+                break
+        else:
+            msg = f'Cannot pack {len(shapes)} objects on the table; use fewer objects'
+            raise ConfigError(msg)
+    by_shape = dict(zip(order, placed))
+    return [by_shape[i] for i in range(len(shapes))]
+
+
 def _stack_on(support: _Placed, kind: str, size: tuple[float, ...],
               rng: np.random.Generator) -> _Placed:
     c, s = np.cos(support.yaw), np.sin(support.yaw)
@@ -343,7 +488,7 @@ def _stack_on(support: _Placed, kind: str, size: tuple[float, ...],
 
 
 def _layout_stacked(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.Generator,
-                    *, z0: float, share: float) -> list[_Placed]:
+                    *, z0: float, share: float, dense: bool = False) -> list[_Placed]:
     if len(shapes) < 2:
         msg = 'Clutter level stacked needs at least 2 objects; use --objects 2 or more'
         raise ConfigError(msg)
@@ -352,7 +497,11 @@ def _layout_stacked(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.
                         for k, s in shapes])
     base = [shapes[i] for i in order[: len(shapes) - n_top]]
     tops = [shapes[i] for i in order[len(shapes) - n_top:]]
-    placed = _layout_free(base, rng, min_gap=0.01, z0=z0)
+    if dense:
+        placed = _layout_packed(base, rng, z0=z0, gap_m=_PACKED_STACK_GAP_M, clearance=0.01,
+                                aligned=False)
+    else:
+        placed = _layout_free(base, rng, min_gap=0.01, z0=z0)
     for kind, size in tops:
         for _ in range(_MAX_ATTEMPTS):
             support = placed[int(rng.integers(0, len(placed)))]
@@ -369,6 +518,12 @@ def _layout_stacked(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.
 
 
 # --- tags, surroundings ---------------------------------------------------------------------
+
+def _footprint_bounds(placed: list[_Placed]) -> FloatArray:
+    """(2, 2) [[x_min, y_min], [x_max, y_max]] of all footprints (m)."""
+    points = np.concatenate([p.footprint() for p in placed])
+    return np.stack([points.min(axis=0), points.max(axis=0)])
+
 
 def _object_pose(p: _Placed) -> FloatArray:
     c, s = np.cos(p.yaw), np.sin(p.yaw)
@@ -410,9 +565,28 @@ def _slab(name: str, size: tuple[float, float, float], centre: tuple[float, floa
     return Slab(name, size, t, color)
 
 
-def _surroundings(cfg: LayoutConfig, rng: np.random.Generator) -> list[Slab]:
-    top, (sx, sy) = cfg.table_height_m, cfg.table_size_m
+def _table_size(cfg: LayoutConfig, offset: FloatArray, bounds: FloatArray | None,
+                ) -> tuple[float, float]:
+    """Table top size (x, y) (m): the configured one, grown where ``bounds`` needs it.
+
+    Args:
+        cfg: The configured table.
+        offset: (2,) position of the table centre (m).
+        bounds: (2, 2) [[x_min, y_min], [x_max, y_max]] of the footprints to hold (m), or None.
+    """
+    sx, sy = cfg.table_size_m
+    if bounds is None:
+        return sx, sy
+    reach = np.maximum(np.abs(bounds[0] - offset), np.abs(bounds[1] - offset)) + _TABLE_MARGIN_M
+    return max(sx, 2 * float(reach[0])), max(sy, 2 * float(reach[1]))
+
+
+def _surroundings(cfg: LayoutConfig, rng: np.random.Generator,
+                  bounds: FloatArray | None = None) -> list[Slab]:
+    """Table (with legs), floor and back wall; the table grows to hold ``bounds``."""
+    top = cfg.table_height_m
     ox, oy = rng.uniform(-0.08, 0.08, size=2)
+    sx, sy = _table_size(cfg, np.array([ox, oy]), bounds)
     wood = _rgb(np.array([150.0, 105.0, 70.0]) * rng.uniform(0.6, 1.3) + rng.normal(0, 6, 3))
     wall = _rgb(225 - rng.uniform(0, 40) + rng.normal(0, 6, 3))
     floor = _rgb(np.clip(110 + rng.normal(0, 15, 3), 30, 200))
@@ -423,7 +597,7 @@ def _surroundings(cfg: LayoutConfig, rng: np.random.Generator) -> list[Slab]:
             centre = (ox + dx * (sx / 2 - 0.05), oy + dy * (sy / 2 - 0.05), (top - thick) / 2)
             slabs.append(_slab('leg', (0.05, 0.05, top - thick), centre, wood))
     slabs.append(_slab('floor', (8.0, 8.0, 0.02), (0.0, 0.0, -0.01), floor))
-    wall_x = float(rng.uniform(*cfg.wall_distance_m))
+    wall_x = float(rng.uniform(*cfg.wall_distance_m)) + (sx - cfg.table_size_m[0]) / 2
     slabs.append(_slab('wall', (0.02, 8.0, 3.0), (wall_x, 0.0, 1.5), wall))
     return slabs
 
@@ -498,16 +672,24 @@ def make_layout(*, clutter: str, n_objects: int, n_untagged: int, n_distractor_t
         msg = f'Unknown clutter level {clutter!r}; use one of {", ".join(CLUTTER_LEVELS)}'
         raise ConfigError(msg)
     n_total = n_objects + n_untagged
+    dense = n_total > BASE_TABLE_MAX_OBJECTS
     shapes = [_draw_shape(rng, config) for _ in range(n_total)]
     z0 = config.table_height_m
-    if clutter == 'free':
+    if dense and clutter == 'free':
+        placed = _layout_packed(shapes, rng, z0=z0, gap_m=_PACKED_FREE_GAP_M,
+                                clearance=_FREE_GAP_M, aligned=False)
+    elif dense and clutter == 'touching':
+        placed = _layout_packed(shapes, rng, z0=z0, gap_m=_TOUCH_GAP_M,
+                                clearance=_CONTACT_CLEARANCE_M, aligned=True)
+    elif clutter == 'free':
         placed = _layout_free(shapes, rng, min_gap=_FREE_GAP_M, z0=z0)
     elif clutter == 'touching':
         placed = _layout_touching(shapes, rng, z0=z0)
     else:
-        placed = _layout_stacked(shapes, rng, z0=z0, share=config.stacked_share)
+        placed = _layout_stacked(shapes, rng, z0=z0, share=config.stacked_share, dense=dense)
     shift = np.mean([[p.x, p.y] for p in placed], axis=0)
     placed = [replace(p, x=p.x - shift[0], y=p.y - shift[1]) for p in placed]
+    bounds = _footprint_bounds(placed) if dense else None
     tagged = set(rng.permutation(n_total)[:n_objects].tolist())
     epcs = _unique_epcs(n_objects + n_distractor_tags, rng)
     objects = []
@@ -521,7 +703,7 @@ def make_layout(*, clutter: str, n_objects: int, n_untagged: int, n_distractor_t
     heights = [p.z_bottom + p.height / 2 for p in placed]
     centre = np.array([0.0, 0.0, float(np.mean(heights)) * 0.5 + z0 * 0.5])
     room = Layout(tuple(objects), tuple(_distractors(n_distractor_tags, config, rng, epcs)),
-                  tuple(_surroundings(config, rng)), centre, np.array([0.0, 0.0, 1.0]))
+                  tuple(_surroundings(config, rng, bounds)), centre, np.array([0.0, 0.0, 1.0]))
     return to_world(room, np.asarray(t_world_room, dtype=np.float64))
 
 

@@ -3,6 +3,12 @@
 Every random choice comes from ``seed`` through independent streams (layout, path, timing,
 reader, per-frame sensor noise), so a scene is reproducible and, for instance, the layout
 does not change with the number of frames.
+
+Scenes of more than ``BASE_TABLE_MAX_OBJECTS`` objects spread wider than one view. Their
+camera stays as close as in small scenes and looks down more steeply, and the whole path pans
+to and fro across the scene (a sideways pan along the band of objects, turning outwards at
+either end, and a slower one towards and away from the back wall), so that every object
+comes into view in a good share of the frames, never much farther than 1.2 m away.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from rf_annotate_core.geometry import invert
 from rf_annotate_core.simulation.render import ColorConfig, DepthNoiseConfig
 from rf_annotate_core.simulation.rfid import HopSchedule, ReaderConfig, simulate_reads
 from rf_annotate_core.simulation.scene import (
+    BASE_TABLE_MAX_OBJECTS,
     CLUTTER_LEVELS,
     Layout,
     LayoutConfig,
@@ -34,13 +41,24 @@ from rf_annotate_core.simulation.trajectory import (
     frame_stamps,
     make_path,
     pose_stamps,
+    with_pan,
 )
 from rf_annotate_core.types import CameraIntrinsics, FloatArray, TagReads
 
-MAX_OBJECTS = 12
+MAX_OBJECTS = 20
 _STREAM_LAYOUT, _STREAM_PATH, _STREAM_TIMING, _STREAM_READER = 1, 2, 3, 4
 STREAM_RENDER, STREAM_TRANSPORT = 5, 6
 _MARGIN_S = 0.2
+_PAN_RADIUS_M = (0.7, 1.0)
+"""Camera distance range of a panned path (m)."""
+_PAN_SWEEP_DEG = (25.0, 35.0)
+"""Sweep amplitude range of a panned path (+- degrees of azimuth)."""
+_PAN_ELEVATION_DEG = (50.0, 70.0)
+"""Mean elevation range of a panned path (degrees)."""
+_PAN_REACH = 0.3
+"""At either end of the sideways pan, the outermost object centre lies this share of a half
+view width beyond the look-at point."""
+_VIEW_MARGIN_DEG = 2.0
 
 
 def stream(seed: int, *keys: int) -> np.random.Generator:
@@ -68,7 +86,9 @@ class SceneConfig:
         start_ns: Stamp of the first colour frame (ns).
         focal_px_at_480: Focal length for a 480-row image (px); scales with height.
         layout: Object and room parameters.
-        path: Hand-held path parameters.
+        path: Hand-held path parameters (scenes of more than ``BASE_TABLE_MAX_OBJECTS``
+            objects take their distance, elevation and sweep ranges from
+            ``panning_config`` and pan across the scene).
         reader: RFID reader parameters.
         depth_noise: Depth camera artefacts.
         color: Colour shading.
@@ -104,8 +124,8 @@ class SceneConfig:
         if self.n_untagged < 0 or self.n_distractor_tags < 0:
             problems.append('negative numbers of untagged objects or distractor tags')
         if self.n_objects + self.n_untagged > MAX_OBJECTS:
-            problems.append(f'{self.n_objects + self.n_untagged} objects '
-                            f'(at most {MAX_OBJECTS} fit on the table)')
+            problems.append(f'{self.n_objects + self.n_untagged} objects, tagged and untagged '
+                            f'(at most {MAX_OBJECTS} fit on the table; use fewer)')
         if self.n_frames < 2:
             problems.append(f'{self.n_frames} frames (need at least 2)')
         if not self.fps > 0 or not self.pose_rate_hz > 0 or not self.tag_batch_rate_hz > 0:
@@ -216,8 +236,15 @@ def simulate_scene(config: SceneConfig) -> Scene:
     margin = int(_MARGIN_S * NS_PER_S)
     poses = pose_stamps(int(frames[0]) - margin, int(frames[-1]) + margin,
                         config.pose_rate_hz, timing)
-    room_path = make_path(start_ns=config.start_ns, centre=room.centre, t_world_room=np.eye(4),
-                          rng=stream(config.seed, _STREAM_PATH), config=config.path)
+    if len(room.objects) > BASE_TABLE_MAX_OBJECTS:
+        rng = stream(config.seed, _STREAM_PATH)
+        room_path = make_path(start_ns=config.start_ns, centre=room.centre,
+                              t_world_room=np.eye(4), rng=rng, config=panning_config(config.path))
+        room_path = pan_across(room_path, room, config.intrinsics, rng)
+    else:
+        room_path = make_path(start_ns=config.start_ns, centre=room.centre,
+                              t_world_room=np.eye(4), rng=stream(config.seed, _STREAM_PATH),
+                              config=config.path)
     t_room_odom = _odometry_origin(RigMotion(room_path, rig), int(poses[0]))
     t_world_room = invert(t_room_odom)
     layout = to_world(room, t_world_room)
@@ -235,3 +262,64 @@ def simulate_scene(config: SceneConfig) -> Scene:
 def _moved_path(path: HandHeldPath, centre: FloatArray, t_world_room: FloatArray,
                 ) -> HandHeldPath:
     return replace(path, centre=centre, t_world_room=t_world_room, up=t_world_room[:3, 2].copy())
+
+
+def panning_config(config: PathConfig) -> PathConfig:
+    """The path parameters of a panned path: distances ``_PAN_RADIUS_M``, elevations
+    ``_PAN_ELEVATION_DEG`` and sweeps ``_PAN_SWEEP_DEG``; the rest from ``config``."""
+    return replace(config, radius_m=_PAN_RADIUS_M, sweep_deg=_PAN_SWEEP_DEG,
+                   elevation_deg=_PAN_ELEVATION_DEG)
+
+
+def pan_across(path: HandHeldPath, layout: Layout, intrinsics: CameraIntrinsics,
+               rng: np.random.Generator) -> HandHeldPath:
+    """Pan a path across a layout wider than one view (room frame, camera around -x).
+
+    Along the room's y axis (across the view) the look-at point comes to within
+    ``_PAN_REACH`` of a half view width (at the path's mean distance) of the outermost object
+    centres. Along x it moves between the offset that brings the nearest-lowest object centre
+    into the lower edge of the view and the one that brings the farthest-highest into the
+    upper edge (``_aim_range``), so that it rests between the two when both fit at once.
+
+    Args:
+        path: The path around the layout centre (drawn with ``panning_config``).
+        layout: The scene in its room frame.
+        intrinsics: Colour camera intrinsics.
+        rng: Random generator (pan period and phases).
+
+    Returns:
+        The panned path.
+    """
+    points = np.array([o.t_world_object[:3, 3] for o in layout.objects]) - layout.centre
+    half_view = path.radius_mean * intrinsics.width / (2 * intrinsics.fx)
+    amplitude_y = max(0.0, float(np.abs(points[:, 1]).max()) - _PAN_REACH * half_view)
+    top_fit, bottom_fit = _aim_range(points, path, intrinsics)
+    return with_pan(path, amplitude_m=(abs(top_fit - bottom_fit) / 2, amplitude_y),
+                    centre_m=((top_fit + bottom_fit) / 2, 0.0), rng=rng)
+
+
+def _aim_range(points: FloatArray, path: HandHeldPath, intrinsics: CameraIntrinsics,
+               ) -> tuple[float, float]:
+    """Look-at offsets along room x (m) at which the (N, 3) points (relative to the layout
+    centre, room frame) just fit the vertical view, at the path's mean distance and elevation.
+
+    A point fits when it lies ``_VIEW_MARGIN_DEG`` plus the elevation wave's amplitude inside
+    the edge of the view. Offsets are multiples of 1 cm within +-0.5 m.
+
+    Returns:
+        The least offset at which the farthest-highest point fits the upper edge, and the
+        largest at which the nearest-lowest point fits the lower edge (the first is the
+        smaller when both fit at once).
+    """
+    el = path.elevation_mean
+    half = float(np.arctan((intrinsics.height / 2) / intrinsics.fy))
+    margin = float(np.radians(_VIEW_MARGIN_DEG) + np.abs(path.elevation.amplitude).sum())
+    offsets = np.arange(-50, 51) * 0.01
+    eye_x = offsets[:, None] - path.radius_mean * np.cos(el)
+    eye_z = path.radius_mean * np.sin(el)
+    below = np.arctan2(eye_z - points[None, :, 2], points[None, :, 0] - eye_x)
+    top_ok = below.min(axis=1) >= el - half + margin
+    bottom_ok = below.max(axis=1) <= el + half - margin
+    top_fit = offsets[np.argmax(top_ok)] if top_ok.any() else offsets[-1]
+    bottom_fit = offsets[::-1][np.argmax(bottom_ok[::-1])] if bottom_ok.any() else offsets[0]
+    return float(top_fit), float(bottom_fit)

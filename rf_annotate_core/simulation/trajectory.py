@@ -10,7 +10,7 @@ camera, tracker and antenna poses can be sampled at any stamp.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,6 +25,9 @@ OPTICAL_FRAME = 'camera_color_optical_frame'
 ANTENNA_FRAME = 'rfid_antenna'
 
 NS_PER_S = 1_000_000_000
+
+PAN_PERIOD_S = (5.0, 7.0)
+"""Range of the period of a pan across the scene (s)."""
 
 _BODY_TO_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 """Rotation of an optical frame (z forward, x right, y down) in a body frame (x forward)."""
@@ -147,6 +150,8 @@ class HandHeldPath:
         tremor: Three waves, hand tremor along x, y, z (m).
         look_jitter: Three waves, look-at point wander (m).
         roll: Roll about the optical axis (rad).
+        pan: Two waves, a pan of the whole path (camera and look-at point) along the room's
+            x and y axes (m), or None for a path around a fixed centre.
     """
 
     start_ns: int
@@ -162,6 +167,7 @@ class HandHeldPath:
     tremor: tuple[Waves, Waves, Waves]
     look_jitter: tuple[Waves, Waves, Waves]
     roll: Waves
+    pan: tuple[Waves, Waves] | None = None
 
     def _seconds(self, stamps_ns: NDArray[np.integer]) -> FloatArray:
         return (np.asarray(stamps_ns, dtype=np.int64) - self.start_ns).astype(np.float64) * 1e-9
@@ -176,7 +182,11 @@ class HandHeldPath:
         offset = offset_room @ self.t_world_room[:3, :3].T
         tremor = np.stack([w(t) for w in self.tremor], axis=1)
         jitter = np.stack([w(t) for w in self.look_jitter], axis=1)
-        return self.centre + r[:, None] * offset + tremor, self.centre + jitter
+        target = self.centre
+        if self.pan is not None:
+            pan_room = np.stack([self.pan[0](t), self.pan[1](t), np.zeros_like(t)], axis=1)
+            target = self.centre + pan_room @ self.t_world_room[:3, :3].T
+        return target + r[:, None] * offset + tremor, target + jitter
 
     def camera_poses(self, stamps_ns: NDArray[np.integer]) -> FloatArray:
         """(N, 4, 4) poses of the colour optical frame in the world frame."""
@@ -227,6 +237,35 @@ def make_path(*, start_ns: int, centre: FloatArray, t_world_room: FloatArray,
                      Waves.random(rng, 3, config.look_jitter_m * 0.5, (0.1, 0.8))),
         roll=Waves.random(rng, 3, np.radians(config.roll_deg), (0.1, 0.6)),
     )
+
+
+def with_pan(path: HandHeldPath, *, amplitude_m: tuple[float, float],
+             centre_m: tuple[float, float], rng: np.random.Generator) -> HandHeldPath:
+    """The path panned to and fro across the scene (camera and look-at point together).
+
+    The pan runs along the room's y axis in a period drawn from ``PAN_PERIOD_S``, starting at
+    one end, and along x in twice that period; the sideways sweep of the azimuth follows the
+    y pan, so that the camera turns outwards towards either end of the scene.
+
+    Args:
+        path: A path around a fixed centre.
+        amplitude_m: Pan amplitude along room x and y (m).
+        centre_m: Mean offset of the look-at point from the path's centre along room x and y
+            (m).
+        rng: Random generator (period and phases).
+
+    Returns:
+        The panned path.
+    """
+    period = rng.uniform(*PAN_PERIOD_S)
+    phase = rng.choice([-0.5, 0.5]) * np.pi
+    steady = np.pi / 2
+    pan = (Waves(np.array([amplitude_m[0], centre_m[0]]), np.array([0.5 / period, 0.0]),
+                 np.array([rng.uniform(0, 2 * np.pi), steady])),
+           Waves(np.array([amplitude_m[1], centre_m[1]]), np.array([1.0 / period, 0.0]),
+                 np.array([phase, steady])))
+    azimuth = Waves(path.azimuth.amplitude, np.array([1.0 / period]), np.array([phase]))
+    return replace(path, pan=pan, azimuth=azimuth)
 
 
 @dataclass(frozen=True)
