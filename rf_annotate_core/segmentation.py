@@ -168,9 +168,9 @@ class ClassicalConfig:
         seed: Seed of the RANSAC sampling (each frame uses the same seed: deterministic).
         max_rows: Frames with more rows are segmented at an integer fraction of their
             resolution (every k-th pixel, k = ceil(rows / max_rows)) and the labels are
-            scaled back up along the full-resolution edges: 240 makes a 640x480 frame cost
-            what a 320x240 one does (about 4x less), at the price of the finest seams (two
-            touching objects of one colour); 0 (the default) segments at full resolution.
+            scaled back up along the full-resolution edges: 240 halves the cost of a 640x480
+            frame, at the price of the finest seams (two touching objects of one colour);
+            0 (the default) segments at full resolution.
     """
 
     depth_cutoff_m: float = 1.5
