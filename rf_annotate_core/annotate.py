@@ -106,9 +106,7 @@ def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None
     t_start = time.perf_counter()
     with Recording(bag, options.topics, options.sync) as rec:
         t0 = time.perf_counter()
-        static = rec.static_scene()
         annotator = SceneAnnotator(config)
-        annotator.add_reads(static.reads)
         n_color = sum(c.msgcount for c in rec._connections(options.topics.color,
                                                            ('sensor_msgs/msg/Image',)))
         thumbs: dict[int, bytes] = {}
@@ -124,6 +122,7 @@ def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None
             thumbs_s += time.perf_counter() - t2
             decode_s -= time.perf_counter() - t1
         decode_s += time.perf_counter() - t_loop
+        annotator.add_reads(rec.static_scene().reads)  # read in the same pass as the frames
         if not annotator.records:
             msg = f'{bag}: no usable frames'
             raise BagError(msg)

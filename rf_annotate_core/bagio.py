@@ -1,14 +1,16 @@
 """Reading a recording per the input contract (design.md) with rosbags' AnyReader.
 
-Small topics (poses, /tf_static, tag reads) are read whole in a first pass; images are then
-streamed frame by frame, paired by header stamp, with the tracker pose interpolated at the
-colour stamp and resolved to camera and antenna poses through /tf_static.
+One pass over the bag streams the images frame by frame, paired by header stamp, with the
+tracker pose interpolated at the colour stamp and resolved to camera and antenna poses through
+/tf_static, while the small topics (poses, /tf_static, tag reads) are collected; a frame waits
+until the poses have passed its stamp. :meth:`Recording.static_scene` reads the small topics
+alone (a pass of its own when called before :meth:`Recording.frames`).
 """
 
 from __future__ import annotations
 
 import logging
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -80,7 +82,7 @@ class ReadStats:
 
 @dataclass(frozen=True)
 class StaticScene:
-    """What the first pass learns: poses, transforms, tag reads and frame names."""
+    """The small topics of a recording: poses, transforms, tag reads and frame names."""
 
     poses: PoseBuffer
     tree: TransformTree
@@ -157,50 +159,19 @@ class Recording:
         self._connections(t.tag_reads, (TAG_READ_ARRAY,))
 
     def static_scene(self) -> StaticScene:
-        """First pass: poses, /tf_static and every tag read (cached)."""
+        """Poses, /tf_static and every tag read (cached; read with the frames when
+        :meth:`frames` ran first, else in a pass of their own)."""
         if self._static is None:
             self.check()
             self._static = self._read_static()
         return self._static
 
     def _read_static(self) -> StaticScene:
-        t = self.topics
-        tf_conns = self._connections(t.tf_static, ('tf2_msgs/msg/TFMessage',))
-        pose_conns = self._connections(t.pose, POSE_TYPES)
-        tag_conns = self._connections(t.tag_reads, (TAG_READ_ARRAY,))
-        kind = {t.tf_static: 'tf', t.pose: 'pose', t.tag_reads: 'tags'}
-        tree = TransformTree()
-        poses = PoseBuffer(max_gap_ns=self.sync.max_pose_gap_ns)
-        tracker = t.tracker_frame
-        parts: list[TagReads] = []
-        antenna = ''
+        acc = _StaticReader(self)
         # one pass over the bag for all three topics (each pass decompresses every chunk)
-        for conn, msg in self._messages(tf_conns + pose_conns + tag_conns):
-            what = kind[conn.topic]
-            if what == 'tf':
-                for parent, child, tf in cv.tf_message_to_edges(msg):
-                    tree.add(parent, child, tf)
-            elif what == 'pose':
-                child = self._add_pose(poses, msg)
-                tracker = tracker or child
-            else:
-                antenna = antenna or str(msg.header.frame_id)
-                parts.append(self._tag_reads(msg))
-        if len(poses) < 2:
-            msg_ = f'{self.path}: {t.pose} has {len(poses)} usable poses; at least 2 are needed'
-            raise BagError(msg_)
-        if not tracker:
-            msg_ = f'{self.path}: {t.pose} carries no child frame; set the tracker frame'
-            raise BagError(msg_)
-        reads = TagReads.concatenate(parts)
-        if len(reads) == 0:
-            msg_ = f'{self.path}: no usable tag reads on {t.tag_reads}'
-            raise BagError(msg_)
-        if not antenna:
-            msg_ = f'{self.path}: {t.tag_reads} header.frame_id (the antenna frame) is empty'
-            raise BagError(msg_)
-        self.stats.tag_reads = len(reads)
-        return StaticScene(poses, tree, reads, tracker, antenna)
+        for conn, msg in self._messages(acc.connections):
+            acc.add(conn.topic, msg)
+        return acc.finish()
 
     def _add_pose(self, poses: PoseBuffer, msg: Any) -> str:
         """Add one pose message; its child frame (the tracker frame) or ''."""
@@ -219,35 +190,70 @@ class Recording:
         return got
 
     def frames(self) -> Iterator[RGBDFrame]:
-        """Second pass: synchronised RGB-D frames with world poses, in colour-stamp order."""
-        static = self.static_scene()
+        """Synchronised RGB-D frames with world poses, in colour-stamp order.
+
+        If :meth:`static_scene` was not read yet, poses, transforms and tag reads are read in
+        the same pass (a frame waits until the poses reach ``_POSE_LEAD_NS`` past its stamp);
+        should more than ``_MAX_PENDING`` frames wait (poses or tag reads start late), the pass
+        reads only those topics and the frames come from a second pass.
+        """
         t = self.topics
-        conns = (self._connections(t.color, ('sensor_msgs/msg/Image',))
-                 + self._connections(t.depth, ('sensor_msgs/msg/Image',))
-                 + self._connections(t.camera_info, ('sensor_msgs/msg/CameraInfo',)))
+        acc = None if self._static is not None else _StaticReader(self)
+        if acc is not None:
+            self.check()
+        frame_conns = (self._connections(t.color, ('sensor_msgs/msg/Image',))
+                       + self._connections(t.depth, ('sensor_msgs/msg/Image',))
+                       + self._connections(t.camera_info, ('sensor_msgs/msg/CameraInfo',)))
         stream_of = {t.color: 'color', t.depth: 'depth', t.camera_info: 'info'}
         sync: FrameSynchronizer[Any] = FrameSynchronizer(self.sync.tolerance_ns)
-        extrinsics: dict[str, tuple[FloatArray, FloatArray]] = {}
-        last_stamp = -1
-        index = 0
+        out = _FrameEmitter(self)
+        pending: deque[Any] = deque()
+        conns = frame_conns + (acc.connections if acc is not None else [])
+        static_only = False
+        for conn, msg in self._messages(conns):
+            if acc is not None and conn.topic in acc.kinds:
+                acc.add(conn.topic, msg)
+            elif not static_only:
+                stamp = cv.stamp_to_ns(msg.header.stamp)
+                pending.extend(sync.push(stream_of[conn.topic], stamp, msg))
+            while pending and (acc is None or acc.covers(pending[0].stamp_ns)):
+                static = self._static if acc is None else acc.view()
+                frame = out.emit(pending.popleft(), static)
+                if frame is not None:
+                    yield frame
+            if len(pending) > _MAX_PENDING:
+                pending.clear()
+                static_only = True
+        if acc is not None:
+            self._static = acc.finish()
+        if static_only:
+            yield from self._second_pass(out, frame_conns, stream_of)
+            return
+        for item in pending:
+            frame = out.emit(item, self._static)
+            if frame is not None:
+                yield frame
+        self._finish_frames(sync, out.index)
+
+    def _second_pass(self, out: _FrameEmitter, conns: list[Any],
+                     stream_of: dict[str, str]) -> Iterator[RGBDFrame]:
+        sync: FrameSynchronizer[Any] = FrameSynchronizer(self.sync.tolerance_ns)
+        already = out.last_stamp
         for conn, msg in self._messages(conns):
             stamp = cv.stamp_to_ns(msg.header.stamp)
             for item in sync.push(stream_of[conn.topic], stamp, msg):
-                if item.stamp_ns <= last_stamp:
-                    self.stats.skip('colour stamp out of order', f'{t.color} at {item.stamp_ns} ns')
-                    continue
-                frame = self._frame(index, item.stamp_ns, item.color, item.depth, item.info,
-                                    static, extrinsics)
-                if frame is None:
-                    continue
-                last_stamp = item.stamp_ns
-                index += 1
-                self.stats.frames = index
-                yield frame
+                if item.stamp_ns <= already:
+                    continue  # given out by the first pass
+                frame = out.emit(item, self._static)
+                if frame is not None:
+                    yield frame
+        self._finish_frames(sync, out.index)
+
+    def _finish_frames(self, sync: FrameSynchronizer[Any], frames: int) -> None:
         for stream, n in sync.dropped.items():
             if n:
                 self.stats.skipped[f'unpaired {stream}'] += n
-        if index == 0:
+        if frames == 0:
             msg_ = (f'{self.path}: no colour frame could be paired with depth, camera_info '
                     'and a pose')
             raise BagError(msg_)
@@ -303,3 +309,98 @@ def _open_reader(path: Path) -> Any:
         msg = f'{path}: not a readable rosbag2 recording ({type(err).__name__}: {err})'
         raise BagError(msg) from None
     return reader
+
+
+_POSE_LEAD_NS = 100_000_000
+"""In one pass, a frame is made once a pose this far past its stamp has arrived (poses that
+arrive out of order within this lead are still used for it)."""
+
+_MAX_PENDING = 64
+"""Frames that may wait for poses, transforms or the first tag reads in one pass."""
+
+
+class _StaticReader:
+    """Collects /tf_static, the poses and the tag reads of a recording as they come."""
+
+    def __init__(self, rec: Recording) -> None:
+        t = rec.topics
+        self.rec = rec
+        self.connections = (rec._connections(t.tf_static, ('tf2_msgs/msg/TFMessage',))
+                            + rec._connections(t.pose, POSE_TYPES)
+                            + rec._connections(t.tag_reads, (TAG_READ_ARRAY,)))
+        self.kinds = {t.tf_static: 'tf', t.pose: 'pose', t.tag_reads: 'tags'}
+        self.tree = TransformTree()
+        self.poses = PoseBuffer(max_gap_ns=rec.sync.max_pose_gap_ns)
+        self.tracker = t.tracker_frame
+        self.parts: list[TagReads] = []
+        self.antenna = ''
+        self.tf_seen = False
+        self._extrinsics_known = False
+
+    def add(self, topic: str, msg: Any) -> None:
+        what = self.kinds[topic]
+        if what == 'tf':
+            for parent, child, tf in cv.tf_message_to_edges(msg):
+                self.tree.add(parent, child, tf)
+            self.tf_seen = True
+        elif what == 'pose':
+            child = self.rec._add_pose(self.poses, msg)
+            self.tracker = self.tracker or child
+        else:
+            self.antenna = self.antenna or str(msg.header.frame_id)
+            self.parts.append(self.rec._tag_reads(msg))
+
+    def covers(self, stamp_ns: int) -> bool:
+        """Whether a frame at ``stamp_ns`` can be made now, as the whole recording would."""
+        latest = self.poses.latest_ns
+        return (latest is not None and latest >= stamp_ns + _POSE_LEAD_NS and self.tf_seen
+                and bool(self.tracker) and bool(self.antenna) and len(self.poses) >= 2)
+
+    def view(self) -> StaticScene:
+        """The scene so far (without the tag reads), for making frames."""
+        return StaticScene(self.poses, self.tree, TagReads.empty(), self.tracker, self.antenna)
+
+    def finish(self) -> StaticScene:
+        """The whole scene; raises BagError for too few poses, no tag reads, no antenna."""
+        rec, t = self.rec, self.rec.topics
+        if len(self.poses) < 2:
+            msg = f'{rec.path}: {t.pose} has {len(self.poses)} usable poses; at least 2 are needed'
+            raise BagError(msg)
+        if not self.tracker:
+            msg = f'{rec.path}: {t.pose} carries no child frame; set the tracker frame'
+            raise BagError(msg)
+        reads = TagReads.concatenate(self.parts)
+        if len(reads) == 0:
+            msg = f'{rec.path}: no usable tag reads on {t.tag_reads}'
+            raise BagError(msg)
+        if not self.antenna:
+            msg = f'{rec.path}: {t.tag_reads} header.frame_id (the antenna frame) is empty'
+            raise BagError(msg)
+        rec.stats.tag_reads = len(reads)
+        return StaticScene(self.poses, self.tree, reads, self.tracker, self.antenna)
+
+
+class _FrameEmitter:
+    """Makes frames from synchronised items in order, numbering them and skipping bad ones."""
+
+    def __init__(self, rec: Recording) -> None:
+        self.rec = rec
+        self.index = 0
+        self.last_stamp = -1
+        self.extrinsics: dict[str, tuple[FloatArray, FloatArray]] = {}
+
+    def emit(self, item: Any, static: StaticScene | None) -> RGBDFrame | None:
+        rec = self.rec
+        if item.stamp_ns <= self.last_stamp:
+            rec.stats.skip('colour stamp out of order', f'{rec.topics.color} at {item.stamp_ns} ns')
+            return None
+        if static is None:
+            return None
+        frame = rec._frame(self.index, item.stamp_ns, item.color, item.depth, item.info,
+                           static, self.extrinsics)
+        if frame is None:
+            return None
+        self.last_stamp = item.stamp_ns
+        self.index += 1
+        rec.stats.frames = self.index
+        return frame

@@ -110,3 +110,46 @@ def test_a_truncated_bag_file_is_a_clear_error(tmp_path):
     mcap.write_bytes(data[: len(data) // 2])
     with pytest.raises(BagError, match=str(bag.name)), Recording(bag) as rec:
         list(rec.frames())
+
+
+def test_one_pass_gives_the_frames_and_reads_of_two_passes(tmp_path):
+    bag = write_bag(tmp_path / 'bag', frames=12)
+    with Recording(bag) as rec:
+        one_pass = list(rec.frames())
+        reads_one = rec.static_scene().reads
+    with Recording(bag) as rec:
+        reads_two = rec.static_scene().reads
+        two_pass = list(rec.frames())
+    assert [f.stamp_ns for f in one_pass] == [f.stamp_ns for f in two_pass]
+    assert len(one_pass) == 12
+    for a, b in zip(one_pass, two_pass):
+        np.testing.assert_array_equal(a.t_world_camera, b.t_world_camera)
+        np.testing.assert_array_equal(a.t_world_antenna, b.t_world_antenna)
+        np.testing.assert_array_equal(a.color, b.color)
+    np.testing.assert_array_equal(reads_one.stamp_ns, reads_two.stamp_ns)
+
+
+def test_frames_waiting_for_late_tag_reads_come_from_a_second_pass(tmp_path):
+    from bagtools import T0
+
+    first_read = T0 + 70 * 66_666_667  # the reader starts after frame 70 of 75
+
+    def edit(topic, msg, stamp):
+        return None if topic == TOPICS.tag_reads and stamp < first_read else msg
+
+    with Recording(write_bag(tmp_path / 'bag', frames=75, edit=edit)) as rec:
+        frames = list(rec.frames())
+        assert len(rec.static_scene().reads) == 5
+    assert [f.index for f in frames] == list(range(75))
+    assert len({f.stamp_ns for f in frames}) == 75
+
+
+def test_unusable_poses_are_a_clear_error_in_one_pass(tmp_path):
+    def edit(topic, msg, stamp):
+        if topic == TOPICS.pose:
+            msg.pose.pose.position.x = float('nan')
+        return msg
+
+    with Recording(write_bag(tmp_path / 'bag', edit=edit)) as rec, \
+            pytest.raises(BagError, match='0 usable poses'):
+        list(rec.frames())
