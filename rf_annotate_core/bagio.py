@@ -335,7 +335,6 @@ class _StaticReader:
         self.parts: list[TagReads] = []
         self.antenna = ''
         self.tf_seen = False
-        self._extrinsics_known = False
 
     def add(self, topic: str, msg: Any) -> None:
         what = self.kinds[topic]

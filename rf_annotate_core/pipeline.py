@@ -27,6 +27,7 @@ from rf_annotate_core.registration import (
     InstanceRegistrar,
     RegistrationConfig,
     Track,
+    cap_points,
 )
 from rf_annotate_core.reprojection import Reprojector, paint_labels
 from rf_annotate_core.segmentation import Segmenter, make_segmenter
@@ -203,13 +204,8 @@ class SceneAnnotator:
         if n == 0 or all(i.points_world.shape[0] <= n for i in instances):
             return tuple(instances)
         rng = np.random.default_rng([self.config.registration.seed, max(index, 0)])
-        out = []
-        for inst in instances:
-            pts = inst.points_world
-            if pts.shape[0] > n:
-                pts = pts[np.sort(rng.choice(pts.shape[0], size=n, replace=False))]
-            out.append(dataclasses.replace(inst, points_world=pts))
-        return tuple(out)
+        return tuple(dataclasses.replace(inst, points_world=cap_points(inst.points_world, n, rng))
+                     for inst in instances)
 
     def add_reads(self, reads: TagReads) -> None:
         """Add tag reads (any batch size, any order)."""
@@ -259,9 +255,10 @@ class SceneAnnotator:
         epc_of_track = {tracks[a.track_index].track_id: epcs[a.tag_index] for a in match.pairs}
         conf = {tracks[a.track_index].track_id: float(a.confidence) for a in match.pairs}
         t1 = time.perf_counter()
-        reprojector = self.reprojector(tracks)
-        frame_tracks = tuple(reprojector.assign(list(r.instances)) for r in self.records
-                             ) if reproject else ()
+        frame_tracks: tuple[dict[int, int], ...] = ()
+        if reproject:
+            reprojector = self.reprojector(tracks)
+            frame_tracks = tuple(reprojector.assign(list(r.instances)) for r in self.records)
         self.timings['profiles'] += t_profiles - t0
         self.timings['matching'] += t1 - t_profiles
         self.timings['reprojection'] += time.perf_counter() - t1

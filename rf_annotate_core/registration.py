@@ -389,7 +389,7 @@ def backproject_instances(frame: RGBDFrame, labels: NDArray[np.integer],
         label = int(chunk_ids[0])
         if pixel_counts[label] < config.min_instance_pixels:
             continue
-        cloud = _cap(voxel_downsample(chunk, config.voxel_size_m),
+        cloud = cap_points(voxel_downsample(chunk, config.voxel_size_m),
                      config.max_points_per_instance, rng)
         out.append(FrameInstance(frame.index, label, cloud, cloud.mean(axis=0),
                                  int(pixel_counts[label])))
@@ -534,12 +534,12 @@ class InstanceRegistrar:
         cfg = self.config
         m = len(self._candidates)
         bound = 4 * cfg.chamfer_threshold_m
-        pts = _cap(inst.points_world, cfg.chamfer_samples, self._rng)
+        pts = cap_points(inst.points_world, cfg.chamfer_samples, self._rng)
         lo, hi = inst.points_world.min(axis=0), inst.points_world.max(axis=0)
         dist = np.full((m, pts.shape[0]), bound)
         near = np.zeros(m, dtype=bool)
         for j, cand in enumerate(self._candidates):
-            if _box_gap(lo, hi, cand.lo, cand.hi) > bound:
+            if box_gap(lo, hi, cand.lo, cand.hi) > bound:
                 continue
             near[j] = True
             dist[j] = nearest_distances(pts, cand.tree, bound)
@@ -560,7 +560,7 @@ class InstanceRegistrar:
                 & (conflict <= cfg.max_conflict_fraction))
         tree: SpatialIndex | None = None
         for j in np.flatnonzero(need).tolist():
-            visible = _cap(views[j].visible_points, cfg.chamfer_samples, self._rng)
+            visible = cap_points(views[j].visible_points, cfg.chamfer_samples, self._rng)
             if visible.shape[0] >= 10:
                 tree = cfg.index(inst.points_world) if tree is None else tree
                 d = nearest_distances(visible, tree, bound)
@@ -608,7 +608,7 @@ class InstanceRegistrar:
         new = np.concatenate([p.points_world for p in parts])
         if cand.seen > 0:
             merged = voxel_downsample(np.concatenate([cand.points, new]), cfg.voxel_size_m)
-            cand.points = _cap(merged, cfg.max_track_points, self._rng)
+            cand.points = cap_points(merged, cfg.max_track_points, self._rng)
             cand.tree = cfg.index(cand.points)
         weights = np.array([p.points_world.shape[0] for p in parts], dtype=np.float64)
         centroid = np.average(np.stack([p.centroid for p in parts]), axis=0, weights=weights)
@@ -624,13 +624,14 @@ def _as_points(a: NDArray[np.floating], name: str) -> FloatArray:
     return p
 
 
-def _cap(points: FloatArray, n: int, rng: np.random.Generator) -> FloatArray:
+def cap_points(points: FloatArray, n: int, rng: np.random.Generator) -> FloatArray:
+    """At most ``n`` of ``points`` (N, 3): a random subset without repeats, in their order."""
     if points.shape[0] <= n:
         return points
     return points[np.sort(rng.choice(points.shape[0], size=n, replace=False))]
 
 
-def _box_gap(lo_a: FloatArray, hi_a: FloatArray, lo_b: FloatArray, hi_b: FloatArray) -> float:
+def box_gap(lo_a: FloatArray, hi_a: FloatArray, lo_b: FloatArray, hi_b: FloatArray) -> float:
     """Distance between two axis-aligned boxes (0 when they overlap)."""
     gap = np.maximum(0.0, np.maximum(lo_a - hi_b, lo_b - hi_a))
     return float(np.linalg.norm(gap))
@@ -646,7 +647,7 @@ def _snapshot(c: _Candidate) -> Track:
 def _combine(keep: Track, other: Track, cfg: RegistrationConfig) -> Track:
     """One track from two descriptions of the same object (``keep`` gives the id)."""
     points = voxel_downsample(np.concatenate([keep.points, other.points]), cfg.voxel_size_m)
-    points = _cap(points, cfg.max_track_points, np.random.default_rng(cfg.seed))
+    points = cap_points(points, cfg.max_track_points, np.random.default_rng(cfg.seed))
     frames = np.concatenate([keep.frame_indices, other.frame_indices])
     cents = np.concatenate([keep.frame_centroids, other.frame_centroids])
     uniq, inverse = np.unique(frames, return_inverse=True)
@@ -710,7 +711,7 @@ def _handover(a: Track, b: Track, cfg: RegistrationConfig) -> bool:
         return False
     small, big = sorted((a, b), key=lambda t: t.points.shape[0])
     bound = 4 * cfg.inlier_distance_m
-    if _box_gap(small.points.min(0), small.points.max(0), big.points.min(0),
+    if box_gap(small.points.min(0), small.points.max(0), big.points.min(0),
                 big.points.max(0)) > bound:
         return False
     dist = nearest_distances(small.points, cfg.index(big.points), bound)
@@ -747,7 +748,7 @@ def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
 def _on_surface(part: Track, big: Track, tree: SpatialIndex, cfg: RegistrationConfig) -> bool:
     """Whether ``part``'s points lie on ``big``'s cloud (merge threshold, part inlier share)."""
     bound = 4 * cfg.merge_threshold_m
-    if _box_gap(part.points.min(0), part.points.max(0), big.points.min(0),
+    if box_gap(part.points.min(0), part.points.max(0), big.points.min(0),
                 big.points.max(0)) > bound:
         return False
     dist = nearest_distances(part.points, tree, bound)

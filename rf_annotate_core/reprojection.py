@@ -16,7 +16,13 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from rf_annotate_core.errors import ConfigError
-from rf_annotate_core.registration import FrameInstance, SpatialIndex, Track, trimmed_chamfer
+from rf_annotate_core.registration import (
+    FrameInstance,
+    SpatialIndex,
+    Track,
+    box_gap,
+    trimmed_chamfer,
+)
 from rf_annotate_core.types import FloatArray
 
 _UINT16_MAX = 65535
@@ -53,8 +59,7 @@ class Reprojector:
             if inst.points_world.size:
                 lo, hi = inst.points_world.min(axis=0), inst.points_world.max(axis=0)
                 for track, tree, (tlo, thi) in zip(self._tracks, self._trees, self._boxes):
-                    gap = np.maximum(0.0, np.maximum(lo - thi, tlo - hi))
-                    if float(np.linalg.norm(gap)) >= best:
+                    if box_gap(lo, hi, tlo, thi) >= best:
                         continue
                     d = trimmed_chamfer(inst.points_world, tree, self.trim,
                                         2 * self.max_distance_m)

@@ -275,7 +275,8 @@ class ClassicalSegmenter:
         step = -(-rows // self.config.max_rows) if self.config.max_rows else 1
         if step <= 1:
             return self._segment(frame)
-        return upsample_labels(self._segment(decimate_frame(frame, step)), frame, step)
+        small = decimate_frame(frame, step)
+        return upsample_labels(self._segment(small), frame, small, step)
 
     def _segment(self, frame: RGBDFrame) -> LabelImage:
         depth = np.asarray(frame.depth, dtype=np.float32)
@@ -320,8 +321,10 @@ def decimate_frame(frame: RGBDFrame, step: int) -> RGBDFrame:
     return dataclasses.replace(frame, color=color, depth=depth, intrinsics=intr)
 
 
-def upsample_labels(labels: LabelImage, frame: RGBDFrame, step: int) -> LabelImage:
-    """(H, W) labels of ``frame`` from those of its :func:`decimate_frame` (joint upsampling).
+def upsample_labels(labels: LabelImage, frame: RGBDFrame, small: RGBDFrame,
+                    step: int) -> LabelImage:
+    """(H, W) labels of ``frame`` from those of ``small``, its :func:`decimate_frame` by
+    ``step`` (joint upsampling).
 
     Each pixel takes the label of one of the (up to) four samples around it; where those
     disagree (a band along every edge) it takes the sample closest in depth and colour, so
@@ -344,8 +347,8 @@ def upsample_labels(labels: LabelImage, frame: RGBDFrame, step: int) -> LabelIma
     vv, uu = np.nonzero(band)
     z = depth[vv, uu]
     rgb = color[vv, uu].astype(np.float32)
-    small_z = depth[o::step, o::step][:hs, :ws]
-    small_c = color[o::step, o::step][:hs, :ws].astype(np.float32)
+    small_z = np.asarray(small.depth, dtype=np.float32)
+    small_c = np.asarray(small.color).astype(np.float32)
     cost = np.empty((4, vv.size), dtype=np.float32)
     for k, (r, c) in enumerate(corners):
         rs, cs = r[vv], c[uu]

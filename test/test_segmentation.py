@@ -326,7 +326,7 @@ def test_labels_scaled_up_follow_the_full_resolution_edges() -> None:
                       Cylinder(0.04, 0.12, (0.0, 0.12), BLUE)])
     frame, truth = scene.render(camera_at(0.4), intrinsics())
     small = decimate_frame(frame, 2)
-    up = upsample_labels(truth[1::2, 1::2], frame, 2)
+    up = upsample_labels(truth[1::2, 1::2], frame, small, 2)
     nearest = np.repeat(np.repeat(truth[1::2, 1::2], 2, axis=0), 2, axis=1)
     wrong_joint = int(np.sum(up != truth))
     wrong_nearest = int(np.sum(nearest != truth))

@@ -321,17 +321,30 @@ def _touching_candidate(anchor: _Placed, kind: str, size: tuple[float, ...],
     if anchor.kind == 'cuboid' and kind == 'cuboid' and rng.random() < 0.75:
         yaw = anchor.yaw + rng.integers(0, 4) * np.pi / 2
         face = int(rng.integers(0, 4))
-        normal_angle = anchor.yaw + face * np.pi / 2
-        normal = np.array([np.cos(normal_angle), np.sin(normal_angle)])
-        tangent = np.array([-normal[1], normal[0]])
-        along = anchor.size[1] if face % 2 == 0 else anchor.size[0]
-        offset = rng.uniform(-0.35, 0.35) * along
-        cand = _Placed(kind, size, anchor.x + tangent[0] * offset,
-                       anchor.y + tangent[1] * offset, float(yaw), anchor.z_bottom)
+        cand, normal = _at_face(anchor, kind, size, face, rng.uniform(-0.35, 0.35), yaw)
         return _slide(anchor, cand, normal, gap)
+    return _slide(anchor, *_uniform_proposal(anchor, kind, size, rng), gap)
+
+
+def _at_face(anchor: _Placed, kind: str, size: tuple[float, ...], face: int, share: float,
+             yaw: float) -> tuple[_Placed, FloatArray]:
+    """An unslid candidate at ``anchor``'s face ``face`` (0..3), shifted along the face by
+    ``share`` of its length, and the face's outward (2,) normal."""
+    normal_angle = anchor.yaw + face * np.pi / 2
+    normal = np.array([np.cos(normal_angle), np.sin(normal_angle)])
+    tangent = np.array([-normal[1], normal[0]])
+    along = anchor.size[1] if face % 2 == 0 else anchor.size[0]
+    offset = share * along
+    return _Placed(kind, size, anchor.x + tangent[0] * offset, anchor.y + tangent[1] * offset,
+                   float(yaw), anchor.z_bottom), normal
+
+
+def _uniform_proposal(anchor: _Placed, kind: str, size: tuple[float, ...],
+                      rng: np.random.Generator) -> tuple[_Placed, FloatArray]:
+    """An unslid candidate on ``anchor`` with a uniform yaw and a uniform (2,) direction."""
     a = rng.uniform(0, 2 * np.pi)
     cand = _Placed(kind, size, anchor.x, anchor.y, rng.uniform(0, 2 * np.pi), anchor.z_bottom)
-    return _slide(anchor, cand, np.array([np.cos(a), np.sin(a)]), gap)
+    return cand, np.array([np.cos(a), np.sin(a)])
 
 
 def _layout_touching(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.Generator,
@@ -396,17 +409,10 @@ def _proposal(anchor: _Placed, kind: str, size: tuple[float, ...], rng: np.rando
     """
     if aligned and anchor.kind == 'cuboid' and kind == 'cuboid' and rng.random() < 0.75:
         face = int(rng.integers(0, 4))
-        normal_angle = anchor.yaw + face * np.pi / 2
-        normal = np.array([np.cos(normal_angle), np.sin(normal_angle)])
-        tangent = np.array([-normal[1], normal[0]])
-        along = anchor.size[1] if face % 2 == 0 else anchor.size[0]
-        offset = rng.uniform(-0.35, 0.35) * along
-        yaw = anchor.yaw + rng.integers(0, 4) * np.pi / 2
-        return _Placed(kind, size, anchor.x + tangent[0] * offset, anchor.y + tangent[1] * offset,
-                       float(yaw), anchor.z_bottom), normal
-    a = rng.uniform(0, 2 * np.pi)
-    cand = _Placed(kind, size, anchor.x, anchor.y, rng.uniform(0, 2 * np.pi), anchor.z_bottom)
-    return cand, np.array([np.cos(a), np.sin(a)])
+        share = rng.uniform(-0.35, 0.35)
+        return _at_face(anchor, kind, size, face, share,
+                        anchor.yaw + rng.integers(0, 4) * np.pi / 2)
+    return _uniform_proposal(anchor, kind, size, rng)
 
 
 def _band_cost(x: float, y: float, rise: float) -> float:
