@@ -5,7 +5,9 @@ resolution): a background and ``--objects`` elliptic objects, each with its own 
 per-pixel noise of about 0.01 in 0.5 * (1 - cos), and embeddings blended across a 3-pixel band
 at every object boundary. It then times :func:`rf_annotate_core.meanshift.cluster_embeddings`
 at the default :class:`~rf_annotate_core.meanshift.MeanShiftConfig` (kappa 20, 100 seeds,
-10 iterations, epsilon 0.04) and checks that the objects come out as instances.
+10 iterations, epsilon 0.04) and checks that the objects come out as instances. For comparison
+it also times assigning every pixel (``assign_row_step=1``) in the same run and counts the
+pixels whose label differs.
 
 Usage: ``.venv/bin/python benchmarks/bench_meanshift.py [--repeats 20] [--threads 1]``.
 The target is at most 30 ms per frame on one core.
@@ -98,26 +100,38 @@ def main() -> None:
 
 
 def _run_case(args: argparse.Namespace, objects: int, config: MeanShiftConfig) -> bool:
-    """Time one case and print its line; False when an object was not recovered."""
+    """Time one case and print its lines; False when an object was not recovered."""
+    import dataclasses
+
     import numpy as np
 
     from rf_annotate_core.meanshift import cluster_embeddings
 
     emb, ids = build_embeddings(args.height, args.width, args.channels, objects)
+    every_row = dataclasses.replace(config, assign_row_step=1)
     labels = cluster_embeddings(emb, config=config)
-    wall, cpu = [], []
-    for _ in range(args.repeats):
+    exact = cluster_embeddings(emb, config=every_row)
+    times: dict[str, list[float]] = {'default': [], 'every row': []}
+    cpu = []
+    for _ in range(args.repeats):  # interleaved, so both see the same machine
         t0, c0 = time.perf_counter(), time.process_time()
         cluster_embeddings(emb, config=config)
-        wall.append(time.perf_counter() - t0)
+        times['default'].append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
-    ms = 1e3 * float(np.median(wall))
+        t0 = time.perf_counter()
+        cluster_embeddings(emb, config=every_row)
+        times['every row'].append(time.perf_counter() - t0)
+    ms = 1e3 * float(np.median(times['default']))
+    exact_ms = 1e3 * float(np.median(times['every row']))
     found = _recovered(labels, ids)
     verdict = 'ok' if ms <= TARGET_MS else 'ABOVE TARGET'
     print(f'{objects:3d} objects: {ms:6.1f} ms per frame (median of {args.repeats}, min '
-          f'{1e3 * min(wall):.1f} ms, CPU {1e3 * float(np.median(cpu)):.1f} ms); '
+          f'{1e3 * min(times["default"]):.1f} ms, CPU {1e3 * float(np.median(cpu)):.1f} ms); '
           f'{int(labels.max())} instances, {found}/{objects} objects recovered  '
           f'[target <= {TARGET_MS:.0f} ms: {verdict}]')
+    print(f'             every row assigned: {exact_ms:6.1f} ms ({exact_ms / ms:.2f}x); '
+          f'{int(np.count_nonzero(labels != exact))} of {labels.size} pixels labelled '
+          f'differently')
     return found == objects
 
 

@@ -249,7 +249,10 @@ class OnnxSegmenter:
         feeds = {i.name: np.zeros((1, ROLE_CHANNELS[i.role], *size), dtype=np.float32)
                  for i in self._inputs}
         where = f'the start-up dry run (all-zero inputs of {size[0]}x{size[1]} pixels)'
-        self._decode(self._run(feeds, where), where)
+        out = self._run(feeds, where)
+        for name, value in out.items():
+            _require_finite(value, self.model_path, name, where)
+        self._decode(out, where)
 
 
 def ucn_color(color: NDArray[np.uint8]) -> NDArray[np.float32]:

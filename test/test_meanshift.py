@@ -84,7 +84,8 @@ def test_it_matches_a_plain_reference_when_every_pixel_is_used_and_no_seed_is_me
     ids = _regions(16, 24)
     ids[2:6, 3:9] = 1
     e = _embed(ids, channels=6, noise=0.25, seed=3)
-    cfg = MeanShiftConfig(num_seeds=20, max_points=ids.size, merge_tolerance=0.0, seed=4)
+    cfg = MeanShiftConfig(num_seeds=20, max_points=ids.size, merge_tolerance=0.0,
+                          assign_row_step=1, seed=4)
     first = int(np.random.default_rng(cfg.seed).integers(ids.size))
     reference = _reference(e, cfg, first)
     assert _same_partition(cluster_embeddings(e, config=cfg), reference)
@@ -99,6 +100,56 @@ def test_merging_seeds_that_climbed_together_changes_almost_no_label():
     fast = cluster_embeddings(e, config=MeanShiftConfig())
     assert np.mean(exact == fast) >= 0.999
     assert np.mean(fast == ids) >= 0.99
+
+
+def test_assigning_every_other_row_gives_the_labels_of_assigning_every_row():
+    ids = _regions(120, 160)
+    ids[60:61, 20:100] = 3  # a one-pixel-high stripe on an in-between row is scored itself
+    e = ndimage.uniform_filter(_embed(ids, channels=16, noise=0.1, seed=10), size=(1, 3, 3),
+                               mode='nearest')
+    e /= np.linalg.norm(e, axis=0)
+    every_row = cluster_embeddings(e, config=MeanShiftConfig(assign_row_step=1))
+    for step in (2, 3):
+        assert np.array_equal(cluster_embeddings(e, config=MeanShiftConfig(assign_row_step=step)),
+                              every_row)
+    # Salt noise: only an in-between pixel unlike both its scored neighbours can differ, and
+    # taking their cluster is right more often than not.
+    noisy = _embed(ids, channels=8, noise=0.25, seed=11)
+    exact = cluster_embeddings(noisy, config=MeanShiftConfig(assign_row_step=1))
+    fast = cluster_embeddings(noisy, config=MeanShiftConfig(assign_row_step=2))
+    assert _same_partition(fast[::2], exact[::2])  # scored rows: the same (up to numbering)
+    assert _accuracy(exact, ids) < 0.99
+    assert _accuracy(fast, ids) > _accuracy(exact, ids)
+
+
+def _accuracy(labels: NDArray[np.integer], ids: NDArray[np.integer]) -> float:
+    """Fraction of pixels whose label's majority region is their region."""
+    majority = {k: np.bincount(ids[labels == k]).argmax() for k in np.unique(labels)}
+    return float(np.mean(np.vectorize(majority.get)(labels) == ids))
+
+
+def test_pixels_pointing_away_from_every_cluster_take_the_nearest_one():
+    ids = np.zeros((20, 30), dtype=np.int64)
+    ids[:, 20:] = 1
+    e = _embed(ids, 3, 0.0, 0, protos=np.eye(3)[:2])
+    # Off the seeds' grid (every 3rd row and column from (0, 1)), on scored rows.
+    e[:, 4, 5] = [-0.9, -0.1, 0.0]  # scores -0.9 and -0.1: the second cluster is nearer
+    e[:, 8, 5] = [-0.1, -0.9, 0.0]
+    for step in (1, 2):
+        labels = cluster_embeddings(e, config=MeanShiftConfig(max_points=100,
+                                                              assign_row_step=step))
+        assert labels.max() == 1
+        assert labels[4, 5] == 1
+        assert labels[8, 5] == 0
+
+
+def test_more_clusters_than_rank_bits_use_a_plain_arg_max():
+    ids = np.arange(300).reshape(15, 20).repeat(2, axis=0).repeat(2, axis=1)
+    protos = np.linalg.qr(np.random.default_rng(12).normal(size=(300, 300)))[0]
+    e = _embed(ids, 300, 0.0, 0, protos=protos)
+    cfg = MeanShiftConfig(num_seeds=300, max_points=ids.size, merge_tolerance=0.0, max_iters=2)
+    labels = cluster_embeddings(e, config=cfg)
+    assert _same_partition(labels, ids)
 
 
 def test_prototypes_closer_than_epsilon_merge_into_one_cluster():
@@ -141,7 +192,14 @@ def test_fixed_seed_gives_the_same_labels():
 
 def test_nan_embeddings_raise_a_value_error_naming_the_cause():
     e = _embed(_regions(), channels=4, noise=0.1, seed=9)
-    e[1, 3, 7] = np.nan  # off the sampling grid (every 2nd pixel): every pixel is checked
+    e[1, 4, 7] = np.nan  # off the sampling grid (every 2nd pixel)
+    with pytest.raises(ValueError, match='NaN or infinite'):
+        cluster_embeddings(e)
+    # With every other row scored, an in-between row is checked where it is scored.
+    with pytest.raises(ValueError, match='NaN or infinite'):
+        cluster_embeddings(e, config=MeanShiftConfig(assign_row_step=1))
+    e[1, 4, 7] = 1.0
+    e[2, 6, 9] = -np.inf
     with pytest.raises(ValueError, match='NaN or infinite'):
         cluster_embeddings(e)
 
@@ -153,7 +211,8 @@ def test_embeddings_that_are_not_channels_by_height_by_width_raise():
 
 @pytest.mark.parametrize(('option', 'value'), [('kappa', 0.0), ('num_seeds', 0),
                                               ('max_iters', -1), ('epsilon', 2.0),
-                                              ('merge_tolerance', 0.1)])
+                                              ('merge_tolerance', 0.1),
+                                              ('assign_row_step', 0)])
 def test_out_of_range_parameters_raise_config_errors(option, value):
     with pytest.raises(ConfigError, match=option):
         MeanShiftConfig(**{option: value})
