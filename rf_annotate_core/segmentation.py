@@ -16,7 +16,10 @@ The ``classical`` segmenter needs no model weights. It works on a tabletop scene
    between a stacked object and the top face it stands on) and colour edges (chromaticity
    jumps, and brightness jumps across a surface whose normal does not change);
 4. the remaining pixels form 4-connected components; small ones are dropped, components larger
-   than any tabletop object (walls, furniture) are dropped, and cut pixels, small fragments,
+   than any tabletop object (walls, furniture) are dropped, a component that holds a top face
+   and more surface standing on it (higher, inside the face's outline) is cut in two at the
+   face's height (an object on another one of a similar colour whose seam shows no crease),
+   and cut pixels, small fragments,
    the thin band just above the plane and pixels without depth are grown back into the
    neighbouring instance whose colour (and depth, where known) they match, so masks are not
    eroded.
@@ -165,6 +168,11 @@ class ClassicalConfig:
         regrow_colour_tolerance: Largest per-channel colour difference (0..255) of a grown pixel
             to the instance pixel it joins.
         regrow_depth_m: Largest depth difference of a grown pixel (with depth) to that pixel.
+        stand_margin_m: An instance that holds a horizontal top face and, above it by more
+            than this and inside the face's outline, more surface is cut in two there: an
+            object standing on another one of a similar colour whose seam shows no crease
+            (0 disables the cut).
+        top_tilt_deg: Largest tilt from the support plane of a top face's normals (deg).
         seed: Seed of the RANSAC sampling (each frame uses the same seed: deterministic).
         max_rows: Frames with more rows are segmented at an integer fraction of their
             resolution (every k-th pixel, k = ceil(rows / max_rows)) and the labels are
@@ -188,7 +196,7 @@ class ClassicalConfig:
     crease_step_px: int = 4
     crease_threshold: float = 0.35
     chroma_edge: float = 0.035
-    chroma_noise: float = 10.0
+    chroma_noise: float = 5.0
     intensity_edge: float = 0.25
     flat_angle_deg: float = 15.0
     erode_px: int = 1
@@ -197,6 +205,8 @@ class ClassicalConfig:
     regrow_radius_px: int = 6
     regrow_colour_tolerance: int = 40
     regrow_depth_m: float = 0.03
+    stand_margin_m: float = 0.01
+    top_tilt_deg: float = 12.0
     seed: int = 0
     max_rows: int = 0
 
@@ -300,7 +310,7 @@ class ClassicalSegmenter:
         if box is None:
             return out
         crop = _Crop(z[box], valid[box], above[box], near_plane[box], color[box],
-                     rays.crop(box))
+                     rays.crop(box), height[box], plane.normal.astype(np.float32))
         min_area = max(1, round(cfg.min_area_fraction * depth.size))
         out[box] = _segment_crop(crop, cfg, min_area)
         return out
@@ -404,6 +414,8 @@ class _Crop:
     near_plane: NDArray[np.bool_]
     color: NDArray[np.uint8]
     rays: _Rays
+    height: NDArray[np.float32]
+    up: NDArray[np.float32]
 
 
 def _segment_crop(c: _Crop, cfg: ClassicalConfig, min_area: int) -> LabelImage:
@@ -419,6 +431,8 @@ def _segment_crop(c: _Crop, cfg: ClassicalConfig, min_area: int) -> LabelImage:
     seeds, _ = ndimage.label(core)
     seeds = _drop_small(seeds.astype(np.int32), min_area)
     seeds = _drop_large(seeds, c.rays.points(c.z), cfg.max_object_extent_m)
+    if cfg.stand_margin_m > 0:
+        seeds = _split_standing(seeds, pts, normals, c, cfg, min_area)
     grow = (c.above | c.near_plane | ~c.valid) & (seeds == 0)
     labels = _regrow(seeds, grow, c.z, c.valid, c.color, cfg)
     return _relabel(labels)
@@ -676,6 +690,72 @@ def _flat_across(normals: NDArray[np.float32], step: int, axis: int, cos_limit: 
     else:
         out[:, step + 1:step + 1 + agree.shape[1]] = agree
     return out
+
+
+def _split_standing(seeds: LabelImage, pts: NDArray[np.float32], normals: NDArray[np.float32],
+                    c: _Crop, cfg: ClassicalConfig, min_area: int) -> LabelImage:
+    """Cut off what stands on the top face of another object inside one instance.
+
+    An instance's lowest horizontal face (normals within ``top_tilt_deg`` of the support
+    plane's, at one height) is a top face. Its surface higher than that face by more than
+    ``stand_margin_m``, over the face's outline on the plane (its oriented rectangle, 1 cm
+    wider), stands on it: an object of its own, whose seam with the face showed no crease or
+    colour edge. A box's own sides lie below its top face, so a single object is not cut.
+    """
+    out = seeds
+    flat = _dot(normals, c.up) > np.float32(np.cos(np.deg2rad(cfg.top_tilt_deg)))
+    for k, box in enumerate(ndimage.find_objects(seeds), start=1):
+        if box is None:
+            continue
+        mine = seeds[box] == k
+        upper = _standing_part(mine, flat[box], c.height[box], pts[:, box[0], box[1]], c.up,
+                               cfg, min_area)
+        if upper is None:
+            continue
+        if out is seeds:
+            out = seeds.copy()
+        parts, n = ndimage.label(upper)
+        top = int(out.max())
+        for part in range(1, n + 1):
+            piece = parts == part
+            out[box][piece] = top + part if piece.sum() >= min_area else 0
+    return out
+
+
+def _standing_part(mine: NDArray[np.bool_], flat: NDArray[np.bool_], height: NDArray[np.float32],
+                   pts: NDArray[np.float32], up: NDArray[np.float32], cfg: ClassicalConfig,
+                   min_area: int) -> NDArray[np.bool_] | None:
+    """Pixels of one instance (``mine``) that stand on its lowest top face, or None."""
+    face_h = height[mine & flat]
+    if face_h.size < min_area:
+        return None
+    face_h = np.sort(face_h)
+    window = np.searchsorted(face_h, face_h + np.float32(0.01), side='right') - np.arange(
+        face_h.size)
+    dense = np.flatnonzero(window >= min_area)
+    if dense.size == 0:
+        return None
+    level = float(np.median(face_h[dense[0]:dense[0] + window[dense[0]]]))
+    face = mine & flat & (np.abs(height - level) <= 0.005)
+    upper = mine & (height > level + cfg.stand_margin_m)
+    if face.sum() < min_area or upper.sum() < min_area:
+        return None
+    e1 = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(up, e1)
+    on_plane = np.stack([_dot(pts, e1.astype(np.float32)), _dot(pts, e2.astype(np.float32))])
+    f = on_plane[:, face]
+    centre = f.mean(axis=1, keepdims=True)
+    _, vecs = np.linalg.eigh(np.cov(f))
+    local = vecs.T @ (f - centre)
+    lo, hi = local.min(axis=1) - 0.01, local.max(axis=1) + 0.01
+    u = vecs.T @ (on_plane[:, upper] - centre)
+    inside = np.all((u >= lo[:, None]) & (u <= hi[:, None]), axis=0)
+    if inside.mean() < 0.8:
+        return None  # a taller neighbour beside the face, not on it
+    out = np.zeros_like(mine)
+    out[np.nonzero(upper)[0][inside], np.nonzero(upper)[1][inside]] = True
+    return out if out.sum() >= min_area else None
 
 
 def _drop_small(labels: LabelImage, min_area: int) -> LabelImage:

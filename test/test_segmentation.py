@@ -286,6 +286,31 @@ def test_a_box_stacked_on_a_larger_box_of_the_same_colour_is_split_from_it() -> 
     assert best_iou(labels, truth == 2) > 0.85
 
 
+def test_a_cylinder_standing_on_a_box_of_its_hue_is_cut_off_above_the_top_face() -> None:
+    # At 224x168 the crease at the cylinder's foot fades where its sides meet the top face,
+    # and the two shades of green leave no colour edge: only the top face's height cuts.
+    scene = Tabletop([Box((0.12, 0.10, 0.10), (0.0, 0.0), (0.15, 0.35, 0.18), yaw=0.3),
+                      Cylinder(0.03, 0.16, (0.01, 0.0), (0.30, 0.62, 0.35), base=0.10)])
+    frame, truth = scene.render(camera_at(1.6, elevation=0.5, distance=0.9), intrinsics(224, 168))
+    merged = ClassicalSegmenter(ClassicalConfig(stand_margin_m=0.0)).segment(frame)
+    assert best_iou(merged, truth == 1) < 0.7  # without the cut: one instance
+    labels = ClassicalSegmenter().segment(frame)
+    assert best_iou(labels, truth == 1) > 0.9
+    assert best_iou(labels, truth == 2) > 0.9
+
+
+def test_a_taller_box_beside_a_lower_one_is_not_cut_at_the_lower_top() -> None:
+    # Same colour, front faces coplanar: one instance either way (a documented limit). The
+    # tall box rises above the low top face but beside it, so it must not be cut there.
+    scene = Tabletop([Box((0.12, 0.10, 0.06), (-0.06, 0.0), GREEN),
+                      Box((0.08, 0.10, 0.16), (0.04, 0.0), GREEN)])
+    for azimuth in (-1.2, 2.0):
+        frame, _ = scene.render(camera_at(azimuth, elevation=0.8), intrinsics(224, 168))
+        labels = ClassicalSegmenter().segment(frame)
+        uncut = ClassicalSegmenter(ClassicalConfig(stand_margin_m=0.0)).segment(frame)
+        assert np.array_equal(labels, uncut)
+
+
 def test_a_wall_behind_the_table_is_background() -> None:
     scene = Tabletop([Box((0.10, 0.10, 0.10), (0.0, 0.0), RED)], wall_y=0.45)
     frame, truth = scene.render(camera_at(-np.pi / 2, distance=0.9, elevation=0.5),
