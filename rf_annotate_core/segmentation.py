@@ -698,9 +698,10 @@ def _split_standing(seeds: LabelImage, pts: NDArray[np.float32], normals: NDArra
 
     An instance's lowest horizontal face (normals within ``top_tilt_deg`` of the support
     plane's, at one height) is a top face. Its surface higher than that face by more than
-    ``stand_margin_m``, over the face's outline on the plane (its oriented rectangle, 1 cm
-    wider), stands on it: an object of its own, whose seam with the face showed no crease or
-    colour edge. A box's own sides lie below its top face, so a single object is not cut.
+    ``stand_margin_m``, most of it (80 %) over the face's outline on the plane (its oriented
+    rectangle, 1 cm wider), stands on it: an object of its own, whose seam with the face
+    showed no crease or colour edge. A box's own sides lie below its top face, so a single
+    object is not cut.
     """
     out = seeds
     flat = _dot(normals, c.up) > np.float32(np.cos(np.deg2rad(cfg.top_tilt_deg)))
@@ -753,9 +754,7 @@ def _standing_part(mine: NDArray[np.bool_], flat: NDArray[np.bool_], height: NDA
     inside = np.all((u >= lo[:, None]) & (u <= hi[:, None]), axis=0)
     if inside.mean() < 0.8:
         return None  # a taller neighbour beside the face, not on it
-    out = np.zeros_like(mine)
-    out[np.nonzero(upper)[0][inside], np.nonzero(upper)[1][inside]] = True
-    return out if out.sum() >= min_area else None
+    return upper
 
 
 def _drop_small(labels: LabelImage, min_area: int) -> LabelImage:
