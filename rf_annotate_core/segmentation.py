@@ -728,8 +728,8 @@ def _standing_part(mine: NDArray[np.bool_], flat: NDArray[np.bool_], height: NDA
                    min_area: int) -> NDArray[np.bool_] | None:
     """Pixels of one instance (``mine``) that stand on its lowest top face, or None."""
     face_h = height[mine & flat]
-    if face_h.size < min_area:
-        return None
+    if face_h.size < min_area or height[mine].max() <= face_h.min() + cfg.stand_margin_m:
+        return None  # no face, or nothing above the lowest one: one object
     face_h = np.sort(face_h)
     window = np.searchsorted(face_h, face_h + np.float32(0.01), side='right') - np.arange(
         face_h.size)
