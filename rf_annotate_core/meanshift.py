@@ -240,9 +240,9 @@ class _Nearest:
         odd = (out < 0) | (out >= self.not_finite)
         np.bitwise_and(out, self.low, out=out)
         np.subtract(np.int32(self.k - 1), out, out=out)
-        if odd.any():
+        if odd.any():  # score only those columns again (``scores`` now holds tagged bits)
             fixed = np.empty(int(odd.sum()), dtype=np.int32)
-            self._exact(np.moveaxis(np.matmul(self.reps, block), -2, -1)[odd].T, fixed)
+            self._exact(self.reps @ np.moveaxis(block, -2, -1)[odd].T, fixed)
             out[odd] = fixed
 
     def _exact(self, scores: NDArray[np.float32], out: NDArray[np.int32]) -> None:
@@ -265,7 +265,7 @@ def _assign(e: NDArray[np.float32], reps: NDArray[np.float32], rep_cluster: NDAr
     c, h, w = e.shape
     nearest = _Nearest(reps)
     out = np.empty((h, w), dtype=np.int32)
-    if row_step <= 1 or h <= 2:
+    if row_step <= 1:
         flat, labels = e.reshape(c, h * w), out.reshape(h * w)
         for start in range(0, h * w, chunk):
             nearest(flat[:, start:start + chunk], labels[start:start + chunk])
@@ -310,4 +310,4 @@ def _background_first(nearest: NDArray[np.int32], rep_cluster: NDArray[np.intp],
     order = np.argsort(-size, kind='stable')
     lut = np.zeros(n, dtype=np.int32)
     lut[order] = np.arange(n, dtype=np.int32)
-    return np.take(lut[rep_cluster].astype(np.int32), nearest)
+    return np.take(lut[rep_cluster], nearest)

@@ -39,8 +39,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from rf_annotate_core.errors import ConfigError
-from rf_annotate_core.geometry import apply, invert, project
-from rf_annotate_core.types import FloatArray, RGBDFrame
+from rf_annotate_core.geometry import apply, backproject, invert, project
+from rf_annotate_core.types import CameraIntrinsics, FloatArray, RGBDFrame
 
 _INF = float('inf')
 
@@ -372,12 +372,11 @@ def backproject_instances(frame: RGBDFrame, labels: NDArray[np.integer],
     sub = lab[::step, ::step]
     dsub = np.asarray(depth[::step, ::step], dtype=np.float64)
     usable = ((sub > 0) & np.isfinite(dsub) & (dsub > 0) & (dsub <= config.depth_cutoff_m))
-    rows, cols = np.nonzero(usable)
-    z = dsub[rows, cols]
-    k = frame.intrinsics
-    cam = np.stack([(cols * step - k.cx) * z / k.fx, (rows * step - k.cy) * z / k.fy, z], axis=1)
-    pts = apply(frame.t_world_camera, cam)
-    ids = sub[rows, cols].astype(np.int64)
+    k = frame.intrinsics  # the same camera, sampled at every step-th pixel from (0, 0)
+    grid = CameraIntrinsics(k.fx / step, k.fy / step, k.cx / step, k.cy / step,
+                            dsub.shape[1], dsub.shape[0])
+    pts = apply(frame.t_world_camera, backproject(dsub, grid, mask=usable))
+    ids = sub[usable].astype(np.int64)
     order = np.argsort(ids, kind='stable')
     ids, pts = ids[order], pts[order]
     bounds = np.flatnonzero(np.diff(ids)) + 1

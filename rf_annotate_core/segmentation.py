@@ -743,14 +743,13 @@ def _standing_part(mine: NDArray[np.bool_], flat: NDArray[np.bool_], height: NDA
         return None
     e1 = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(up, e1)
-    on_plane = np.stack([_dot(pts, e1.astype(np.float32)), _dot(pts, e2.astype(np.float32))])
-    f = on_plane[:, face]
+    on_plane = np.stack([e1, np.cross(up, e1)]).astype(np.float32)  # (2, 3) plane axes
+    f = on_plane @ pts[:, face]
     centre = f.mean(axis=1, keepdims=True)
     _, vecs = np.linalg.eigh(np.cov(f))
     local = vecs.T @ (f - centre)
     lo, hi = local.min(axis=1) - 0.01, local.max(axis=1) + 0.01
-    u = vecs.T @ (on_plane[:, upper] - centre)
+    u = vecs.T @ (on_plane @ pts[:, upper] - centre)
     inside = np.all((u >= lo[:, None]) & (u <= hi[:, None]), axis=0)
     if inside.mean() < 0.8:
         return None  # a taller neighbour beside the face, not on it
