@@ -80,7 +80,10 @@ class CoherenceConfig:
     Attributes:
         candidate_voxel_m: Spacing of the coarse candidate tag positions on a track's cloud (m).
         max_candidates: Most coarse candidates per track (a fixed-seed subset beyond).
-        segment_s: Longest stretch of reads that shares one phase offset (s).
+        segment_s: Longest stretch of reads that shares one phase offset (s). Long enough that
+            a fixed-channel stretch spans several cm of motion (the absolute distance change
+            is what separates two places on one line of sight), short enough that slow drifts
+            and multipath changes stay bounded.
         max_gap_s: Largest gap between two reads of one stretch (s).
         min_reads: Fewest reads for a stretch to count.
         outlier_share: Prior share of reads with a random phase in the read model.
@@ -114,8 +117,8 @@ class CoherenceConfig:
 
     candidate_voxel_m: float = 0.02
     max_candidates: int = 100
-    segment_s: float = 1.0
-    max_gap_s: float = 0.25
+    segment_s: float = 4.0
+    max_gap_s: float = 1.0
     min_reads: int = 4
     outlier_share: float = 0.05
     surface_tolerance_m: float = 0.004
@@ -127,7 +130,7 @@ class CoherenceConfig:
     free_starts: int = 3
     normal_neighbours: int = 12
     back_floor: float = 1.0
-    distractor_llr: float = 40.0
+    distractor_llr: float = 60.0
     min_informative_reads: float = 20.0
     temperature: float = 4.0
     full_tracks: int = 6

@@ -36,7 +36,7 @@ from typing import TypeAlias
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.geometry import apply, backproject, invert, project
@@ -160,6 +160,9 @@ class RegistrationConfig:
     merge_threshold_m: float = 0.015
     handover_overlap: float = 0.15
     handover_max_together: float = 0.25
+    enclosed_fraction: float = 0.5
+    enclosed_tolerance_m: float = 0.015
+    enclosed_max_seen: float = 0.5
     drop_after_frames: int = 30
     seed: int = 0
     brute_force: bool = False
@@ -177,7 +180,7 @@ class RegistrationConfig:
     def __post_init__(self) -> None:
         positive = ('depth_cutoff_m', 'voxel_size_m', 'max_points_per_instance',
                     'max_track_points', 'pixel_stride', 'chamfer_threshold_m', 'chamfer_samples',
-                    'inlier_distance_m', 'merge_threshold_m')
+                    'inlier_distance_m', 'merge_threshold_m', 'enclosed_tolerance_m')
         for name in positive:
             if not getattr(self, name) > 0:
                 msg = f'RegistrationConfig.{name} must be > 0, got {getattr(self, name)!r}'
@@ -185,7 +188,7 @@ class RegistrationConfig:
         fractions = ('chamfer_trim', 'min_visible_fraction', 'visible_point_fraction',
                      'min_inlier_fraction', 'max_conflict_fraction',
                      'min_reverse_inlier_fraction', 'handover_overlap', 'handover_max_together',
-                     'min_part_inlier_fraction')
+                     'min_part_inlier_fraction', 'enclosed_fraction', 'enclosed_max_seen')
         for name in fractions:
             value = getattr(self, name)
             if not 0.0 <= value < 1.0 + (name != 'chamfer_trim'):
@@ -473,6 +476,7 @@ class InstanceRegistrar:
         kept = _merge_duplicates(kept, cfg)
         kept = _resolve_parts(kept, cfg)
         kept = _merge_handovers(kept, cfg)
+        kept = _merge_enclosed(kept, cfg)
         return sorted(kept, key=lambda t: t.track_id)
 
     def _view(self, cand: _Candidate, frame: RGBDFrame) -> _View:
@@ -715,6 +719,47 @@ def _handover(a: Track, b: Track, cfg: RegistrationConfig) -> bool:
         return False
     dist = nearest_distances(small.points, cfg.index(big.points), bound)
     return float(np.mean(dist < cfg.inlier_distance_m)) >= cfg.handover_overlap
+
+
+def _merge_enclosed(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
+    """Merge seldom-seen tracks lying mostly inside a larger track's convex hull into it.
+
+    Two solid objects do not overlap, so a track inside another's hull is a part of that
+    object whose surface the larger track never took in: most often a piece of a face seen
+    only beside a nearer object that hides the rest of the face, in a few frames.
+    """
+    out = sorted(tracks, key=lambda t: -t.points.shape[0])
+    k = 0
+    while k < len(out):
+        big = out[k]
+        planes = _hull_planes(big.points)
+        fragments = [] if planes is None else [
+            t for t in out[k + 1:]
+            if t.seen_count <= cfg.enclosed_max_seen * big.seen_count
+            and _inside_share(t.points, planes, cfg.enclosed_tolerance_m)
+            >= cfg.enclosed_fraction]
+        for part in fragments:
+            big = _combine(big, part, cfg)
+        out = [big if t is out[k] else t for t in out if not any(t is p for p in fragments)]
+        k += 1
+    return out
+
+
+def _hull_planes(points: FloatArray) -> FloatArray | None:
+    """(f, 4) facet planes (unit normal pointing out, offset) of the convex hull of
+    ``points``; None when it has no volume."""
+    if points.shape[0] < 4:
+        return None
+    try:
+        return np.asarray(ConvexHull(points).equations, dtype=np.float64)
+    except QhullError:
+        return None
+
+
+def _inside_share(points: FloatArray, planes: FloatArray, tolerance: float) -> float:
+    """Share of ``points`` at most ``tolerance`` (m) outside the hull given by its planes."""
+    outside = np.max(points @ planes[:, :3].T + planes[:, 3], axis=1)
+    return float(np.mean(outside <= tolerance))
 
 
 def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:

@@ -43,9 +43,9 @@ def cube_cloud(centre, side=0.06, n=600, seed=0) -> np.ndarray:
 
 
 def hopping_reads(rng, tags, stamps, antenna, *, rate_hz=60.0, noise_rad=0.1,
-                  outlier_share=0.0) -> TagReads:
-    """Pi-periodic reads: 50 channels dwelling 0.2-0.4 s, a random offset per tag and
-    channel, Gaussian noise and a share of uniformly random phases."""
+                  outlier_share=0.0, fixed_channel=False) -> TagReads:
+    """Pi-periodic reads: 50 channels dwelling 0.2-0.4 s (or channel 25 throughout), a random
+    offset per tag and channel, Gaussian noise and a share of uniformly random phases."""
     ts = (stamps - stamps[0]) / 1e9
     hops = np.cumsum(rng.uniform(0.2, 0.4, size=int(ts[-1] / 0.2) + 2))
     hop_channel = rng.permutation(np.resize(np.arange(50), hops.size + 1))
@@ -53,7 +53,8 @@ def hopping_reads(rng, tags, stamps, antenna, *, rate_hz=60.0, noise_rad=0.1,
     for j, tag in enumerate(tags):
         n = int(rate_hz * ts[-1])
         rt = np.sort(rng.uniform(0.0, ts[-1], n))
-        freq = CHANNELS_KHZ[hop_channel[np.searchsorted(hops, rt)]]
+        freq = CHANNELS_KHZ[25 if fixed_channel else hop_channel[np.searchsorted(hops, rt)]]
+        freq = np.broadcast_to(freq, rt.shape)
         offsets = rng.uniform(0.0, 2 * np.pi, size=50)
         pos = np.stack([np.interp(rt, ts, antenna[:, a]) for a in range(3)], axis=1)
         d = np.linalg.norm(pos - tag, axis=1)
@@ -67,14 +68,15 @@ def hopping_reads(rng, tags, stamps, antenna, *, rate_hz=60.0, noise_rad=0.1,
     return TagReads.concatenate(parts)
 
 
-def scene(tracks, tags, *, seed=0, n_frames=150, outlier_share=0.0) -> MatchInputs:
+def scene(tracks, tags, *, seed=0, n_frames=150, outlier_share=0.0,
+          fixed_channel=False) -> MatchInputs:
     """Inputs for cube tracks at ``tracks`` (K, 3) and tags at ``tags`` (M, 3) (m)."""
     rng = np.random.default_rng(seed)
     stamps = T0 + np.round(np.arange(n_frames) * 1e9 / FPS).astype(np.int64)
     antenna = antenna_path(n_frames)
     tracks = np.asarray(tracks, dtype=np.float64).reshape(-1, 3)
     reads = hopping_reads(rng, np.asarray(tags, np.float64).reshape(-1, 3), stamps, antenna,
-                          outlier_share=outlier_share)
+                          outlier_share=outlier_share, fixed_channel=fixed_channel)
     clouds = [cube_cloud(c, seed=i) for i, c in enumerate(tracks)]
     return build_match_inputs(track_ids=list(range(1, len(tracks) + 1)),
                               track_centroids=tracks, track_points=clouds,
@@ -148,6 +150,24 @@ def test_distractor_tag_far_from_all_tracks_stays_unmatched():
                                                                           (2, 2)]
     assert result.track_of_tag(3) is None
     assert result.reason_of_tag(3) == REASON_NO_TRACK
+
+
+@pytest.mark.parametrize('seed', [1, 2, 3])
+def test_fixed_channel_tag_fifteen_centimetres_behind_a_track_on_its_line_of_sight_is_rejected(
+        seed):
+    track = TRACKS[1]
+    towards = track - antenna_path(150).mean(axis=0)
+    behind = track + 0.15 * towards / np.linalg.norm(towards)
+    inputs = scene([track], [on_face(track), behind], seed=seed, fixed_channel=True)
+    llr = CoherentMatcher().scores(inputs).llr[0]
+    assert llr[0] > -5.0
+    assert llr[1] < -CoherenceConfig().distractor_llr
+    alone = scene([track], [behind], seed=seed, fixed_channel=True)
+    assert CoherentMatcher().match(alone, MatchConfig()).reason_of_tag(0) == REASON_NO_TRACK
+    # stretches of 1 s carry too little absolute distance change to tell the two apart
+    short = CoherenceConfig(segment_s=1.0, max_gap_s=0.25)
+    assert CoherentMatcher(config=short).scores(inputs).llr[0, 1] > -CoherenceConfig(
+        ).distractor_llr
 
 
 def test_more_tags_than_tracks_leaves_the_worse_fitting_tag_out():

@@ -190,6 +190,40 @@ def test_an_object_split_in_two_in_some_frames_stays_one_track() -> None:
     assert sorted(nearest_object(t) for t in reg.tracks()) == [1, 2, 3]
 
 
+def fragment_labels(frames_with_fragment: range) -> list[tuple[RGBDFrame, NDArray[np.int32]]]:
+    """The sweep of SCENE with a 3 cm disc in the middle of the red box's top face never in
+    the box's segment: labelled 8 in ``frames_with_fragment``, background elsewhere."""
+    out = []
+    for frame, truth in sequence(30):
+        labels = truth.copy()
+        disc = world_disc(frame, (-0.15, 0.05, 0.10), 0.03) & (labels == 1)
+        labels[disc] = 8 if frame.index in frames_with_fragment else 0
+        out.append((frame, labels))
+    return out
+
+
+def test_a_seldom_seen_piece_of_an_object_that_the_track_never_took_in_is_merged_into_it(
+        ) -> None:
+    reg = InstanceRegistrar()
+    for frame, labels in fragment_labels(range(10, 20)):
+        reg.add_frame(frame, labels)
+    tracks = reg.tracks()
+    assert sorted(nearest_object(t) for t in tracks) == [1, 2, 3]
+    box = next(t for t in tracks if nearest_object(t) == 1)
+    assert np.min(np.linalg.norm(box.points - [-0.15, 0.05, 0.10], axis=1)) < 0.005
+    unmerged = InstanceRegistrar(RegistrationConfig(enclosed_max_seen=0.0))
+    for frame, labels in fragment_labels(range(10, 20)):
+        unmerged.add_frame(frame, labels)
+    assert len(unmerged.tracks()) == 4
+
+
+def test_a_piece_inside_a_track_seen_as_often_as_it_stays_its_own_track() -> None:
+    reg = InstanceRegistrar()
+    for frame, labels in fragment_labels(range(30)):
+        reg.add_frame(frame, labels)
+    assert len(reg.tracks()) == 4
+
+
 def test_two_objects_segmented_as_one_in_a_few_frames_stay_two_tracks() -> None:
     reg = InstanceRegistrar()
     for frame, truth in sequence(20):

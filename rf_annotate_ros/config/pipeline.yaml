@@ -70,6 +70,15 @@
         # ... and were seen in the same frame in at most this share of the frames of the less seen
         # one are one object whose candidate was started again.
         handover_max_together: 0.25
+        # A final candidate with at least this share of its points inside a larger one's convex
+        # hull (give or take enclosed_tolerance_m) ...
+        enclosed_fraction: 0.5
+        # ... (m) ...
+        enclosed_tolerance_m: 0.015
+        # ... and seen in at most this share of the other's frames is a fragment of it (solid
+        # objects do not overlap): a piece of a face that only showed beside an occluder, or a
+        # side only seen from a few places.
+        enclosed_max_seen: 0.5
         # A candidate seen in fewer than ``min_seen_frames`` frames and missed in this many frames
         # where it should have been visible is forgotten while streaming (it could no longer reach
         # ``min_visible_fraction``); 0 keeps every candidate.
