@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -56,6 +56,7 @@ REASON_NO_TRACK_PROFILE = 'no instance profile'
 REASON_NO_OVERLAP = 'too little overlap with any candidate'
 REASON_BELOW = 'reward below min_reward'
 REASON_LOST = 'not assigned (a better assignment took every candidate)'
+REASON_UNCERTAIN = 'assignment confidence below min_confidence'
 
 
 @dataclass(frozen=True)
@@ -71,12 +72,17 @@ class MatchConfig:
             pair to be eligible at all.
         robust_quantile: Quantile of |Delta s_x - Delta s_y| taken as F by the ``robust``
             matcher (the paper's F is the maximum, quantile 1).
+        min_confidence: Assignments whose confidence is below this are dropped after the
+            assignment, and their tag and track stay unmatched: fewer labelled objects, fewer
+            wrong labels. 0 keeps every assignment. The confidence of ``coherent`` follows the
+            observed correctness (docs/matching.md), so 0.6 drops most coin flips.
     """
 
     min_reward: float = 0.5
     weighted: bool = True
     min_overlap: float = 5.0
     robust_quantile: float = 0.95
+    min_confidence: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_reward <= 1.0:
@@ -87,6 +93,9 @@ class MatchConfig:
             raise ConfigError(msg)
         if not 0.0 < self.robust_quantile <= 1.0:
             msg = f'MatchConfig.robust_quantile must be in (0, 1], got {self.robust_quantile}'
+            raise ConfigError(msg)
+        if not 0.0 <= self.min_confidence <= 1.0:
+            msg = f'MatchConfig.min_confidence must be in [0, 1], got {self.min_confidence}'
             raise ConfigError(msg)
 
 
@@ -210,6 +219,19 @@ class MatchResult:
     def track_of_tag(self, tag_index: int) -> int | None:
         """Track index assigned to a tag, or None."""
         return next((p.track_index for p in self.pairs if p.tag_index == tag_index), None)
+
+
+def drop_uncertain(result: MatchResult, min_confidence: float) -> MatchResult:
+    """``result`` without the assignments whose confidence is below ``min_confidence``; their
+    tags and tracks become unmatched with reason :data:`REASON_UNCERTAIN`."""
+    weak = [p for p in result.pairs if p.confidence < min_confidence]
+    if not weak:
+        return result
+    tracks = [*result.unmatched_tracks, *(Unmatched(p.track_index, REASON_UNCERTAIN) for p in weak)]
+    tags = [*result.unmatched_tags, *(Unmatched(p.tag_index, REASON_UNCERTAIN) for p in weak)]
+    return replace(result, pairs=tuple(p for p in result.pairs if p.confidence >= min_confidence),
+                   unmatched_tracks=tuple(sorted(tracks, key=lambda u: u.index)),
+                   unmatched_tags=tuple(sorted(tags, key=lambda u: u.index)))
 
 
 @dataclass(frozen=True)

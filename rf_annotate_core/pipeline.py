@@ -20,7 +20,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rf_annotate_core.errors import ConfigError
-from rf_annotate_core.matching import MatchConfig, MatchResult, build_match_inputs, get_matcher
+from rf_annotate_core.matching import (
+    MatchConfig,
+    MatchResult,
+    build_match_inputs,
+    drop_uncertain,
+    get_matcher,
+)
 from rf_annotate_core.profiles import ProfileConfig
 from rf_annotate_core.registration import (
     FrameInstance,
@@ -251,7 +257,8 @@ class SceneAnnotator:
                                     frame_stamps_ns=stamps, antenna_positions=antenna,
                                     config=self.config.profiles)
         t_profiles = time.perf_counter()
-        match = chosen.match(inputs, self.config.match)
+        match = drop_uncertain(chosen.match(inputs, self.config.match),
+                               self.config.match.min_confidence)
         epc_of_track = {tracks[a.track_index].track_id: epcs[a.tag_index] for a in match.pairs}
         conf = {tracks[a.track_index].track_id: float(a.confidence) for a in match.pairs}
         t1 = time.perf_counter()

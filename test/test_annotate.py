@@ -82,6 +82,33 @@ def test_assignments_json_names_every_tag_once(annotated):
     assert (out / 'overlays' / 'summary.jpg').exists()
 
 
+def test_min_confidence_leaves_only_the_less_confident_pairs_unmatched(annotated, tmp_path):
+    from rf_annotate_core.matching import REASON_UNCERTAIN
+
+    _level, bag, out, _summary = annotated
+    default = {t['epc']: t for t in json.loads((out / 'assignments.json').read_text())['tags']}
+    confidences = sorted({t['confidence'] for t in default.values() if t['track_id'] is not None})
+    # between two of the stated (rounded) confidences: the pairs below drop, the rest stay
+    k = max(len(confidences) // 2, 1)
+    threshold = (confidences[k - 1] + confidences[k]) / 2 if len(confidences) > 1 else \
+        confidences[0] - 0.01
+    strict = tmp_path / 'strict'
+    proc = subprocess.run([sys.executable, '-m', 'rf_annotate_core.cli', 'annotate', str(bag),
+                           '--out', str(strict), '--min-confidence', str(threshold),
+                           '--no-overlays', '--no-report', '--no-progress'],
+                          capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((strict / 'assignments.json').read_text())
+    reasons = {u['epc']: u['reason'] for u in data['unmatched_tags']}
+    for tag in data['tags']:
+        before = default[tag['epc']]
+        if before['track_id'] is not None and before['confidence'] < threshold:
+            assert tag['track_id'] is None
+            assert reasons[tag['epc']] == REASON_UNCERTAIN
+        else:
+            assert tag['track_id'] == before['track_id']
+
+
 def test_an_existing_output_directory_is_refused_before_any_work(tmp_path):
     out = tmp_path / 'exists'
     out.mkdir()

@@ -18,12 +18,17 @@ from rf_annotate_core.matching import (
     REASON_NO_READS,
     REASON_NO_TAGS,
     REASON_NO_TRACKS,
+    REASON_UNCERTAIN,
+    Assignment,
     MatchConfig,
     Matcher,
     MatchInputs,
+    MatchResult,
     RewardMatrices,
+    Unmatched,
     assignment_confidence,
     build_match_inputs,
+    drop_uncertain,
     get_matcher,
     reward,
     reward_matrices,
@@ -297,10 +302,25 @@ def test_registry_holds_the_paper_matchers_and_names_them_on_a_typo():
 
 @pytest.mark.parametrize(('kwargs', 'pattern'), [
     ({'min_reward': 1.5}, 'min_reward must be in'), ({'min_overlap': -1.0}, 'min_overlap'),
-    ({'robust_quantile': 0.0}, 'robust_quantile')])
+    ({'robust_quantile': 0.0}, 'robust_quantile'), ({'min_confidence': 1.5}, 'min_confidence')])
 def test_match_config_rejects_bad_values(kwargs, pattern):
     with pytest.raises(ConfigError, match=pattern):
         MatchConfig(**kwargs)
+
+
+def test_drop_uncertain_unmatches_the_pairs_below_the_confidence_and_keeps_the_rest():
+    pairs = (Assignment(0, 2, -1.0, 0.9, 0.99), Assignment(1, 0, -2.0, 0.8, 0.55),
+             Assignment(3, 1, -3.0, 0.7, 0.6))
+    result = MatchResult(pairs=pairs, unmatched_tracks=(Unmatched(2, REASON_LOST),),
+                         unmatched_tags=(Unmatched(3, REASON_NO_READS),),
+                         reward_matrix=np.zeros((4, 4)), normalised_matrix=np.zeros((4, 4)),
+                         weights=np.ones(3))
+    assert drop_uncertain(result, 0.0) is result
+    kept = drop_uncertain(result, 0.6)
+    assert [(p.track_index, p.tag_index) for p in kept.pairs] == [(0, 2), (3, 1)]
+    assert kept.unmatched_tracks == (Unmatched(1, REASON_UNCERTAIN), Unmatched(2, REASON_LOST))
+    assert kept.unmatched_tags == (Unmatched(0, REASON_UNCERTAIN), Unmatched(3, REASON_NO_READS))
+    assert kept.reason_of_tag(0) == REASON_UNCERTAIN
 
 
 def test_scene_report_is_a_150_dpi_png_and_checks_shapes(tmp_path):

@@ -27,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='segmenter option, repeatable (e.g. providers=cuda, output=labels)')
     parser.add_argument('--matcher', default='coherent',
                         help='matcher name: coherent (default), paper, paper-unweighted, robust')
+    parser.add_argument('--min-confidence', type=float, default=0.0, metavar='C',
+                        help='leave tags and tracks unmatched where the assignment confidence is '
+                             'below C (0-1; default 0 keeps every assignment)')
     parser.add_argument('--no-overlays', action='store_true', help='skip the overlay pictures')
     parser.add_argument('--overlay-stride', type=int, default=5, help='overlay every n-th frame')
     parser.add_argument('--no-report', action='store_true', help='skip report.png')
@@ -51,8 +54,11 @@ def _config(args: argparse.Namespace) -> Any:
         options[key] = _option_value(value)
     if args.model is not None:
         options['model'] = str(args.model)
+    from rf_annotate_core.matching import MatchConfig
+
     return PipelineConfig(segmenter=args.segmenter, segmenter_options=options,
-                          matcher=args.matcher)
+                          matcher=args.matcher,
+                          match=MatchConfig(min_confidence=args.min_confidence))
 
 
 def _option_value(text: str) -> Any:

@@ -124,6 +124,11 @@
         # Quantile of |Delta s_x - Delta s_y| taken as F by the ``robust`` matcher (the paper's F
         # is the maximum, quantile 1).
         robust_quantile: 0.95
+        # Assignments whose confidence is below this are dropped after the assignment, and their
+        # tag and track stay unmatched: fewer labelled objects, fewer wrong labels. 0 keeps every
+        # assignment. The confidence of ``coherent`` follows the observed correctness
+        # (docs/matching.md), so 0.6 drops most coin flips.
+        min_confidence: 0.0
       # Largest Chamfer distance from a frame instance to the track it is labelled with (paper
       # III-D) (m).
       reproject_max_distance_m: 0.03
