@@ -338,38 +338,42 @@ def upsample_labels(labels: LabelImage, frame: RGBDFrame, small: RGBDFrame,
 
     Each pixel takes the label of one of the (up to) four samples around it; where those
     disagree (a band along every edge) it takes the sample closest in depth and colour, so
-    edges follow the full-resolution image rather than the sample grid.
+    edges follow the full-resolution image rather than the sample grid. The four samples of
+    a pixel depend only on its cell of the sample grid, so whether they disagree is decided
+    once per cell and only the band's pixels are looked at in full resolution.
     """
-    depth = np.asarray(frame.depth, dtype=np.float32)
-    color = np.asarray(frame.color)
-    h, w = depth.shape
+    lab = np.asarray(labels)
+    h, w = np.asarray(frame.depth).shape
     o = step // 2
-    hs, ws = labels.shape
+    hs, ws = lab.shape
     r0 = np.clip((np.arange(h) - o) // step, 0, hs - 1)
     c0 = np.clip((np.arange(w) - o) // step, 0, ws - 1)
-    r1, c1 = np.minimum(r0 + 1, hs - 1), np.minimum(c0 + 1, ws - 1)
-    corners = [(r0, c0), (r0, c1), (r1, c0), (r1, c1)]
-    cand = np.stack([labels[r[:, None], c[None, :]] for r, c in corners])
-    out = np.ascontiguousarray(cand[0])
-    band = np.any(cand != cand[:1], axis=0)
-    if not np.any(band):
+    right = lab[:, np.minimum(np.arange(ws) + 1, ws - 1)]
+    down = lab[np.minimum(np.arange(hs) + 1, hs - 1)]
+    diagonal = down[:, np.minimum(np.arange(ws) + 1, ws - 1)]
+    mixed = (right != lab) | (down != lab) | (diagonal != lab)
+    out = np.ascontiguousarray(np.take(np.take(lab, r0, axis=0), c0, axis=1))
+    vv, uu = np.nonzero(np.take(np.take(mixed, r0, axis=0), c0, axis=1))
+    if vv.size == 0:
         return out
-    vv, uu = np.nonzero(band)
-    z = depth[vv, uu]
-    rgb = color[vv, uu].astype(np.float32)
+    rs, cs = r0[vv], c0[uu]
+    corners = [(rs, cs), (rs, np.minimum(cs + 1, ws - 1)), (np.minimum(rs + 1, hs - 1), cs),
+               (np.minimum(rs + 1, hs - 1), np.minimum(cs + 1, ws - 1))]
+    z = np.asarray(frame.depth, dtype=np.float32)[vv, uu]
+    rgb = np.asarray(frame.color)[vv, uu].astype(np.float32)
     small_z = np.asarray(small.depth, dtype=np.float32)
-    small_c = np.asarray(small.color).astype(np.float32)
+    small_c = np.asarray(small.color)
     cost = np.empty((4, vv.size), dtype=np.float32)
     for k, (r, c) in enumerate(corners):
-        rs, cs = r[vv], c[uu]
-        zs = small_z[rs, cs]
+        zs = small_z[r, c]
         both = (z > 0) & (zs > 0)
         dz = np.where(both, np.abs(z - zs), np.where((z > 0) == (zs > 0), 0.0,
                                                         _UPSAMPLE_MISSING_DEPTH_M))
-        dc = np.abs(rgb - small_c[rs, cs]).sum(axis=1)
+        dc = np.abs(rgb - small_c[r, c].astype(np.float32)).sum(axis=1)
         cost[k] = dz / _UPSAMPLE_DEPTH_UNIT_M + dc / _UPSAMPLE_COLOUR_UNIT
     best = np.argmin(cost, axis=0)
-    out[vv, uu] = cand[best, vv, uu]
+    cand = np.stack([lab[r, c] for r, c in corners])
+    out[vv, uu] = cand[best, np.arange(vv.size)]
     return out
 
 

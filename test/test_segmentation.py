@@ -344,6 +344,49 @@ def test_a_decimated_frame_projects_world_points_to_the_sampled_pixels() -> None
     np.testing.assert_allclose(2 * small_uv + 1, full_uv, atol=1e-9)
 
 
+def reference_upsample(labels, frame, small, step):
+    """Joint upsampling written out per pixel: the four samples around each pixel, the one
+    closest in depth (1 cm units) and colour (60 units of summed |RGB|) where they differ."""
+    depth = frame.depth.astype(np.float32)
+    colour = frame.color.astype(np.float32)
+    h, w = depth.shape
+    hs, ws = labels.shape
+    out = np.zeros((h, w), dtype=labels.dtype)
+    for v in range(h):
+        for u in range(w):
+            r = min(max((v - step // 2) // step, 0), hs - 1)
+            c = min(max((u - step // 2) // step, 0), ws - 1)
+            corners = [(r, c), (r, min(c + 1, ws - 1)), (min(r + 1, hs - 1), c),
+                       (min(r + 1, hs - 1), min(c + 1, ws - 1))]
+            values = [labels[a, b] for a, b in corners]
+            if len(set(values)) == 1:
+                out[v, u] = values[0]
+                continue
+            costs = []
+            for a, b in corners:
+                z, zs = depth[v, u], float(small.depth[a, b])
+                dz = abs(z - zs) if z > 0 and zs > 0 else (0.0 if (z > 0) == (zs > 0) else 0.05)
+                dc = float(np.abs(colour[v, u] - small.color[a, b].astype(np.float32)).sum())
+                costs.append(np.float32(dz / 0.01 + dc / 60.0))
+            out[v, u] = values[int(np.argmin(costs))]
+    return out
+
+
+@pytest.mark.parametrize('step', [2, 3, 4])
+def test_joint_upsampling_equals_the_per_pixel_rule(step) -> None:
+    from rf_annotate_core.segmentation import decimate_frame, upsample_labels
+
+    scene = Tabletop([Box((0.10, 0.10, 0.10), (0.0, 0.0), RED),
+                      Cylinder(0.04, 0.12, (0.0, 0.12), BLUE)])
+    frame, truth = scene.render(camera_at(0.4), intrinsics(70, 53), seed=3)
+    small = decimate_frame(frame, step)
+    rng = np.random.default_rng(step)
+    labels = truth[step // 2::step, step // 2::step][:small.depth.shape[0], :small.depth.shape[1]]
+    labels = np.where(rng.random(labels.shape) < 0.1, rng.integers(0, 5, labels.shape), labels)
+    np.testing.assert_array_equal(upsample_labels(labels.astype(np.int32), frame, small, step),
+                                  reference_upsample(labels.astype(np.int32), frame, small, step))
+
+
 def test_labels_scaled_up_follow_the_full_resolution_edges() -> None:
     from rf_annotate_core.segmentation import decimate_frame, upsample_labels
 
