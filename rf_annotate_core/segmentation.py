@@ -348,17 +348,17 @@ def upsample_labels(labels: LabelImage, frame: RGBDFrame, small: RGBDFrame,
     hs, ws = lab.shape
     r0 = np.clip((np.arange(h) - o) // step, 0, hs - 1)
     c0 = np.clip((np.arange(w) - o) // step, 0, ws - 1)
-    right = lab[:, np.minimum(np.arange(ws) + 1, ws - 1)]
-    down = lab[np.minimum(np.arange(hs) + 1, hs - 1)]
-    diagonal = down[:, np.minimum(np.arange(ws) + 1, ws - 1)]
-    mixed = (right != lab) | (down != lab) | (diagonal != lab)
+    next_row = np.minimum(np.arange(hs) + 1, hs - 1)
+    next_col = np.minimum(np.arange(ws) + 1, ws - 1)
+    down = lab[next_row]
+    mixed = (lab[:, next_col] != lab) | (down != lab) | (down[:, next_col] != lab)
     out = np.ascontiguousarray(np.take(np.take(lab, r0, axis=0), c0, axis=1))
     vv, uu = np.nonzero(np.take(np.take(mixed, r0, axis=0), c0, axis=1))
     if vv.size == 0:
         return out
     rs, cs = r0[vv], c0[uu]
-    corners = [(rs, cs), (rs, np.minimum(cs + 1, ws - 1)), (np.minimum(rs + 1, hs - 1), cs),
-               (np.minimum(rs + 1, hs - 1), np.minimum(cs + 1, ws - 1))]
+    rn, cn = next_row[rs], next_col[cs]
+    corners = [(rs, cs), (rs, cn), (rn, cs), (rn, cn)]
     z = np.asarray(frame.depth, dtype=np.float32)[vv, uu]
     rgb = np.asarray(frame.color)[vv, uu].astype(np.float32)
     small_z = np.asarray(small.depth, dtype=np.float32)

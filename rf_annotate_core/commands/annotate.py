@@ -43,6 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _config(args: argparse.Namespace) -> Any:
+    from rf_annotate_core.matching import MatchConfig
     from rf_annotate_core.pipeline import PipelineConfig
 
     options: dict[str, Any] = {}
@@ -54,8 +55,6 @@ def _config(args: argparse.Namespace) -> Any:
         options[key] = _option_value(value)
     if args.model is not None:
         options['model'] = str(args.model)
-    from rf_annotate_core.matching import MatchConfig
-
     return PipelineConfig(segmenter=args.segmenter, segmenter_options=options,
                           matcher=args.matcher,
                           match=MatchConfig(min_confidence=args.min_confidence))
