@@ -47,11 +47,12 @@ def simulate(frames: int, width: int, height: int) -> Path:
     return bag
 
 
-def run_rate(bag: Path, rate: float, tmp: Path, max_rows: int = 0) -> dict[str, float]:
+def run_rate(bag: Path, rate: float, tmp: Path, max_rows: int = 0,
+             matcher_params: dict[str, object] | None = None) -> dict[str, float]:
     """Play ``bag`` at ``rate`` through the graph; latency figures (s) and drop counts.
 
     ``max_rows`` > 0 has the registrar segment frames taller than that at a fraction of their
-    resolution (``ClassicalConfig.max_rows``).
+    resolution (``ClassicalConfig.max_rows``); ``matcher_params`` are given to the matcher.
     """
     from rf_annotate_ros import qos
 
@@ -60,7 +61,7 @@ def run_rate(bag: Path, rate: float, tmp: Path, max_rows: int = 0) -> dict[str, 
 
         colours = g.collect(Image, COLOR, qos.sensor())
         masks = g.collect(Image, MASK, qos.output())
-        g.start_node('matcher', {'finalize_after_idle_s': 0.0})
+        g.start_node('matcher', {'finalize_after_idle_s': 0.0, **(matcher_params or {})})
         g.start_node('instance_registrar',
                      {'pipeline.segmenter_options': json.dumps({'max_rows': max_rows})}
                      if max_rows else None)
@@ -103,7 +104,18 @@ def main() -> int:
     parser.add_argument('--max-rows', type=int, default=0,
                         help='segment frames taller than this at a fraction of their resolution '
                              '(0: full resolution, the default of the pipeline)')
+    parser.add_argument('--matcher-param', action='append', default=[], metavar='KEY=VALUE',
+                        help='matcher parameter, repeatable (e.g. solve_every_frames=30)')
     args = parser.parse_args()
+    matcher_params: dict[str, object] = {}
+    for item in args.matcher_param:
+        key, sep, value = item.partition('=')
+        if not sep:
+            parser.error(f'--matcher-param {item!r}: expected KEY=VALUE')
+        try:
+            matcher_params[key] = json.loads(value)
+        except ValueError:
+            matcher_params[key] = value
     if not rh.private_netns():
         reason = rh.unshare_problem()
         if reason:
@@ -118,12 +130,13 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for rate in args.rates:
             print(f'playing {bag.name} at {rate:g}x ...', flush=True)
-            rows.append((rate, run_rate(bag, rate, Path(tmp), args.max_rows)))
+            rows.append((rate, run_rate(bag, rate, Path(tmp), args.max_rows, matcher_params)))
     load = ', '.join(f'{x:.1f}' for x in os.getloadavg())
     seg = (f'segmentation at <= {args.max_rows} rows' if args.max_rows
            else 'full-resolution segmentation')
+    extra = ''.join(f', matcher {k}={v}' for k, v in matcher_params.items())
     print(f'\nlatency colour -> labelled mask, {args.width}x{args.height}, {args.frames} frames '
-          f'at 15 Hz, {seg}; {os.cpu_count()} cores, load average {load}')
+          f'at 15 Hz, {seg}{extra}; {os.cpu_count()} cores, load average {load}')
     print(f'{"rate":>5} {"colour s":>9} {"masks":>7} {"dropped":>8} {"median s":>9} '
           f'{"p95 s":>8} {"max s":>8}')
     for rate, r in rows:

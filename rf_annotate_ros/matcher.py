@@ -54,7 +54,10 @@ class MatcherConfig:
         finalize_service: Service rf_annotate_msgs/srv/Finalize.
         final_labelled_mask_topic: With ``republish_final``: every frame's final mask.
         final_labelled_instances_topic: With ``republish_final``: every frame's final objects.
-        solve_every_frames: Re-solve the matching after this many new frames.
+        solve_every_frames: Re-solve the matching after this many new frames (30: every 2 s at
+            15 Hz). A live solve costs a few hundred ms of CPU, growing with the scene; solving
+            more often makes the live masks follow the evidence sooner but competes with the
+            segmentation for the cores (at 10 the graph fell behind 15 Hz on 2 cores).
         finalize_after_idle_s: Finalise when no frame arrived for this long (s); 0: never.
         republish_final: On finalising, publish every frame's mask again with the final
             assignments (what ``rf-annotate annotate`` writes).
@@ -76,7 +79,7 @@ class MatcherConfig:
     finalize_service: str = '/rf_annotate/finalize'
     final_labelled_mask_topic: str = '/rf_annotate/final/labelled_mask'
     final_labelled_instances_topic: str = '/rf_annotate/final/labelled_instances'
-    solve_every_frames: int = 10
+    solve_every_frames: int = 30
     finalize_after_idle_s: float = 3.0
     republish_final: bool = False
     publish_overlay: bool = True

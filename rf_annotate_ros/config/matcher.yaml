@@ -26,8 +26,11 @@ matcher:
     final_labelled_mask_topic: /rf_annotate/final/labelled_mask
     # With ``republish_final``: every frame's final objects.
     final_labelled_instances_topic: /rf_annotate/final/labelled_instances
-    # Re-solve the matching after this many new frames.
-    solve_every_frames: 10
+    # Re-solve the matching after this many new frames (30: every 2 s at 15 Hz). A live solve
+    # costs a few hundred ms of CPU, growing with the scene; solving more often makes the live
+    # masks follow the evidence sooner but competes with the segmentation for the cores (at 10
+    # the graph fell behind 15 Hz on 2 cores).
+    solve_every_frames: 30
     # Finalise when no frame arrived for this long (s); 0: never.
     finalize_after_idle_s: 3.0
     # On finalising, publish every frame's mask again with the final assignments (what ``rf-
