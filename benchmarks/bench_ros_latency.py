@@ -30,6 +30,9 @@ sys.path.insert(0, str(REPO / 'test'))
 import numpy as np  # noqa: E402
 import ros_harness as rh  # noqa: E402
 
+from rf_annotate_core.commands.annotate import key_values  # noqa: E402
+from rf_annotate_core.errors import ConfigError  # noqa: E402
+
 COLOR = '/camera/camera/color/image_raw'
 MASK = '/rf_annotate/labelled_mask'
 
@@ -107,15 +110,10 @@ def main() -> int:
     parser.add_argument('--matcher-param', action='append', default=[], metavar='KEY=VALUE',
                         help='matcher parameter, repeatable (e.g. solve_every_frames=30)')
     args = parser.parse_args()
-    matcher_params: dict[str, object] = {}
-    for item in args.matcher_param:
-        key, sep, value = item.partition('=')
-        if not sep:
-            parser.error(f'--matcher-param {item!r}: expected KEY=VALUE')
-        try:
-            matcher_params[key] = json.loads(value)
-        except ValueError:
-            matcher_params[key] = value
+    try:
+        matcher_params = key_values(args.matcher_param, '--matcher-param')
+    except ConfigError as err:
+        parser.error(str(err))
     if not rh.private_netns():
         reason = rh.unshare_problem()
         if reason:

@@ -732,17 +732,25 @@ def _merge_enclosed(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]
     k = 0
     while k < len(out):
         big = out[k]
-        planes = _hull_planes(big.points)
+        seldom = [t for t in out[k + 1:] if t.seen_count <= cfg.enclosed_max_seen * big.seen_count]
+        planes = _hull_planes(big.points) if seldom else None  # the hull only when needed
         fragments = [] if planes is None else [
-            t for t in out[k + 1:]
-            if t.seen_count <= cfg.enclosed_max_seen * big.seen_count
-            and _inside_share(t.points, planes, cfg.enclosed_tolerance_m)
-            >= cfg.enclosed_fraction]
-        for part in fragments:
-            big = _combine(big, part, cfg)
-        out = [big if t is out[k] else t for t in out if not any(t is p for p in fragments)]
+            t for t in seldom
+            if _inside_share(t.points, planes, cfg.enclosed_tolerance_m) >= cfg.enclosed_fraction]
+        out = _fold_into(out, k, fragments, cfg)
         k += 1
     return out
+
+
+def _fold_into(tracks: list[Track], k: int, parts: list[Track],
+               cfg: RegistrationConfig) -> list[Track]:
+    """``tracks`` with ``parts`` combined into ``tracks[k]`` (in its place) and removed."""
+    if not parts:
+        return tracks
+    big = tracks[k]
+    for part in parts:
+        big = _combine(big, part, cfg)
+    return [big if t is tracks[k] else t for t in tracks if not any(t is p for p in parts)]
 
 
 def _hull_planes(points: FloatArray) -> FloatArray | None:
@@ -780,9 +788,7 @@ def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
             k += 1
             continue
         if big.seen_count >= max(p.seen_count for p in parts):
-            for p in parts:
-                big = _combine(big, p, cfg)
-            out = [big if t is out[k] else t for t in out if not any(t is p for p in parts)]
+            out = _fold_into(out, k, parts, cfg)
             k += 1
         else:
             del out[k]

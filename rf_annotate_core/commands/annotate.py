@@ -46,13 +46,7 @@ def _config(args: argparse.Namespace) -> Any:
     from rf_annotate_core.matching import MatchConfig
     from rf_annotate_core.pipeline import PipelineConfig
 
-    options: dict[str, Any] = {}
-    for item in args.segmenter_option:
-        key, sep, value = item.partition('=')
-        if not sep or not key:
-            msg = f'--segmenter-option {item!r}: expected KEY=VALUE'
-            raise ConfigError(msg)
-        options[key] = _option_value(value)
+    options = key_values(args.segmenter_option, '--segmenter-option')
     if args.model is not None:
         options['model'] = str(args.model)
     return PipelineConfig(segmenter=args.segmenter, segmenter_options=options,
@@ -60,14 +54,26 @@ def _config(args: argparse.Namespace) -> Any:
                           match=MatchConfig(min_confidence=args.min_confidence))
 
 
-def _option_value(text: str) -> Any:
-    """A KEY=VALUE option's value: JSON when it parses (numbers, true/false), else the text."""
+def key_values(items: list[str], flag: str) -> dict[str, Any]:
+    """``KEY=VALUE`` arguments of a repeatable ``flag`` as a dict; each value is JSON when it
+    parses (numbers, true/false), else the text.
+
+    Raises:
+        ConfigError: An item without ``=`` or without a key.
+    """
     import json
 
-    try:
-        return json.loads(text)
-    except ValueError:
-        return text
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition('=')
+        if not sep or not key:
+            msg = f'{flag} {item!r}: expected KEY=VALUE'
+            raise ConfigError(msg)
+        try:
+            out[key] = json.loads(text)
+        except ValueError:
+            out[key] = text
+    return out
 
 
 def _options(args: argparse.Namespace) -> Any:
