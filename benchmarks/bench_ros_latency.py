@@ -1,10 +1,13 @@
 """Latency of the ROS node graph: a colour frame's publication -> its labelled mask.
 
-Simulates a 640x480 recording with ``rf-annotate simulate`` (kept in build/bench/), then for
+Simulates a 640x480 recording with ``rf-annotate simulate`` (kept in build/bench/; sqlite3
+storage by default: the player then costs about what a camera driver does), then for
 each rate plays it with ``rf-annotate play`` into the four installed nodes (rfid_reader
 replays the tag reads) and measures, per colour frame, the time from its publication to the
 arrival of the labelled mask with the same stamp. Publication time is when a probe on the
-same host receives the colour image over shared memory (well under a millisecond later).
+same host receives the colour image over shared memory (well under a millisecond later). The
+probe takes both topics as serialized bytes and reads only their stamps, so that measuring
+costs the two cores almost nothing.
 Prints the median, 95th percentile and largest latency, the colour frames that got no mask
 (dropped), and the time the colour frames took to arrive (the playback's span).
 
@@ -37,15 +40,20 @@ COLOR = '/camera/camera/color/image_raw'
 MASK = '/rf_annotate/labelled_mask'
 
 
-def simulate(frames: int, width: int, height: int) -> Path:
-    """A cached simulated recording of ``frames`` colour frames at ``width`` x ``height``."""
-    bag = REPO / 'build' / 'bench' / f'touching_{width}x{height}_{frames}'
+def simulate(frames: int, width: int, height: int, storage: str = 'mcap') -> Path:
+    """A cached simulated recording of ``frames`` colour frames at ``width`` x ``height``.
+
+    ``storage`` is the rosbag2 storage: ``mcap`` (zstd chunks) or ``sqlite3`` (uncompressed).
+    """
+    suffix = '' if storage == 'mcap' else f'_{storage}'
+    bag = REPO / 'build' / 'bench' / f'touching_{width}x{height}_{frames}{suffix}'
     if not (bag / 'metadata.yaml').exists():
         bag.parent.mkdir(parents=True, exist_ok=True)
         print(f'simulating {bag.name} ...', flush=True)
         subprocess.run([str(rh.VENV / 'bin' / 'rf-annotate'), 'simulate', '--out', str(bag),
                         '--clutter', 'touching', '--seed', '2', '--frames', str(frames),
-                        '--width', str(width), '--height', str(height), '--no-progress'],
+                        '--width', str(width), '--height', str(height), '--storage', storage,
+                        '--no-progress'],
                        check=True)
     return bag
 
@@ -62,8 +70,8 @@ def run_rate(bag: Path, rate: float, tmp: Path, max_rows: int = 0,
     with rh.graph(tmp / f'rate{rate:g}', f'bench{rate:g}', print_logs=False) as g:
         from sensor_msgs.msg import Image
 
-        colours = g.collect(Image, COLOR, qos.sensor())
-        masks = g.collect(Image, MASK, qos.output())
+        colours = g.collect_stamps(Image, COLOR, qos.sensor())
+        masks = g.collect_stamps(Image, MASK, qos.output())
         g.start_node('matcher', {'finalize_after_idle_s': 0.0, **(matcher_params or {})})
         g.start_node('instance_registrar',
                      {'pipeline.segmenter_options': json.dumps({'max_rows': max_rows})}
@@ -74,7 +82,7 @@ def run_rate(bag: Path, rate: float, tmp: Path, max_rows: int = 0,
         g.wait_for_publishers(MASK)
         play = g.start_command('play', [str(rh.VENV / 'bin' / 'rf-annotate'), 'play', str(bag),
                                         '--rate', str(rate), '--exclude', '/rfid/tag_reads',
-                                        '--wait-for-subscribers', '--quiet'])
+                                        '--wait-for-subscribers', '--delay', '1', '--quiet'])
         if play.wait(600) != 0:
             g.fail('rf-annotate play failed')
         while len(masks.messages) < len(colours.messages):
@@ -82,8 +90,8 @@ def run_rate(bag: Path, rate: float, tmp: Path, max_rows: int = 0,
             masks.wait_for(before + 1, 30.0)
             if len(masks.messages) == before:
                 break
-        sent = {_stamp(m): t for m, t in zip(colours.messages, colours.stamps)}
-        got = {_stamp(m): t for m, t in zip(masks.messages, masks.stamps)}
+        sent = dict(zip(colours.messages, colours.stamps))
+        got = dict(zip(masks.messages, masks.stamps))
     lat = np.array([got[s] - sent[s] for s in sent if s in got])
     played_s = colours.stamps[-1] - colours.stamps[0] if colours.stamps else float('nan')
     return {'frames': len(sent), 'masks': len(lat), 'dropped': len(sent) - len(lat),
@@ -91,11 +99,6 @@ def run_rate(bag: Path, rate: float, tmp: Path, max_rows: int = 0,
             'median_s': float(np.median(lat)) if lat.size else float('nan'),
             'p95_s': float(np.percentile(lat, 95)) if lat.size else float('nan'),
             'max_s': float(lat.max()) if lat.size else float('nan')}
-
-
-def _stamp(msg: object) -> int:
-    header = msg.header  # type: ignore[attr-defined]
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
 def main() -> int:
@@ -107,6 +110,10 @@ def main() -> int:
     parser.add_argument('--max-rows', type=int, default=0,
                         help='segment frames taller than this at a fraction of their resolution '
                              '(0: full resolution, the default of the pipeline)')
+    parser.add_argument('--storage', choices=['sqlite3', 'mcap'], default='sqlite3',
+                        help='storage of the simulated recording: sqlite3 (uncompressed, the '
+                             'default: the player then costs about what a camera driver does) '
+                             'or mcap (zstd chunks: the player decompresses every frame)')
     parser.add_argument('--matcher-param', action='append', default=[], metavar='KEY=VALUE',
                         help='matcher parameter, repeatable (e.g. solve_every_frames=30)')
     args = parser.parse_args()
@@ -123,7 +130,7 @@ def main() -> int:
         return subprocess.call(['unshare', '-n', 'sh', '-c', inner, sys.executable,
                                 *sys.argv], env=dict(os.environ))
     rh.ensure_built()
-    bag = simulate(args.frames, args.width, args.height)
+    bag = simulate(args.frames, args.width, args.height, args.storage)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for rate in args.rates:
@@ -134,7 +141,8 @@ def main() -> int:
            else 'full-resolution segmentation')
     extra = ''.join(f', matcher {k}={v}' for k, v in matcher_params.items())
     print(f'\nlatency colour -> labelled mask, {args.width}x{args.height}, {args.frames} frames '
-          f'at 15 Hz, {seg}{extra}; {os.cpu_count()} cores, load average {load}')
+          f'at 15 Hz, {seg}{extra}, {args.storage} recording; {os.cpu_count()} cores, '
+          f'load average {load}')
     print(f'{"rate":>5} {"colour s":>9} {"masks":>7} {"dropped":>8} {"median s":>9} '
           f'{"p95 s":>8} {"max s":>8}')
     for rate, r in rows:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import array
 import importlib
+import struct
 import zlib
 from collections.abc import Callable, Iterable, Sequence
 from typing import TYPE_CHECKING, Any, Protocol
@@ -17,7 +18,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from rf_annotate_core.errors import MessageError
+from rf_annotate_core.errors import ConfigError, MessageError
 from rf_annotate_core.geometry import quaternion_of, transform_from
 from rf_annotate_core.types import CameraIntrinsics, FloatArray, RGBDFrame, TagReads
 
@@ -215,6 +216,48 @@ def pose_message_to_matrix(msg: Any) -> tuple[int, str, str, FloatArray]:
         child = str(msg.child_frame_id)
         return stamp, str(msg.header.frame_id), child, pose_to_matrix(msg.pose.pose)
     return stamp, str(msg.header.frame_id), '', pose_to_matrix(msg.pose)
+
+
+def pose_from_cdr(raw: bytes, has_child: bool, topic: str = 'pose',
+                  ) -> tuple[int, str, str, FloatArray]:
+    """Serialized nav_msgs/Odometry (``has_child``) or geometry_msgs/PoseStamped to (stamp ns,
+    parent, child, T), as :func:`pose_message_to_matrix` gives for the decoded message.
+
+    Reads only the header, the child frame and the pose from the CDR bytes: at 200 Hz,
+    building the Python Odometry message (two 36-element covariances, a twist) costs the
+    camera/pose bridge more than everything else it does with a pose.
+
+    Raises:
+        MessageError: The bytes are too short or not CDR.
+    """
+    try:
+        if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
+            msg = f'{topic}: not a CDR message (encapsulation {bytes(raw[:2]).hex()})'
+            raise MessageError(msg)
+        order = '<' if raw[1] else '>'
+        sec, nanosec = struct.unpack_from(order + 'iI', raw, 4)
+        parent, at = _cdr_string(raw, 12, order)
+        child = ''
+        if has_child:
+            child, at = _cdr_string(raw, at, order)
+        at += -(at - 4) % 8  # doubles are aligned to 8 from the start of the payload
+        px, py, pz, qx, qy, qz, qw = struct.unpack_from(order + '7d', raw, at)
+        t = transform_from([px, py, pz], [qx, qy, qz, qw])
+    except (struct.error, UnicodeDecodeError) as err:
+        msg = f'{topic}: malformed pose message ({len(raw)} bytes: {err})'
+        raise MessageError(msg) from None
+    except ConfigError as err:
+        raise MessageError(f'{topic}: {err}') from None
+    return int(sec) * NS_PER_S + int(nanosec), parent, child, t
+
+
+def _cdr_string(raw: bytes, at: int, order: str) -> tuple[str, int]:
+    """A CDR string at ``at`` (aligned to 4 from the payload): (text, offset after it)."""
+    at += -(at - 4) % 4
+    (length,) = struct.unpack_from(order + 'I', raw, at)
+    if length == 0 or at + 4 + length > len(raw):
+        raise struct.error(f'string of {length} bytes at offset {at}')
+    return bytes(raw[at + 4:at + 3 + length]).decode('utf-8'), at + 4 + length
 
 
 def odometry_msg(t: FloatArray, stamp_ns: int, frame_id: str, child_frame_id: str,
@@ -415,6 +458,14 @@ def frame_record_from_msg(msg: Any, index: int,
     Raises:
         MessageError: The label image or a cloud is malformed.
     """
+    return frame_labels_and_record(msg, index, topic)[1]
+
+
+def frame_labels_and_record(msg: Any, index: int,
+                            topic: str = '/rf_annotate/frame_instances',
+                            ) -> tuple[NDArray[np.uint16], FrameRecord]:
+    """Like :func:`frame_record_from_msg`, also giving the decoded (H, W) label image (which
+    the record keeps compressed)."""
     from rf_annotate_core.pipeline import FrameRecord
     from rf_annotate_core.registration import FrameInstance
 
@@ -424,11 +475,11 @@ def frame_record_from_msg(msg: Any, index: int,
                       points_world=_points(m.points, f'{topic} instance {m.label}'),
                       centroid=np.array([m.centroid.x, m.centroid.y, m.centroid.z]),
                       pixel_count=int(m.pixel_count)) for m in msg.instances)
-    return FrameRecord(index=index, stamp_ns=stamp_to_ns(msg.header.stamp),
-                       shape=(int(labels.shape[0]), int(labels.shape[1])),
-                       labels_z=zlib.compress(labels.tobytes(), 1), instances=instances,
-                       t_world_camera=pose_to_matrix(msg.camera_pose),
-                       t_world_antenna=pose_to_matrix(msg.antenna_pose))
+    return labels, FrameRecord(index=index, stamp_ns=stamp_to_ns(msg.header.stamp),
+                               shape=(int(labels.shape[0]), int(labels.shape[1])),
+                               labels_z=zlib.compress(labels.tobytes(), 1), instances=instances,
+                               t_world_camera=pose_to_matrix(msg.camera_pose),
+                               t_world_antenna=pose_to_matrix(msg.antenna_pose))
 
 
 def tracks_msg(tracks: Sequence[Track], *, stamp_ns: int, world_frame: str, frames: int,

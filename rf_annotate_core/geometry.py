@@ -5,6 +5,8 @@ Quaternions are (x, y, z, w) as in geometry_msgs; poses are 4x4 ``T_parent_child
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation, Slerp
@@ -16,13 +18,18 @@ from rf_annotate_core.types import CameraIntrinsics, FloatArray
 def transform_from(translation: ArrayLike, quaternion_xyzw: ArrayLike,
                    ) -> FloatArray:
     """4x4 transform from a translation (m) and a unit quaternion (x, y, z, w)."""
-    q = np.asarray(quaternion_xyzw, dtype=np.float64)
-    norm = float(np.linalg.norm(q))
-    if not np.isfinite(norm) or norm < 1e-9:
+    q = np.asarray(quaternion_xyzw, dtype=np.float64).reshape(4)
+    x, y, z, w = (float(c) for c in q)
+    n2 = x * x + y * y + z * z + w * w
+    if not math.isfinite(n2) or n2 < 1e-18:
         msg = f'Quaternion {q.tolist()} has no rotation (zero or NaN norm)'
         raise ConfigError(msg)
-    t = np.eye(4)
-    t[:3, :3] = Rotation.from_quat(q / norm).as_matrix()
+    s = 2.0 / n2  # the unit quaternion's rotation matrix, without normalising first
+    t = np.array([
+        [1.0 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w), 0.0],
+        [s * (x * y + z * w), 1.0 - s * (x * x + z * z), s * (y * z - x * w), 0.0],
+        [s * (x * z - y * w), s * (y * z + x * w), 1.0 - s * (x * x + y * y), 0.0],
+        [0.0, 0.0, 0.0, 1.0]])
     t[:3, 3] = np.asarray(translation, dtype=np.float64)
     return t
 

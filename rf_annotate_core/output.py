@@ -98,6 +98,27 @@ def bbox_of(mask: NDArray[np.bool_]) -> list[int]:
     return [int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)]
 
 
+def label_boxes(labels: NDArray[np.integer]) -> list[tuple[int, int, list[int]]]:
+    """(value, area, [x, y, w, h]) of every non-zero value of a label image, by value.
+
+    Two passes over the image in all (areas and boxes), however many values there are.
+    """
+    from scipy import ndimage
+
+    lab = np.asarray(labels)
+    if lab.size == 0:
+        return []
+    areas = np.bincount(lab.ravel())
+    out = []
+    for k, box in enumerate(ndimage.find_objects(lab), start=1):
+        if box is not None:
+            rows, cols = box
+            out.append((k, int(areas[k]), [int(cols.start), int(rows.start),
+                                           int(cols.stop - cols.start),
+                                           int(rows.stop - rows.start)]))
+    return out
+
+
 PNG_COMPRESS_LEVEL = 1
 """zlib level of the label PNGs: label images are flat, so level 1 is nearly as small as 6
 and several times faster to write."""

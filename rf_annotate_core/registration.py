@@ -440,6 +440,7 @@ class InstanceRegistrar:
         self._candidates: list[_Candidate] = []
         self._next_id = 1
         self._rng = np.random.default_rng(self.config.seed)
+        self._pending: tuple[list[FrameInstance], list[int], list[_View]] | None = None
 
     @property
     def candidate_count(self) -> int:
@@ -457,20 +458,40 @@ class InstanceRegistrar:
         Returns:
             Each frame instance with the candidate id it was matched to or started.
         """
+        matched = self.match_frame(frame, labels)
+        self.commit()
+        return matched
+
+    def match_frame(self, frame: RGBDFrame, labels: NDArray[np.integer],
+                    ) -> list[tuple[FrameInstance, int]]:
+        """The first half of :meth:`add_frame`: which candidate each instance belongs to.
+
+        The candidates take the frame in (clouds, counts, pruning) at :meth:`commit`, which
+        the next frame, :meth:`tracks` and :meth:`add_frame` call when it is due; a caller in
+        a hurry (the ROS registrar) can pass the answer on before it.
+        """
+        self.commit()
         instances = backproject_instances(frame, labels, self.config)
         views = [self._view(c, frame) for c in self._candidates]
         assigned = self._match(instances, views)
         for k, inst in enumerate(instances):
             if assigned[k] < 0:
                 assigned[k] = self._start(inst)
-        self._update(instances, assigned, views)
+        self._pending = (instances, assigned, views)
         return list(zip(instances, assigned))
+
+    def commit(self) -> None:
+        """Fold the frame of the last :meth:`match_frame` into the candidates (if not yet)."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            self._update(*pending)
 
     def tracks(self) -> list[Track]:
         """The final instance list X: candidates pruned and merged, sorted by ``track_id``.
 
         Does not change the registrar: more frames may be added and the tracks read again.
         """
+        self.commit()
         cfg = self.config
         kept = [_snapshot(c) for c in self._candidates if self._established(c)]
         kept = _merge_duplicates(kept, cfg)

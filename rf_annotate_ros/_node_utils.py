@@ -183,6 +183,36 @@ class DropCounter:
 
 # --- main --------------------------------------------------------------------------------
 
+EXECUTOR_ENV = 'RF_ANNOTATE_EXECUTOR'
+"""Environment variable choosing the executor: ``events`` (default) or ``single``."""
+
+
+def make_executor(choice: str | None = None) -> Any:
+    """The executor of a node process: rclpy's EventsExecutor where there is one, else the
+    SingleThreadedExecutor.
+
+    The EventsExecutor dispatches callbacks in C++; with 200 Hz poses and three image topics
+    it took the camera/pose bridge from about 15 to 10 ms of CPU per frame (paired runs, see
+    docs/ros.md). rclpy ships it as experimental, so ``RF_ANNOTATE_EXECUTOR=single`` (or an
+    rclpy without it) gives the classic one.
+    """
+    import os
+
+    from rclpy.executors import SingleThreadedExecutor
+
+    choice = choice if choice is not None else os.environ.get(EXECUTOR_ENV, 'events')
+    if choice not in ('events', 'single'):
+        msg = f'{EXECUTOR_ENV}={choice!r}: use events or single'
+        raise ConfigError(msg)
+    if choice == 'events':
+        try:
+            from rclpy.experimental.events_executor import EventsExecutor
+        except ImportError:
+            return SingleThreadedExecutor()
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
 def run_node(factory: Callable[[], Any], args: list[str] | None = None) -> None:
     """Init rclpy, build the node with ``factory``, spin until shut down, clean up.
 
@@ -193,17 +223,17 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None) -> None:
     import signal
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
     stop = threading.Event()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    node = None
+    node = executor = None
     status = 0
-    executor = SingleThreadedExecutor()
     try:
+        executor = make_executor()
         node = factory()
         executor.add_node(node)
         while not stop.is_set() and rclpy.ok():
@@ -218,9 +248,11 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None) -> None:
             close = getattr(node, 'close', None)
             if close is not None:
                 close()
-            executor.remove_node(node)
+            if executor is not None:
+                executor.remove_node(node)
             node.destroy_node()
-        executor.shutdown(timeout_sec=1.0)
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
     if status:
         raise SystemExit(status)

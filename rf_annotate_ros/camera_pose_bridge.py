@@ -132,9 +132,11 @@ class CameraPoseBridge(Node):
                                      event_callbacks=events)
         module, name = POSE_TYPES[c.pose_type]
         pose_cls = getattr(__import__(module, fromlist=[name]), name)
+        self._pose_has_child = c.pose_type == 'odometry'
+        # serialized (raw=True): _on_pose reads the pose from the CDR bytes
         self.create_subscription(pose_cls, c.pose_topic, self._on_pose,
                                  qos.sensor(c.pose_queue_depth, c.sensor_reliability),
-                                 event_callbacks=events)
+                                 event_callbacks=events, raw=True)
         try:
             from tf2_msgs.msg import TFMessage
         except ImportError:
@@ -164,8 +166,14 @@ class CameraPoseBridge(Node):
             self._process()
         return callback
 
-    def _on_pose(self, msg: Any) -> None:
-        stamp, parent, child, pose = cv.pose_message_to_matrix(msg)
+    def _on_pose(self, raw: bytes) -> None:
+        """One pose, read straight from its CDR bytes (cv.pose_from_cdr says why)."""
+        try:
+            stamp, parent, child, pose = cv.pose_from_cdr(raw, self._pose_has_child,
+                                                          self.cfg.pose_topic)
+        except MessageError as err:
+            self.drops.drop(self.cfg.pose_topic, None, str(err).split(': ', 1)[-1])
+            return
         if not np.all(np.isfinite(pose)):
             self.drops.drop(self.cfg.pose_topic, stamp, 'pose with NaN')
             return

@@ -102,13 +102,15 @@ class InstanceRegistrarNode(Node):
         self._check_index(int(msg.frame_index), stamp)
         frame = dataclasses.replace(frame, index=self.frames)
         labels = self.annotator.segmenter.segment(frame)
-        matched = self.annotator.registrar.add_frame(frame, labels)
+        registrar = self.annotator.registrar
+        matched = registrar.match_frame(frame, labels)
         kept = self.annotator.thinned(frame.index, [inst for inst, _cid in matched])
         matched = [(inst, cid) for inst, (_full, cid) in zip(kept, matched)]
         self.world_frame = str(msg.world_frame)
         self.pub_instances.publish(cv.frame_instances_msg(
             header=msg.header, frame_index=self.frames, world_frame=self.world_frame,
             frame=frame, labels=labels, matched=matched, factory=self.factory))
+        registrar.commit()  # after publishing: the candidates' update is off the latency path
         self.frames += 1
         self.last_stamp_ns = stamp
         self._publish_tracks_if_due()

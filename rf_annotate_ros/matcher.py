@@ -45,7 +45,8 @@ class MatcherConfig:
         tag_reads_topic: Input TagReadArray topic.
         frame_instances_topic: Input FrameInstances topic.
         tracks_topic: Input TrackArray topic (latched).
-        frame_topic: RGBDFrame topic, read for the overlay's colour image.
+        frame_topic: RGBDFrame topic, read for the overlay's colour image (subscribed only
+            while the overlay has subscribers).
         labelled_mask_topic: Output 16UC1 EPC labels per pixel (colour header, 0 = none).
         labelled_instances_topic: Output labelled objects of each mask.
         overlay_topic: Output rgb8 picture for people.
@@ -61,7 +62,7 @@ class MatcherConfig:
         finalize_after_idle_s: Finalise when no frame arrived for this long (s); 0: never.
         republish_final: On finalising, publish every frame's mask again with the final
             assignments (what ``rf-annotate annotate`` writes).
-        publish_overlay: Publish the overlay picture.
+        publish_overlay: Publish the overlay picture (drawn only while it has subscribers).
         label_map: JSON/YAML file {EPC or EPC prefix: class name}; empty: EPCs are classes.
         queue_depth: Subscription queues (reliable).
         output_queue_depth: Publisher queues of the per-frame outputs.
@@ -125,9 +126,7 @@ class MatcherNode(Node):
                                  self._on_instances, internal)
         self.create_subscription(self.factory(cv.TRACK_ARRAY), c.tracks_topic, self._on_tracks,
                                  qos.latched())
-        if c.publish_overlay:
-            self.create_subscription(self.factory(cv.RGBD_FRAME), c.frame_topic, self._on_frame,
-                                     internal)
+        self._frame_sub: Any = None  # RGBDFrame, only while the overlay has subscribers
         outq = qos.output(c.output_queue_depth)
         self.pub_mask = self.create_publisher(Image, c.labelled_mask_topic, outq)
         self.pub_instances = self.create_publisher(self.factory(MSGS + 'LabelledInstanceArray'),
@@ -141,6 +140,7 @@ class MatcherNode(Node):
         self.pub_reset = self.create_publisher(Empty, c.reset_topic, qos.internal(10))
         self.create_service(Finalize, c.finalize_service, self._on_finalize)
         self.create_timer(0.25, self._check_idle)
+        self._follow_overlay_subscribers()
         self.get_logger().info(f'matcher {self.pipeline.matcher!r}: labelled masks on '
                                f'{c.labelled_mask_topic}, assignments on {c.assignments_topic}')
 
@@ -188,8 +188,8 @@ class MatcherNode(Node):
     def _on_instances(self, msg: Any) -> None:
         stamp = cv.stamp_to_ns(msg.header.stamp)
         try:
-            record = cv.frame_record_from_msg(msg, len(self.annotator.records),
-                                           self.cfg.frame_instances_topic)
+            labels, record = cv.frame_labels_and_record(msg, len(self.annotator.records),
+                                                        self.cfg.frame_instances_topic)
         except MessageError as err:
             self.drops.drop(self.cfg.frame_instances_topic, stamp, str(err).split(': ', 1)[-1])
             return
@@ -197,13 +197,29 @@ class MatcherNode(Node):
         self.frames.append(_Frame(msg.header, int(msg.frame_index)))
         self.last_frame_time = time.monotonic()
         self._adopt_live_solve()
-        if self.result is None:
-            self._solve(final=False)  # the first frame: nothing to label with yet
-        elif len(self.frames) - self.solved_frames >= self.cfg.solve_every_frames:
-            self._start_live_solve()
-        self._publish_frame(record, self.pub_mask, self.pub_instances, overlay=True)
+        if self.result is None or \
+                len(self.frames) - self.solved_frames >= self.cfg.solve_every_frames:
+            self._start_live_solve()  # until the first one is done, nothing is labelled
+        self._publish_frame(record, self.pub_mask, self.pub_instances, overlay=True, seg=labels)
+
+    def _follow_overlay_subscribers(self) -> None:
+        """Subscribe to the colour frames only while someone subscribes to the overlay.
+
+        An RGBDFrame at 640x480 is 1.5 MB to take in and the overlay 0.9 MB to draw and send:
+        about a quarter of this node's CPU, spent for nobody when no one looks.
+        """
+        wanted = self.cfg.publish_overlay and self.pub_overlay.get_subscription_count() > 0
+        if wanted and self._frame_sub is None:
+            self._frame_sub = self.create_subscription(
+                self.factory(cv.RGBD_FRAME), self.cfg.frame_topic, self._on_frame,
+                qos.internal(self.cfg.queue_depth))
+        elif not wanted and self._frame_sub is not None:
+            self.destroy_subscription(self._frame_sub)
+            self._frame_sub = None
+            self.colours.clear()
 
     def _check_idle(self) -> None:
+        self._follow_overlay_subscribers()
         self._adopt_live_solve()
         idle = self.cfg.finalize_after_idle_s
         if idle > 0 and self.frames and self.final_frames != len(self.frames) and \
@@ -292,7 +308,10 @@ class MatcherNode(Node):
 
     # --- outputs ------------------------------------------------------------------------
 
-    def _frame_labels(self, record: FrameRecord, result: SceneResult) -> NDArray[np.uint16]:
+    def _frame_labels(self, record: FrameRecord, result: SceneResult | None,
+                      seg: NDArray[np.uint16] | None) -> NDArray[np.uint16]:
+        if result is None:
+            return np.zeros(record.shape, dtype=np.uint16)
         if record.index < len(result.frame_tracks):
             tracks_of = result.frame_tracks[record.index]
         else:
@@ -300,16 +319,16 @@ class MatcherNode(Node):
                 self._reprojector = (result, self.annotator.reprojector(result.tracks))
             tracks_of = self._reprojector[1].assign(list(record.instances))
         label_of_track = result.label_of_track
-        return paint_labels(record.labels(), {inst: label_of_track.get(tid, 0)
-                                              for inst, tid in tracks_of.items()})
+        return paint_labels(record.labels() if seg is None else seg,
+                            {inst: label_of_track.get(tid, 0) for inst, tid in tracks_of.items()})
 
     def _publish_frame(self, record: FrameRecord, pub_mask: Any, pub_instances: Any, *,
-                       overlay: bool) -> None:
+                       overlay: bool, seg: NDArray[np.uint16] | None = None) -> None:
+        """Publish a frame's labelled mask and objects (and overlay); ``seg``: its decoded
+        segmentation, if at hand. Before the first solve is done the mask is all 0."""
         result = self.result
-        if result is None:
-            return
         info = self.frames[record.index]
-        labels = self._frame_labels(record, result)
+        labels = self._frame_labels(record, result, seg)
         stamp, frame_id = cv.stamp_to_ns(info.header.stamp), str(info.header.frame_id)
         pub_mask.publish(cv.labels_to_image(labels, stamp, frame_id, self.factory))
         pub_instances.publish(self._instances_msg(labels, result, info))
@@ -318,44 +337,46 @@ class MatcherNode(Node):
             if colour is not None:
                 self._publish_overlay(colour, labels, result, stamp, frame_id)
 
-    def _publish_overlay(self, colour: Any, labels: NDArray[np.uint16], result: SceneResult,
-                         stamp: int, frame_id: str) -> None:
+    def _publish_overlay(self, colour: Any, labels: NDArray[np.uint16],
+                         result: SceneResult | None, stamp: int, frame_id: str) -> None:
         try:
             rgb = cv.image_to_rgb(colour, self.cfg.frame_topic)
         except MessageError as err:
             self.drops.drop(self.cfg.frame_topic, stamp, str(err).split(': ', 1)[-1])
             return
-        names = {result.label_of_epc(e): self._short_name(e) for e in result.epcs}
-        pic = out.overlay_image(rgb, labels, names, len(result.epcs))
+        epcs = result.epcs if result is not None else ()
+        names = {result.label_of_epc(e): self._short_name(e) for e in epcs} if result else {}
+        pic = out.overlay_image(rgb, labels, names, len(epcs))
         self.pub_overlay.publish(cv.rgb_to_image(pic, stamp, frame_id, self.factory))
 
     def _short_name(self, epc: str) -> str:
         cat = self.label_map.category_of(epc)
         return f'{cat} ..{epc[-4:]}' if cat != epc else f'..{epc[-6:]}'
 
-    def _instances_msg(self, labels: NDArray[np.uint16], result: SceneResult,
+    def _instances_msg(self, labels: NDArray[np.uint16], result: SceneResult | None,
                        info: _Frame) -> Any:
+        f = self.factory
+        items = [] if result is None else self._labelled_instances(labels, result)
+        return f(MSGS + 'LabelledInstanceArray')(header=info.header,
+                                                 frame_index=info.frame_index, instances=items)
+
+    def _labelled_instances(self, labels: NDArray[np.uint16], result: SceneResult) -> list[Any]:
         f = self.factory
         cls = f(MSGS + 'LabelledInstance')
         track_of_epc = {epc: tid for tid, epc in result.epc_of_track.items()}
         centroid_of = {t.track_id: t.centroid for t in result.tracks}
         items = []
-        for value in np.unique(labels):
-            if value == 0:
-                continue
-            epc = result.epcs[int(value) - 1]
-            mask = labels == value
-            x, y, w, h = out.bbox_of(mask)
+        for value, area, (x, y, w, h) in out.label_boxes(labels):
+            epc = result.epcs[value - 1]
             tid = track_of_epc[epc]
             c = centroid_of[tid]
             items.append(cls(
-                label=int(value), epc=epc, category=self.label_map.category_of(epc),
+                label=value, epc=epc, category=self.label_map.category_of(epc),
                 confidence=float(result.confidence_of_track.get(tid, 0.0)), track_id=int(tid),
-                area=int(mask.sum()), bbox_x=x, bbox_y=y, bbox_width=w, bbox_height=h,
+                area=area, bbox_x=x, bbox_y=y, bbox_width=w, bbox_height=h,
                 centroid=f('geometry_msgs/msg/Point')(x=float(c[0]), y=float(c[1]),
                                                       z=float(c[2]))))
-        return f(MSGS + 'LabelledInstanceArray')(header=info.header,
-                                                 frame_index=info.frame_index, instances=items)
+        return items
 
     def _assignments_msg(self, result: SceneResult, final: bool) -> Any:
         f = self.factory

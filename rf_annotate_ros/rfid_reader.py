@@ -143,7 +143,13 @@ class RfidReader(Node):
 
 
 class _Replay:
-    """Tag reads of a recording, republished with their recorded timing."""
+    """Tag reads of a recording, republished with their recorded timing.
+
+    The reads are taken out of the bag once, before the replay starts: reading one topic of
+    an mcap bag decompresses every chunk, images included, which cost this node more CPU
+    during the replay than everything else it does. Tag reads are small (about 0.1 MB per
+    minute of recording), so keeping them is cheap.
+    """
 
     def __init__(self, node: RfidReader, bag: Path) -> None:
         from rosbags.highlevel import AnyReader
@@ -161,11 +167,17 @@ class _Replay:
         except Exception as err:
             msg = f'{bag}: not a readable rosbag2 recording ({type(err).__name__}: {err})'
             raise BagError(msg) from None
-        self.conns = [c for c in self.reader.connections if c.topic == self.topic]
-        if not self.conns:
+        conns = [c for c in self.reader.connections if c.topic == self.topic]
+        if not conns:
             present = ', '.join(sorted({c.topic for c in self.reader.connections}))
             msg = f'{bag}: no topic {self.topic!r} (topics: {present}); set bag_topic'
             raise BagError(msg)
+        try:
+            self.messages = [(log_ns, conn.msgtype, bytes(raw))
+                             for conn, log_ns, raw in self.reader.messages(connections=conns)]
+        except Exception as err:
+            msg = f'{bag}: reading {self.topic} failed ({type(err).__name__}: {err})'
+            raise BagError(msg) from None
 
     def run(self) -> None:
         try:
@@ -203,16 +215,16 @@ class _Replay:
         start_wall = time.monotonic()
         first: int | None = None
         sent = 0
-        for conn, log_ns, raw in self.reader.messages(connections=self.conns):
+        for log_ns, msgtype, raw in self.messages:
             first = log_ns if first is None else first
             due = start_wall + (log_ns - first) * 1e-9 / node.cfg.rate
             if node.sleep(due - time.monotonic()):
                 break
             msg: Any
             try:
-                msg = self.reader.deserialize(raw, conn.msgtype)
-                if conn.msgtype != TAG_READ_ARRAY:
-                    raise TypeError(f'type {conn.msgtype}')
+                msg = self.reader.deserialize(raw, msgtype)
+                if msgtype != TAG_READ_ARRAY:
+                    raise TypeError(f'type {msgtype}')
             except Exception as err:
                 node.drops.drop(self.topic, None, f'undecodable message ({err})')
                 continue

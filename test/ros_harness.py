@@ -20,6 +20,7 @@ import importlib.util
 import os
 import shlex
 import signal
+import struct
 import subprocess
 import sys
 import threading
@@ -242,6 +243,17 @@ class Process:
         return int(self.popen.returncode)
 
 
+def cdr_stamp_ns(raw: bytes) -> int:
+    """Header stamp (ns) of a serialized message that starts with a ``std_msgs/Header``.
+
+    CDR: a 4-byte encapsulation header (its second byte 1 for little-endian), then the stamp's
+    int32 seconds and uint32 nanoseconds.
+    """
+    order = '<' if raw[1] & 1 else '>'
+    sec, nanosec = struct.unpack_from(order + 'iI', raw, 4)
+    return int(sec) * 1_000_000_000 + int(nanosec)
+
+
 class Collector:
     """Messages received on one topic, thread-safe, with waiting."""
 
@@ -374,6 +386,18 @@ class Graph:
         """Subscribe the probe node to ``topic``; messages gather in the returned collector."""
         collector = Collector()
         self.node.create_subscription(msg_type, topic, collector, qos)
+        return collector
+
+    def collect_stamps(self, msg_type: Any, topic: str, qos: Any) -> Collector:
+        """Like :meth:`collect`, but keep only each message's header stamp (ns).
+
+        The subscription takes the serialized bytes and reads the stamp from them, so that a
+        probe of large images costs (almost) nothing to decode; ``msg_type`` must start with
+        a ``std_msgs/Header``.
+        """
+        collector = Collector()
+        self.node.create_subscription(msg_type, topic, lambda raw: collector(cdr_stamp_ns(raw)),
+                                      qos, raw=True)
         return collector
 
     def wait_for_subscribers(self, pub: Any, count: int = 1, timeout_s: float = 20.0) -> None:

@@ -57,3 +57,17 @@ def test_look_at_points_the_optical_axis_at_the_target():
 def test_zero_quaternion_is_rejected():
     with pytest.raises(ConfigError, match='no rotation'):
         transform_from([0, 0, 0], [0, 0, 0, 0])
+
+
+def test_transform_from_a_quaternion_of_any_norm_is_scipys_rotation_of_the_unit_one():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(17)
+    for _ in range(200):
+        q = rng.normal(size=4) * rng.uniform(0.01, 100.0)
+        t = transform_from(rng.normal(size=3), q)
+        np.testing.assert_allclose(t[:3, :3], Rotation.from_quat(q).as_matrix(), atol=1e-14)
+        np.testing.assert_allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-14)
+        assert t[3].tolist() == [0.0, 0.0, 0.0, 1.0]
+    np.testing.assert_array_equal(transform_from([1, 2, 3], [0, 0, 0, 1]),
+                                  [[1, 0, 0, 1], [0, 1, 0, 2], [0, 0, 1, 3], [0, 0, 0, 1]])

@@ -10,7 +10,15 @@ from PIL import Image
 from pycocotools import mask as mask_utils
 
 from rf_annotate_core.errors import ConfigError
-from rf_annotate_core.output import encode_rle, overlay_image, png16_bytes, read_png16, write_png16
+from rf_annotate_core.output import (
+    bbox_of,
+    encode_rle,
+    label_boxes,
+    overlay_image,
+    png16_bytes,
+    read_png16,
+    write_png16,
+)
 
 
 @pytest.mark.parametrize('shape', [(1, 1), (37, 53), (480, 640)])
@@ -49,3 +57,18 @@ def test_overlays_tint_labelled_pixels_and_leave_the_rest():
     assert pic.shape == rgb.shape
     np.testing.assert_array_equal(pic[0:5, 40:60], rgb[0:5, 40:60])
     assert np.any(pic[15:25, 15:18] != rgb[15:25, 15:18])
+
+
+def test_label_boxes_give_each_present_value_its_area_and_box() -> None:
+    rng = np.random.default_rng(3)
+    labels = np.zeros((48, 64), dtype=np.uint16)
+    for value in (1, 2, 5, 9):
+        y, x = rng.integers(0, 40, 2)
+        labels[y:y + rng.integers(1, 8), x:x + rng.integers(1, 20)] = value
+    labels[rng.random(labels.shape) < 0.02] = 5  # scattered pixels widen 5's box
+    labels[47, 63] = 2
+    want = [(v, int((labels == v).sum()), bbox_of(labels == v))
+            for v in np.unique(labels).tolist() if v]
+    assert label_boxes(labels) == want
+    assert [v for v, _a, _b in want] == [1, 2, 5, 9]  # 3, 4, 6, 7, 8 are absent
+    assert label_boxes(np.zeros((4, 4), dtype=np.uint16)) == []

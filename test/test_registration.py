@@ -284,6 +284,25 @@ def test_brute_force_registration_gives_the_kd_tree_tracks() -> None:
         np.testing.assert_allclose(ta.points, tb.points, atol=1e-12)
 
 
+def test_matching_a_frame_and_committing_it_later_gives_the_tracks_of_add_frame() -> None:
+    frames = sequence(12)
+    whole, split = InstanceRegistrar(), InstanceRegistrar()
+    for k, (frame, truth) in enumerate(frames):
+        ids_whole = [cid for _i, cid in whole.add_frame(frame, truth)]
+        ids_split = [cid for _i, cid in split.match_frame(frame, truth)]
+        assert ids_split == ids_whole
+        if k % 3 == 0:
+            split.commit()  # otherwise the next match_frame (or tracks) commits it
+            split.commit()  # committing twice takes the frame in once
+    a, b = whole.tracks(), split.tracks()
+    assert [(t.track_id, t.seen_count, t.expected_count) for t in a] == \
+        [(t.track_id, t.seen_count, t.expected_count) for t in b] == \
+        [(t.track_id, 12, 12) for t in a]
+    for ta, tb in zip(a, b):
+        np.testing.assert_array_equal(ta.points, tb.points)
+        np.testing.assert_array_equal(ta.frame_centroids, tb.frame_centroids)
+
+
 def test_the_back_projection_stride_grows_with_the_image_rows() -> None:
     cfg = RegistrationConfig()
     assert [cfg.stride_for(r) for r in (120, 168, 240, 480, 720)] == [2, 2, 2, 4, 6]

@@ -101,7 +101,11 @@ def test_bridge_publishes_frames_with_world_poses_and_drops_malformed_input(tmp_
                     if pose_stamp == T0 + 40 * POSE_PERIOD_NS:
                         pose = pose.copy()
                         pose[0, 3] = np.nan
-                    pubs['pose'].publish(cv.odometry_msg(pose, pose_stamp, WORLD, TRACKER, f))
+                    odom = cv.odometry_msg(pose, pose_stamp, WORLD, TRACKER, f)
+                    if pose_stamp == T0 + 60 * POSE_PERIOD_NS:
+                        q = odom.pose.pose.orientation
+                        q.x = q.y = q.z = q.w = 0.0  # no rotation at all
+                    pubs['pose'].publish(odom)
                 pose_stamp += POSE_PERIOD_NS
             if not images_first:
                 _publish_images(pubs, color, stamp, f)
@@ -127,8 +131,9 @@ def test_bridge_publishes_frames_with_world_poses_and_drops_malformed_input(tmp_
         np.testing.assert_array_equal(cv.image_to_rgb(m.color), rgb)
         assert m.depth.encoding == '16UC1'
     summary = drop_summary(log)
-    assert f'dropped {len(bad) + len(in_gap) + 1}:' in summary, summary
+    assert f'dropped {len(bad) + len(in_gap) + 2}:' in summary, summary
     assert 'pose with NaN x1' in summary
+    assert 'has no rotation (zero or NaN norm) x1' in summary
     assert 'no pose at the image stamp' in summary
     assert "encoding 'yuv422' is not supported" in summary
     assert 'expected height*step' in summary
@@ -352,9 +357,13 @@ def test_registrar_segments_and_registers_frames_like_the_offline_pipeline(
 
 
 @ros_test
+@pytest.mark.parametrize('executor', ['events', 'single'])
 def test_matcher_solves_like_the_offline_pipeline_and_drops_malformed_input(
-        tmp_path, offline_scene):
+        tmp_path, offline_scene, executor, monkeypatch):
     from rf_annotate_core.types import TagReads
+    from rf_annotate_ros._node_utils import EXECUTOR_ENV
+
+    monkeypatch.setenv(EXECUTOR_ENV, executor)  # the node's executor (timer, service, threads)
 
     qos, f = _qos(), cv.rclpy_factory()
     annotator, result = offline_scene['annotator'], offline_scene['result']
@@ -429,6 +438,59 @@ def test_matcher_solves_like_the_offline_pipeline_and_drops_malformed_input(
     assert summary.startswith('dropped 2:'), summary
     assert 'tag read without phase or frequency x1' in summary
     assert "label encoding '8UC1' is not supported" in summary
+
+
+def _wait_until(condition, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+@ros_test
+def test_matcher_takes_colour_frames_and_draws_overlays_only_while_the_overlay_is_watched(
+        tmp_path, offline_scene):
+    qos, f = _qos(), cv.rclpy_factory()
+    frames, labels = offline_scene['frames'][:4], offline_scene['labels'][:4]
+    records = offline_scene['annotator'].records
+    with graph(tmp_path, 'overlay') as g:
+        from rf_annotate_msgs.msg import FrameInstances, RGBDFrame
+        from sensor_msgs.msg import Image
+
+        node = g.start_node('matcher', {'finalize_after_idle_s': 0.0})
+        g.wait_for_publishers('/rf_annotate/overlay')
+        time.sleep(1.0)  # several checks of the matcher's timer
+        subscribed_unwatched = g.node.count_subscribers('/rf_annotate/frame')
+        overlays = []
+        watcher = g.node.create_subscription(Image, '/rf_annotate/overlay', overlays.append,
+                                             qos.output())
+        if not _wait_until(lambda: g.node.count_subscribers('/rf_annotate/frame') == 1, 10.0):
+            g.fail('the matcher did not subscribe to /rf_annotate/frame for a watched overlay')
+        pub_frame = g.publisher(RGBDFrame, '/rf_annotate/frame', qos.internal(300))
+        pub_inst = g.publisher(FrameInstances, '/rf_annotate/frame_instances', qos.internal(300))
+        for pub in (pub_frame, pub_inst):
+            g.wait_for_subscribers(pub)
+        for k, (frame, seg) in enumerate(zip(frames, labels)):
+            pub_frame.publish(_frame_msg(frame, f))
+            time.sleep(0.2)  # the colour must be there when the frame's instances come
+            pub_inst.publish(cv.frame_instances_msg(
+                header=cv.make_header(frame.stamp_ns, CAMERA, f), frame_index=k,
+                world_frame=WORLD, frame=frame, labels=seg,
+                matched=[(inst, 1) for inst in records[k].instances], factory=f))
+        got_overlays = _wait_until(lambda: len(overlays) == len(frames), 20.0)
+        g.node.destroy_subscription(watcher)
+        unsubscribed = _wait_until(
+            lambda: g.node.count_subscribers('/rf_annotate/frame') == 0, 10.0)
+        assert node.alive
+
+    assert subscribed_unwatched == 0
+    assert got_overlays, f'{len(overlays)} of {len(frames)} overlays'
+    assert [(m.encoding, m.height, m.width) for m in overlays] == \
+        [('rgb8', *fr.depth.shape) for fr in frames]
+    assert [cv.stamp_to_ns(m.header.stamp) for m in overlays] == [fr.stamp_ns for fr in frames]
+    assert unsubscribed, 'the matcher kept /rf_annotate/frame after the overlay lost its watcher'
 
 
 # --- rf-annotate play ------------------------------------------------------------------------
@@ -574,6 +636,37 @@ def test_parameter_files_hold_every_parameter_with_its_default(node):
     assert params == want, f'config/{node}.yaml differs from the defaults in the code'
 
 
+def test_node_executor_is_chosen_by_environment_and_a_bad_choice_is_named(monkeypatch):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from rf_annotate_core.errors import ConfigError
+    from rf_annotate_ros._node_utils import EXECUTOR_ENV, make_executor
+
+    rclpy.init()  # a context, no DDS participant (that comes with a node)
+    try:
+        monkeypatch.setenv(EXECUTOR_ENV, 'single')
+        assert type(make_executor()) is SingleThreadedExecutor
+        monkeypatch.delenv(EXECUTOR_ENV)
+        assert type(make_executor()).__name__ == 'EventsExecutor'  # this rclpy has it
+    finally:
+        rclpy.shutdown()
+    with pytest.raises(ConfigError, match="RF_ANNOTATE_EXECUTOR='multi': use events or single"):
+        make_executor('multi')
+
+
+def test_probe_reads_the_stamp_of_a_serialized_message_without_decoding_it():
+    from rclpy.serialization import serialize_message
+    from ros_harness import cdr_stamp_ns
+
+    f = cv.rclpy_factory()
+    stamp = 1_700_000_123_456_789_012
+    image = cv.labels_to_image(np.ones((3, 5), np.uint16), stamp, CAMERA, f)
+    assert cdr_stamp_ns(serialize_message(image)) == stamp
+    frame = cv.make_header(stamp + 1, WORLD, f)
+    assert cdr_stamp_ns(serialize_message(frame)) == stamp + 1
+
+
 class _FakeNode:
     """Enough of rclpy.Node for declare_config: parameter overrides from a dict."""
 
@@ -702,3 +795,35 @@ def test_rgbd_frame_message_gives_back_the_frame_and_rejects_mismatched_sizes(st
     msg.camera_info = cv.intrinsics_to_camera_info(small, T0, CAMERA, f)
     with pytest.raises(MessageError, match='sizes differ'):
         cv.rgbd_frame_from_msg(msg)
+
+
+@pytest.mark.parametrize('little_endian', [True, False])
+def test_pose_read_from_cdr_bytes_equals_the_decoded_message(store, little_endian):
+    from rf_annotate_core.errors import MessageError
+
+    f = cv.rosbags_factory(store)
+    rng = np.random.default_rng(23)
+    for n in range(10):  # frame names of every length modulo the CDR alignments
+        t = transform_from(rng.normal(size=3), rng.normal(size=4))
+        stamp = T0 + n * POSE_PERIOD_NS + 7
+        parent, child = 'w' * n, 'tracker_' + 'c' * (9 - n)
+        odom = cv.odometry_msg(t, stamp, parent, child, f)
+        raw = store.serialize_cdr(odom, 'nav_msgs/msg/Odometry', little_endian=little_endian)
+        got = cv.pose_from_cdr(raw, True)
+        want = cv.pose_message_to_matrix(odom)
+        assert got[:3] == want[:3] == (stamp, parent, child)
+        np.testing.assert_array_equal(got[3], want[3])
+        stamped = f('geometry_msgs/msg/PoseStamped')(header=odom.header, pose=odom.pose.pose)
+        raw = store.serialize_cdr(stamped, 'geometry_msgs/msg/PoseStamped',
+                                  little_endian=little_endian)
+        got = cv.pose_from_cdr(raw, False)
+        assert got[:3] == (stamp, parent, '')
+        np.testing.assert_array_equal(got[3], want[3])
+    with pytest.raises(MessageError, match=r'/odom: malformed pose message \(40 bytes'):
+        cv.pose_from_cdr(raw[:40], False, '/odom')
+    with pytest.raises(MessageError, match='/odom: not a CDR message'):
+        cv.pose_from_cdr(b'\x07' * 80, False, '/odom')
+    zero = cv.odometry_msg(np.eye(4), T0, 'w', 'c', f)
+    zero.pose.pose.orientation.w = 0.0
+    with pytest.raises(MessageError, match=r'/odom: Quaternion .* has no rotation'):
+        cv.pose_from_cdr(store.serialize_cdr(zero, 'nav_msgs/msg/Odometry'), True, '/odom')

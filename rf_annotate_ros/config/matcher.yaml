@@ -8,7 +8,8 @@ matcher:
     frame_instances_topic: /rf_annotate/frame_instances
     # Input TrackArray topic (latched).
     tracks_topic: /rf_annotate/tracks
-    # RGBDFrame topic, read for the overlay's colour image.
+    # RGBDFrame topic, read for the overlay's colour image (subscribed only while the overlay
+    # has subscribers).
     frame_topic: /rf_annotate/frame
     # Output 16UC1 EPC labels per pixel (colour header, 0 = none).
     labelled_mask_topic: /rf_annotate/labelled_mask
@@ -36,7 +37,7 @@ matcher:
     # On finalising, publish every frame's mask again with the final assignments (what ``rf-
     # annotate annotate`` writes).
     republish_final: false
-    # Publish the overlay picture.
+    # Publish the overlay picture (drawn only while it has subscribers).
     publish_overlay: true
     # JSON/YAML file {EPC or EPC prefix: class name}; empty: EPCs are classes.
     label_map: ''
