@@ -208,8 +208,9 @@ def make_executor(choice: str | None = None) -> Any:
         try:
             from rclpy.experimental.events_executor import EventsExecutor
         except ImportError:
-            return SingleThreadedExecutor()
-        return EventsExecutor()
+            pass  # an rclpy from before it
+        else:
+            return EventsExecutor()
     return SingleThreadedExecutor()
 
 
