@@ -231,11 +231,7 @@ def pose_from_cdr(raw: bytes, has_child: bool, topic: str = 'pose',
         MessageError: The bytes are too short or not CDR.
     """
     try:
-        if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
-            msg = f'{topic}: not a CDR message (encapsulation {bytes(raw[:2]).hex()})'
-            raise MessageError(msg)
-        order = '<' if raw[1] else '>'
-        sec, nanosec = struct.unpack_from(order + 'iI', raw, 4)
+        order, stamp = _cdr_header_stamp(raw, topic)
         parent, at = _cdr_string(raw, 12, order)
         child = ''
         if has_child:
@@ -248,7 +244,36 @@ def pose_from_cdr(raw: bytes, has_child: bool, topic: str = 'pose',
         raise MessageError(msg) from None
     except ConfigError as err:
         raise MessageError(f'{topic}: {err}') from None
-    return int(sec) * NS_PER_S + int(nanosec), parent, child, t
+    return stamp, parent, child, t
+
+
+def cdr_stamp_ns(raw: bytes, topic: str = 'message') -> int:
+    """Header stamp (ns) of a serialized message that starts with a ``std_msgs/Header``,
+    without decoding the rest of it.
+
+    Raises:
+        MessageError: The bytes are not CDR or too short for a header.
+    """
+    try:
+        return _cdr_header_stamp(raw, topic)[1]
+    except struct.error as err:
+        msg = f'{topic}: malformed message ({len(raw)} bytes: {err})'
+        raise MessageError(msg) from None
+
+
+def _cdr_header_stamp(raw: bytes, topic: str) -> tuple[str, int]:
+    """(struct byte order, header stamp ns) of CDR bytes: a 4-byte encapsulation header (its
+    second byte 1 for little-endian), then the stamp's int32 seconds and uint32 nanoseconds.
+
+    Raises:
+        MessageError: Not CDR. struct.error: Too short.
+    """
+    if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
+        msg = f'{topic}: not a CDR message (encapsulation {bytes(raw[:2]).hex()})'
+        raise MessageError(msg)
+    order = '<' if raw[1] else '>'
+    sec, nanosec = struct.unpack_from(order + 'iI', raw, 4)
+    return order, int(sec) * NS_PER_S + int(nanosec)
 
 
 def _cdr_string(raw: bytes, at: int, order: str) -> tuple[str, int]:

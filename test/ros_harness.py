@@ -20,7 +20,6 @@ import importlib.util
 import os
 import shlex
 import signal
-import struct
 import subprocess
 import sys
 import threading
@@ -243,17 +242,6 @@ class Process:
         return int(self.popen.returncode)
 
 
-def cdr_stamp_ns(raw: bytes) -> int:
-    """Header stamp (ns) of a serialized message that starts with a ``std_msgs/Header``.
-
-    CDR: a 4-byte encapsulation header (its second byte 1 for little-endian), then the stamp's
-    int32 seconds and uint32 nanoseconds.
-    """
-    order = '<' if raw[1] & 1 else '>'
-    sec, nanosec = struct.unpack_from(order + 'iI', raw, 4)
-    return int(sec) * 1_000_000_000 + int(nanosec)
-
-
 class Collector:
     """Messages received on one topic, thread-safe, with waiting."""
 
@@ -395,9 +383,12 @@ class Graph:
         probe of large images costs (almost) nothing to decode; ``msg_type`` must start with
         a ``std_msgs/Header``.
         """
+        from rf_annotate_core.conversions import cdr_stamp_ns
+
         collector = Collector()
-        self.node.create_subscription(msg_type, topic, lambda raw: collector(cdr_stamp_ns(raw)),
-                                      qos, raw=True)
+        self.node.create_subscription(msg_type, topic,
+                                      lambda raw: collector(cdr_stamp_ns(raw, topic)), qos,
+                                      raw=True)
         return collector
 
     def wait_for_subscribers(self, pub: Any, count: int = 1, timeout_s: float = 20.0) -> None:

@@ -657,14 +657,19 @@ def test_node_executor_is_chosen_by_environment_and_a_bad_choice_is_named(monkey
 
 def test_probe_reads_the_stamp_of_a_serialized_message_without_decoding_it():
     from rclpy.serialization import serialize_message
-    from ros_harness import cdr_stamp_ns
+
+    from rf_annotate_core.errors import MessageError
 
     f = cv.rclpy_factory()
     stamp = 1_700_000_123_456_789_012
     image = cv.labels_to_image(np.ones((3, 5), np.uint16), stamp, CAMERA, f)
-    assert cdr_stamp_ns(serialize_message(image)) == stamp
+    assert cv.cdr_stamp_ns(serialize_message(image)) == stamp
     frame = cv.make_header(stamp + 1, WORLD, f)
-    assert cdr_stamp_ns(serialize_message(frame)) == stamp + 1
+    assert cv.cdr_stamp_ns(serialize_message(frame)) == stamp + 1
+    with pytest.raises(MessageError, match=r'/cam: malformed message \(8 bytes'):
+        cv.cdr_stamp_ns(serialize_message(frame)[:8], '/cam')
+    with pytest.raises(MessageError, match='/cam: not a CDR message'):
+        cv.cdr_stamp_ns(b'\x05' * 20, '/cam')
 
 
 class _FakeNode:
