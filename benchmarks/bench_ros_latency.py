@@ -59,11 +59,13 @@ def simulate(frames: int, width: int, height: int, storage: str = 'mcap') -> Pat
 
 
 def run_rate(bag: Path, rate: float, tmp: Path, max_rows: int = 0,
-             matcher_params: dict[str, object] | None = None) -> dict[str, float]:
+             matcher_params: dict[str, object] | None = None,
+             registrar_params: dict[str, object] | None = None) -> dict[str, float]:
     """Play ``bag`` at ``rate`` through the graph; latency figures (s) and drop counts.
 
     ``max_rows`` > 0 has the registrar segment frames taller than that at a fraction of their
-    resolution (``ClassicalConfig.max_rows``); ``matcher_params`` are given to the matcher.
+    resolution (``ClassicalConfig.max_rows``); ``matcher_params`` and ``registrar_params``
+    are given to the matcher and to the registrar.
     """
     from rf_annotate_ros import qos
 
@@ -73,9 +75,9 @@ def run_rate(bag: Path, rate: float, tmp: Path, max_rows: int = 0,
         colours = g.collect_stamps(Image, COLOR, qos.sensor())
         masks = g.collect_stamps(Image, MASK, qos.output())
         g.start_node('matcher', {'finalize_after_idle_s': 0.0, **(matcher_params or {})})
+        segmenter = {'pipeline.segmenter_options': json.dumps({'max_rows': max_rows})}
         g.start_node('instance_registrar',
-                     {'pipeline.segmenter_options': json.dumps({'max_rows': max_rows})}
-                     if max_rows else None)
+                     {**(segmenter if max_rows else {}), **(registrar_params or {})})
         g.start_node('camera_pose_bridge')
         g.start_node('rfid_reader', {'source': 'replay', 'bag': str(bag), 'rate': rate,
                                      'wait_for_subscribers': 2})
@@ -116,9 +118,13 @@ def main() -> int:
                              'or mcap (zstd chunks: the player decompresses every frame)')
     parser.add_argument('--matcher-param', action='append', default=[], metavar='KEY=VALUE',
                         help='matcher parameter, repeatable (e.g. solve_every_frames=30)')
+    parser.add_argument('--registrar-param', action='append', default=[], metavar='KEY=VALUE',
+                        help='instance_registrar parameter, repeatable (e.g. '
+                             'tracks_worker=thread)')
     args = parser.parse_args()
     try:
         matcher_params = key_values(args.matcher_param, '--matcher-param')
+        registrar_params = key_values(args.registrar_param, '--registrar-param')
     except ConfigError as err:
         parser.error(str(err))
     if not rh.private_netns():
@@ -135,11 +141,13 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for rate in args.rates:
             print(f'playing {bag.name} at {rate:g}x ...', flush=True)
-            rows.append((rate, run_rate(bag, rate, Path(tmp), args.max_rows, matcher_params)))
+            rows.append((rate, run_rate(bag, rate, Path(tmp), args.max_rows, matcher_params,
+                                           registrar_params)))
     load = ', '.join(f'{x:.1f}' for x in os.getloadavg())
     seg = (f'segmentation at <= {args.max_rows} rows' if args.max_rows
            else 'full-resolution segmentation')
     extra = ''.join(f', matcher {k}={v}' for k, v in matcher_params.items())
+    extra += ''.join(f', registrar {k}={v}' for k, v in registrar_params.items())
     print(f'\nlatency colour -> labelled mask, {args.width}x{args.height}, {args.frames} frames '
           f'at 15 Hz, {seg}{extra}, {args.storage} recording; {os.cpu_count()} cores, '
           f'load average {load}')

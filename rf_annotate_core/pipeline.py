@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.matching import (
     MatchConfig,
+    Matcher,
     MatchResult,
     build_match_inputs,
     drop_uncertain,
@@ -156,6 +157,46 @@ class SceneResult:
         return {tid: self.label_of_epc(epc) for tid, epc in self.epc_of_track.items()}
 
 
+def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads,
+                frame_stamps_ns: NDArray[np.int64], antenna_positions: FloatArray, *,
+                matcher: str | Matcher | None = None,
+                timings: dict[str, float] | None = None) -> SceneResult:
+    """Spatial profiles (III-B) and the matching (III-C) of one scene, without the per-frame
+    reprojection (``frame_tracks`` is empty).
+
+    A plain function of plain data, so that it can run in another process (the ROS matcher's
+    live solves).
+
+    Args:
+        config: The pipeline's settings (profiles, match, and the matcher's name).
+        tracks: The final tracks.
+        reads: Every tag read of the scene.
+        frame_stamps_ns: (F,) colour stamps of the frames.
+        antenna_positions: (F, 3) antenna position at each frame (m).
+        matcher: A matcher, or its name, instead of ``config.matcher``.
+        timings: Seconds to add the time of the profiles and of the matching to.
+    """
+    if isinstance(matcher, str) or matcher is None:
+        name = matcher or config.matcher
+        chosen = get_matcher(name)
+    else:
+        name, chosen = matcher.name, matcher
+    t0 = time.perf_counter()
+    tracks = tuple(tracks)
+    epcs = tuple(reads.epcs)
+    inputs = build_match_inputs(tracks=list(tracks), reads=reads, epcs=list(epcs),
+                                frame_stamps_ns=frame_stamps_ns,
+                                antenna_positions=antenna_positions, config=config.profiles)
+    t1 = time.perf_counter()
+    match = drop_uncertain(chosen.match(inputs, config.match), config.match.min_confidence)
+    epc_of_track = {tracks[a.track_index].track_id: epcs[a.tag_index] for a in match.pairs}
+    conf = {tracks[a.track_index].track_id: float(a.confidence) for a in match.pairs}
+    if timings is not None:
+        timings['profiles'] = timings.get('profiles', 0.0) + t1 - t0
+        timings['matching'] = timings.get('matching', 0.0) + time.perf_counter() - t1
+    return SceneResult(tracks, epcs, match, epc_of_track, conf, (), name)
+
+
 class SceneAnnotator:
     """Streaming RF-Annotate pipeline for one scene (see module docs)."""
 
@@ -225,13 +266,11 @@ class SceneAnnotator:
             self._reads = [TagReads.concatenate(self._reads)]
         return self._reads[0] if self._reads else TagReads.empty()
 
-    def snapshot(self) -> SceneAnnotator:
-        """An annotator holding what this one holds now (frame records and reads), sharing
-        the config, to solve on in another thread while this one goes on receiving."""
-        copy = SceneAnnotator(self.config, self._segmenter)
-        copy.records = list(self.records)
-        copy._reads = [self.reads]
-        return copy
+    def frame_geometry(self) -> tuple[NDArray[np.int64], FloatArray]:
+        """(F,) colour stamps (ns) and (F, 3) antenna positions (m) of the frames so far."""
+        stamps = np.array([r.stamp_ns for r in self.records], dtype=np.int64)
+        antenna = np.array([r.t_world_antenna[:3, 3] for r in self.records]).reshape(-1, 3)
+        return stamps, antenna
 
     def solve(self, matcher: str | None = None,
               tracks: Sequence[Track] | None = None, *, reproject: bool = True) -> SceneResult:
@@ -245,31 +284,20 @@ class SceneAnnotator:
             reproject: Map every frame's instances to the tracks (``frame_tracks``); without,
                 ``frame_tracks`` is empty (a live solve labels each frame as it comes).
         """
-        name = matcher or self.config.matcher
-        chosen = self._matcher if matcher is None else get_matcher(matcher)
         t0 = time.perf_counter()
         tracks = tuple(self.registrar.tracks() if tracks is None else tracks)
-        reads = self.reads
-        epcs = tuple(reads.epcs)
-        stamps = np.array([r.stamp_ns for r in self.records], dtype=np.int64)
-        antenna = np.array([r.t_world_antenna[:3, 3] for r in self.records]).reshape(-1, 3)
-        inputs = build_match_inputs(tracks=list(tracks), reads=reads, epcs=list(epcs),
-                                    frame_stamps_ns=stamps, antenna_positions=antenna,
-                                    config=self.config.profiles)
-        t_profiles = time.perf_counter()
-        match = drop_uncertain(chosen.match(inputs, self.config.match),
-                               self.config.match.min_confidence)
-        epc_of_track = {tracks[a.track_index].track_id: epcs[a.tag_index] for a in match.pairs}
-        conf = {tracks[a.track_index].track_id: float(a.confidence) for a in match.pairs}
+        self.timings['profiles'] += time.perf_counter() - t0  # the final merges, as before
+        stamps, antenna = self.frame_geometry()
+        result = match_scene(self.config, tracks, self.reads, stamps, antenna,
+                             matcher=self._matcher if matcher is None else matcher,
+                             timings=self.timings)
+        if not reproject:
+            return result
         t1 = time.perf_counter()
-        frame_tracks: tuple[dict[int, int], ...] = ()
-        if reproject:
-            reprojector = self.reprojector(tracks)
-            frame_tracks = tuple(reprojector.assign(list(r.instances)) for r in self.records)
-        self.timings['profiles'] += t_profiles - t0
-        self.timings['matching'] += t1 - t_profiles
+        reprojector = self.reprojector(tracks)
+        frame_tracks = tuple(reprojector.assign(list(r.instances)) for r in self.records)
         self.timings['reprojection'] += time.perf_counter() - t1
-        return SceneResult(tracks, epcs, match, epc_of_track, conf, frame_tracks, name)
+        return dataclasses.replace(result, frame_tracks=frame_tracks)
 
     def reprojector(self, tracks: Sequence[Track]) -> Reprojector:
         """The reprojection (paper III-D) onto ``tracks`` with this pipeline's settings."""

@@ -491,14 +491,13 @@ class InstanceRegistrar:
 
         Does not change the registrar: more frames may be added and the tracks read again.
         """
+        return final_tracks(self.established(), self.config)
+
+    def established(self) -> list[Track]:
+        """Copies of the candidates that survive pruning now, before the merges of
+        :meth:`tracks` (``final_tracks`` of them is :meth:`tracks`, and can run elsewhere)."""
         self.commit()
-        cfg = self.config
-        kept = [_snapshot(c) for c in self._candidates if self._established(c)]
-        kept = _merge_duplicates(kept, cfg)
-        kept = _resolve_parts(kept, cfg)
-        kept = _merge_handovers(kept, cfg)
-        kept = _merge_enclosed(kept, cfg)
-        return sorted(kept, key=lambda t: t.track_id)
+        return [_snapshot(c) for c in self._candidates if self._established(c)]
 
     def _view(self, cand: _Candidate, frame: RGBDFrame) -> _View:
         cfg = self.config
@@ -638,6 +637,16 @@ class InstanceRegistrar:
         centroid = np.average(np.stack([p.centroid for p in parts]), axis=0, weights=weights)
         cand.frames.append(int(frame_index) if frame_index is not None else cand.seen)
         cand.centroids.append(centroid)
+
+
+def final_tracks(established: list[Track], config: RegistrationConfig) -> list[Track]:
+    """The final instance list X from the established candidates: pieces, copies and
+    restarts of one object merged, sorted by ``track_id``."""
+    kept = _merge_duplicates(list(established), config)
+    kept = _resolve_parts(kept, config)
+    kept = _merge_handovers(kept, config)
+    kept = _merge_enclosed(kept, config)
+    return sorted(kept, key=lambda t: t.track_id)
 
 
 def _as_points(a: NDArray[np.floating], name: str) -> FloatArray:

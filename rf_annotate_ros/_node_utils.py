@@ -4,10 +4,13 @@
   descriptions from its docstring) and read back into an instance of it.
 - :class:`DropCounter`: counts what a node dropped and warns, throttled per topic and reason.
 - :func:`run_node`: ``main()`` of every node (quiet on Ctrl-C and external shutdown).
+- :class:`BackgroundWorker`: one slow job at a time (a live solve, the tracks) in a
+  low-priority child process, away from the callbacks on the latency path.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import re
@@ -212,6 +215,101 @@ def make_executor(choice: str | None = None) -> Any:
         else:
             return EventsExecutor()
     return SingleThreadedExecutor()
+
+
+WORKER_MODES = ('process', 'thread')
+
+
+def _quiet_low_priority(nice: int) -> None:
+    """Initializer of a worker process: lower its priority; leave Ctrl-C to the node, which
+    shuts the worker down itself."""
+    import os
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with contextlib.suppress(OSError):
+        os.nice(nice)
+
+
+class BackgroundWorker:
+    """One job at a time off the executor's thread; the node polls for its result.
+
+    With ``mode='process'`` (the default of the nodes) the job runs in a child process started
+    once (spawned, so that it shares nothing with the DDS threads) at ``nice`` priority. A
+    thread would share the interpreter lock with the callbacks: a one-second live solve then
+    holds up every frame's mask for a few milliseconds at a time, and at normal priority it
+    takes a core from the frame path. ``mode='thread'`` is kept for platforms without process
+    pools. The job's function and arguments must then be picklable: plain core functions on
+    plain data.
+    """
+
+    def __init__(self, name: str, mode: str = 'process', nice: int = 5) -> None:
+        if mode not in WORKER_MODES:
+            msg = f'{name}: worker mode {mode!r}: use {" or ".join(WORKER_MODES)}'
+            raise ConfigError(msg)
+        self.name, self.mode, self.nice = name, mode, nice
+        self._pool: Any = None
+        self._job: tuple[Any, Any] | None = None  # (future, tag)
+        self._start()
+
+    def _start(self) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+
+        if self._pool is not None:  # a broken one
+            self._pool.shutdown(wait=False, cancel_futures=True)
+        if self.mode == 'thread':
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix=self.name)
+            return
+        self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context('spawn'),
+                                         initializer=_quiet_low_priority, initargs=(self.nice,))
+        self._pool.submit(int)  # start the child now, not at the first job
+
+    @property
+    def busy(self) -> bool:
+        """A job is running or its result has not been taken yet."""
+        return self._job is not None
+
+    def submit(self, tag: Any, fn: Callable[..., Any], *args: Any) -> bool:
+        """Run ``fn(*args)``; ``tag`` comes back with its result. False (and nothing done)
+        while busy."""
+        from concurrent.futures.process import BrokenProcessPool
+
+        if self._job is not None:
+            return False
+        try:
+            future = self._pool.submit(fn, *args)
+        except BrokenProcessPool:  # the child died between two jobs
+            self._start()
+            future = self._pool.submit(fn, *args)
+        self._job = (future, tag)
+        return True
+
+    def take(self, *, wait: bool = False) -> tuple[Any, Any] | None:
+        """``(tag, result)`` of the finished job, else None (``wait``: wait for it first).
+
+        Raises:
+            RuntimeError: The job failed: its exception, chained, with the worker's name.
+        """
+        from concurrent.futures.process import BrokenProcessPool
+
+        if self._job is None or not (wait or self._job[0].done()):
+            return None
+        (future, tag), self._job = self._job, None
+        try:
+            return tag, future.result()
+        except BrokenProcessPool as err:
+            self._start()  # the child died (killed, out of memory): a new one for next time
+            msg = f'{self.name}: the worker process ended: {err}'
+            raise RuntimeError(msg) from err
+        except Exception as err:
+            msg = f'{self.name}: {type(err).__name__}: {err}'
+            raise RuntimeError(msg) from err
+
+    def close(self) -> None:
+        """Stop the worker (a running job is abandoned)."""
+        self._job = None
+        self._pool.shutdown(wait=False, cancel_futures=True)
 
 
 def run_node(factory: Callable[[], Any], args: list[str] | None = None) -> None:

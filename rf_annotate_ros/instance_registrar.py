@@ -4,11 +4,13 @@ Each synchronised frame is segmented and its instances registered into tracks (p
 by the pipeline's segmenter and registrar, exactly as ``rf-annotate annotate`` does. Every
 frame gives one FrameInstances message (segmentation, candidate mask, world clouds); the
 current tracks (pruned and merged) are published latched, at most every ``tracks_period_s``
-and once more after the last frame, so the matcher always gets the final state.
+and once more after the last frame, so the matcher always gets the final state; their
+merges run in a low-priority child process, off the frame path.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from dataclasses import dataclass
@@ -19,8 +21,10 @@ from rclpy.node import Node
 from rf_annotate_core import conversions as cv
 from rf_annotate_core.errors import ConfigError, MessageError
 from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator
+from rf_annotate_core.registration import final_tracks
 from rf_annotate_ros import qos
 from rf_annotate_ros._node_utils import (
+    BackgroundWorker,
     DropCounter,
     declare_config,
     run_node,
@@ -39,6 +43,9 @@ class RegistrarConfig:
         frame_queue_depth: Subscription queue of frames; deep, so that a backlog is not lost.
         output_queue_depth: Publisher queue of frame instances.
         tracks_period_s: Least time between two TrackArray messages (s).
+        tracks_worker: Where the tracks' final merges run: ``process`` (a child process at
+            lower priority, off the interpreter lock of the frame callback) or ``thread``.
+        tracks_nice: Niceness added to the tracks' process (0-19).
     """
 
     frame_topic: str = '/rf_annotate/frame'
@@ -48,6 +55,8 @@ class RegistrarConfig:
     frame_queue_depth: int = 300
     output_queue_depth: int = 300
     tracks_period_s: float = 0.5
+    tracks_worker: str = 'process'
+    tracks_nice: int = 5
 
     def __post_init__(self) -> None:
         if not self.tracks_period_s > 0:
@@ -66,6 +75,7 @@ class InstanceRegistrarNode(Node):
         self.pipeline = declare_config(self, PipelineConfig, 'pipeline.')
         self.factory = cv.rclpy_factory()
         self.drops = DropCounter(self.get_logger())
+        self.worker = BackgroundWorker('tracks', self.cfg.tracks_worker, self.cfg.tracks_nice)
         self._new_scene()
         self.create_subscription(self.factory(cv.RGBD_FRAME), self.cfg.frame_topic, self._on_frame,
                                  qos.internal(self.cfg.frame_queue_depth))
@@ -90,6 +100,8 @@ class InstanceRegistrarNode(Node):
 
     def _on_reset(self, _msg: Any) -> None:
         self.get_logger().info(f'reset after {self.frames} frames')
+        with contextlib.suppress(RuntimeError):  # tracks of the scene that is over
+            self.worker.take(wait=True)
         self._new_scene()
 
     def _on_frame(self, msg: Any) -> None:
@@ -123,19 +135,38 @@ class InstanceRegistrarNode(Node):
         self.next_index = index + 1
 
     def _publish_tracks_if_due(self) -> None:
-        now = time.monotonic()
-        if self.frames == self.tracks_published_at or now - self.tracks_time < \
-                self.cfg.tracks_period_s:
+        """Publish the tracks that the worker finished; start the next ones when due.
+
+        The merges of :func:`final_tracks` take 15-20 ms at 640x480 and grow with the scene:
+        in the frame callback they would hold up the next frame's instances.
+        """
+        self._publish_finished_tracks()
+        if self.worker.busy or self.frames == self.tracks_published_at or \
+                time.monotonic() - self.tracks_time < self.cfg.tracks_period_s:
             return
         registrar = self.annotator.registrar
-        self.pub_tracks.publish(cv.tracks_msg(
-            registrar.tracks(), stamp_ns=self.last_stamp_ns, world_frame=self.world_frame,
-            frames=self.frames, candidates=registrar.candidate_count, factory=self.factory))
-        self.tracks_published_at = self.frames
         self.tracks_time = time.monotonic()
+        self.tracks_published_at = self.frames
+        self.worker.submit((self.frames, self.last_stamp_ns, registrar.candidate_count),
+                           final_tracks, registrar.established(), registrar.config)
+
+    def _publish_finished_tracks(self) -> None:
+        try:
+            done = self.worker.take()
+        except RuntimeError as err:
+            self.get_logger().error(f'tracks failed: {err}')
+            self.tracks_published_at = -1  # try again when due
+            return
+        if done is None:
+            return
+        (frames, stamp_ns, candidates), tracks = done
+        self.pub_tracks.publish(cv.tracks_msg(
+            tracks, stamp_ns=stamp_ns, world_frame=self.world_frame, frames=frames,
+            candidates=candidates, factory=self.factory))
 
     def close(self) -> None:
-        """Log what was registered and dropped."""
+        """Stop the worker; log what was registered and dropped."""
+        self.worker.close()
         self.get_logger().info(
             f'published {self.frames} frame instances, '
             f'{len(self.annotator.registrar.tracks()) if self.frames else 0} tracks; '

@@ -1,17 +1,17 @@
 """matcher: tag reads + frame instances + tracks -> EPC-labelled masks and assignments.
 
 The matching (paper III-B/C: spatial profiles, w(t), reward, Hungarian) is re-solved by the
-pipeline every ``solve_every_frames`` frames on everything received so far, in a background
-thread so that frames keep flowing while it runs; each frame's instances are mapped to the
-tracks of the latest solve (III-D) and published at once as a labelled mask (16UC1,
-0 = unlabelled), its labelled instances and an overlay. The sequence is finalised
-by the ``/rf_annotate/finalize`` service or after ``finalize_after_idle_s`` without frames:
-the final assignments then equal ``rf-annotate annotate`` on the same recording.
+pipeline every ``solve_every_frames`` frames on everything received so far, in a
+low-priority child process so that frames keep flowing while it runs; each frame's
+instances are mapped to the tracks of the latest solve (III-D) and published at once as a
+labelled mask (16UC1, 0 = unlabelled), its labelled instances and an overlay. The sequence
+is finalised by the ``/rf_annotate/finalize`` service or after ``finalize_after_idle_s``
+without frames: the final assignments then equal ``rf-annotate annotate`` on the same recording.
 """
 
 from __future__ import annotations
 
-import threading
+import contextlib
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -24,11 +24,18 @@ from rclpy.node import Node
 from rf_annotate_core import conversions as cv
 from rf_annotate_core import output as out
 from rf_annotate_core.errors import ConfigError, MessageError
-from rf_annotate_core.pipeline import FrameRecord, PipelineConfig, SceneAnnotator, SceneResult
+from rf_annotate_core.pipeline import (
+    FrameRecord,
+    PipelineConfig,
+    SceneAnnotator,
+    SceneResult,
+    match_scene,
+)
 from rf_annotate_core.registration import Track
 from rf_annotate_core.reprojection import Reprojector, paint_labels
 from rf_annotate_ros import qos
 from rf_annotate_ros._node_utils import (
+    BackgroundWorker,
     DropCounter,
     declare_config,
     run_node,
@@ -64,6 +71,9 @@ class MatcherConfig:
             assignments (what ``rf-annotate annotate`` writes).
         publish_overlay: Publish the overlay picture (drawn only while it has subscribers).
         label_map: JSON/YAML file {EPC or EPC prefix: class name}; empty: EPCs are classes.
+        live_solve_worker: Where live solves run: ``process`` (a child process at lower
+            priority, off the interpreter lock of the callbacks) or ``thread``.
+        live_solve_nice: Niceness added to the live solves' process (0-19).
         queue_depth: Subscription queues (reliable).
         output_queue_depth: Publisher queues of the per-frame outputs.
     """
@@ -85,6 +95,8 @@ class MatcherConfig:
     republish_final: bool = False
     publish_overlay: bool = True
     label_map: str = ''
+    live_solve_worker: str = 'process'
+    live_solve_nice: int = 5
     queue_depth: int = 300
     output_queue_depth: int = 300
 
@@ -119,6 +131,8 @@ class MatcherNode(Node):
             else out.LabelMap({})
         self.factory = cv.rclpy_factory()
         self.drops = DropCounter(self.get_logger())
+        self.worker = BackgroundWorker('live solve', self.cfg.live_solve_worker,
+                                       self.cfg.live_solve_nice)
         self._new_scene()
         c, internal = self.cfg, qos.internal(self.cfg.queue_depth)
         self.create_subscription(TagReadArray, c.tag_reads_topic, self._on_reads, internal)
@@ -154,8 +168,6 @@ class MatcherNode(Node):
         self.result: SceneResult | None = None
         self.solved_frames = 0
         self._reprojector: tuple[SceneResult, Reprojector] | None = None
-        self._solver: threading.Thread | None = None
-        self._solved: tuple[SceneResult, int] | None = None
         self.final_frames = -1
         self.last_frame_time = time.monotonic()
         self.colours: OrderedDict[int, Any] = OrderedDict()
@@ -197,9 +209,7 @@ class MatcherNode(Node):
         self.frames.append(_Frame(msg.header, int(msg.frame_index)))
         self.last_frame_time = time.monotonic()
         self._adopt_live_solve()
-        if self.result is None or \
-                len(self.frames) - self.solved_frames >= self.cfg.solve_every_frames:
-            self._start_live_solve()  # until the first one is done, nothing is labelled
+        self._start_live_solve_if_due()  # until the first one is done, nothing is labelled
         self._publish_frame(record, self.pub_mask, self.pub_instances, overlay=True, seg=labels)
 
     def _follow_overlay_subscribers(self) -> None:
@@ -221,6 +231,8 @@ class MatcherNode(Node):
     def _check_idle(self) -> None:
         self._follow_overlay_subscribers()
         self._adopt_live_solve()
+        if self.frames and self.final_frames != len(self.frames):
+            self._start_live_solve_if_due()  # frames that came in a burst
         idle = self.cfg.finalize_after_idle_s
         if idle > 0 and self.frames and self.final_frames != len(self.frames) and \
                 time.monotonic() - self.last_frame_time >= idle:
@@ -254,36 +266,34 @@ class MatcherNode(Node):
         self.pub_assignments.publish(msg)
         return msg
 
-    def _start_live_solve(self) -> None:
-        if self._solver is not None and self._solver.is_alive():
-            return  # one at a time; the next frame asks again
-        snapshot, n, tracks = self.annotator.snapshot(), len(self.frames), self.latest_tracks
-
-        def work() -> None:
-            try:
-                self._solved = (snapshot.solve(tracks=tracks, reproject=False), n)
-            except Exception as err:  # keep labelling with the previous solve
-                self.get_logger().error(f'live solve on {n} frames failed: {err}')
-
-        self._solver = threading.Thread(target=work, name='live-solve', daemon=True)
-        self._solver.start()
+    def _start_live_solve_if_due(self) -> None:
+        due = self.result is None or \
+            len(self.frames) - self.solved_frames >= self.cfg.solve_every_frames
+        if not due or self.worker.busy:
+            return  # one at a time; the next frame (or the timer) asks again
+        stamps, antenna = self.annotator.frame_geometry()
+        self.worker.submit(len(self.frames), match_scene, self.pipeline, self.latest_tracks,
+                           self.annotator.reads, stamps, antenna)
 
     def _adopt_live_solve(self) -> None:
         """Take over a finished background solve (in the executor's thread)."""
-        done, self._solved = self._solved, None
+        try:
+            done = self.worker.take()
+        except RuntimeError as err:  # keep labelling with the previous solve
+            self.get_logger().error(f'live solve failed: {err}')
+            return
         if done is None:
             return
-        self.result, self.solved_frames = done
+        self.solved_frames, self.result = done
         self.pub_assignments.publish(self._assignments_msg(self.result, False))
 
-    def _wait_for_live_solve(self) -> None:
-        if self._solver is not None:
-            self._solver.join()
-            self._solver, self._solved = None, None
+    def _discard_live_solve(self) -> None:
+        with contextlib.suppress(RuntimeError):  # its scene is over
+            self.worker.take(wait=True)
 
     def finalize(self) -> Any:
         """Solve on everything received, publish the final assignments (and masks)."""
-        self._wait_for_live_solve()
+        self._discard_live_solve()
         msg = self._solve(final=True)
         self.final_frames = len(self.frames)
         result = self.result
@@ -303,7 +313,7 @@ class MatcherNode(Node):
 
         self.get_logger().info(f'reset after {len(self.frames)} frames')
         self.pub_reset.publish(Empty())
-        self._wait_for_live_solve()
+        self._discard_live_solve()
         self._new_scene()
 
     # --- outputs ------------------------------------------------------------------------
@@ -401,14 +411,15 @@ class MatcherNode(Node):
         stamp = cv.stamp_to_ns(self.frames[-1].header.stamp) if self.frames else 0
         matched_ids = set(result.epc_of_track)
         return f(MSGS + 'AssignmentArray')(
-            header=cv.make_header(stamp, self.world_frame, f), frames=len(self.frames),
+            header=cv.make_header(stamp, self.world_frame, f), frames=self.solved_frames,
             tracks=len(result.tracks), is_final=final, matcher=result.matcher,
             assignments=items,
             unmatched_tracks=[int(t.track_id) for t in result.tracks
                               if t.track_id not in matched_ids])
 
     def close(self) -> None:
-        """Log what was labelled and dropped."""
+        """Stop the live solves; log what was labelled and dropped."""
+        self.worker.close()
         self.get_logger().info(f'received {len(self.frames)} frames and '
                                f'{len(self.annotator.reads)} tag reads; {self.drops.summary()}')
 

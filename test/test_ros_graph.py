@@ -31,10 +31,14 @@ pytestmark = [pytest.mark.slow,
 
 
 def _start_offline(tmp_path):
-    """``rf-annotate annotate`` on the bag, in a process that runs beside the graph."""
+    """``rf-annotate annotate`` on the bag, in a process that runs beside the graph.
+
+    It runs niced: it is the reference, not the system under test, and at full priority it
+    takes a core from the graph, whose background work (live solves) yields to the frames.
+    """
     out = tmp_path / 'offline'
-    argv = [str(VENV / 'bin' / 'rf-annotate'), 'annotate', str(BAG), '--out', str(out),
-            '--no-overlays', '--no-report', '--no-progress']
+    argv = ['nice', '-n', '15', str(VENV / 'bin' / 'rf-annotate'), 'annotate', str(BAG),
+            '--out', str(out), '--no-overlays', '--no-report', '--no-progress']
     return out, subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                  text=True)
 

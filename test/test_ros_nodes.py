@@ -357,9 +357,9 @@ def test_registrar_segments_and_registers_frames_like_the_offline_pipeline(
 
 
 @ros_test
-@pytest.mark.parametrize('executor', ['events', 'single'])
+@pytest.mark.parametrize(('executor', 'worker'), [('events', 'process'), ('single', 'thread')])
 def test_matcher_solves_like_the_offline_pipeline_and_drops_malformed_input(
-        tmp_path, offline_scene, executor, monkeypatch):
+        tmp_path, offline_scene, executor, worker, monkeypatch):
     from rf_annotate_core.types import TagReads
     from rf_annotate_ros._node_utils import EXECUTOR_ENV
 
@@ -370,13 +370,14 @@ def test_matcher_solves_like_the_offline_pipeline_and_drops_malformed_input(
     frames, labels = offline_scene['frames'], offline_scene['labels']
     reads = offline_scene['reads']
     with graph(tmp_path, 'matcher') as g:
-        from rf_annotate_msgs.msg import FrameInstances, TagReadArray, TrackArray
+        from rf_annotate_msgs.msg import AssignmentArray, FrameInstances, TagReadArray, TrackArray
         from rf_annotate_msgs.srv import Finalize
         from sensor_msgs.msg import Image
 
         node = g.start_node('matcher', {'republish_final': True, 'finalize_after_idle_s': 0.0,
-                                        'solve_every_frames': 15})
+                                        'solve_every_frames': 15, 'live_solve_worker': worker})
         live = g.collect(Image, '/rf_annotate/labelled_mask', qos.output())
+        solves = g.collect(AssignmentArray, '/rf_annotate/assignments', qos.latched())
         final = g.collect(Image, '/rf_annotate/final/labelled_mask', qos.output())
         pub_tracks = g.publisher(TrackArray, '/rf_annotate/tracks', qos.latched())
         pub_reads = g.publisher(TagReadArray, '/rfid/tag_reads', qos.internal())
@@ -410,6 +411,8 @@ def test_matcher_solves_like_the_offline_pipeline_and_drops_malformed_input(
             pub_inst.publish(msg)
         if not live.wait_for(len(frames), 60.0):
             g.fail(f'{len(live.messages)} of {len(frames)} live masks arrived')
+        if not _wait_until(lambda: any(m.frames > 1 for m in solves.messages), 30.0):
+            g.fail(f'no live solve on more than one frame came back from the {worker} worker')
         client = g.node.create_client(Finalize, '/rf_annotate/finalize')
         assert client.wait_for_service(timeout_sec=10.0)
         future = client.call_async(Finalize.Request(reset=True))
@@ -424,6 +427,9 @@ def test_matcher_solves_like_the_offline_pipeline_and_drops_malformed_input(
 
     assert response.success, response.message
     assert 'reset for the next scene' in response.message
+    live_solves = [m for m in solves.messages if not m.is_final]
+    assert all(0 < m.frames <= len(frames) for m in live_solves)
+    assert [m.frames for m in live_solves] == sorted(m.frames for m in live_solves)
     want = {result.epcs[p.tag_index]: result.tracks[p.track_index].track_id
             for p in result.match.pairs}
     assert want, 'the offline solve should match some tags on these frames'
@@ -653,6 +659,92 @@ def test_node_executor_is_chosen_by_environment_and_a_bad_choice_is_named(monkey
         rclpy.shutdown()
     with pytest.raises(ConfigError, match="RF_ANNOTATE_EXECUTOR='multi': use events or single"):
         make_executor('multi')
+
+
+@pytest.mark.parametrize('mode', ['process', 'thread'])
+def test_background_worker_runs_one_job_at_a_time_and_reports_failures(mode):
+    import os
+
+    from rf_annotate_ros._node_utils import BackgroundWorker
+
+    worker = BackgroundWorker('test job', mode, nice=3)
+    try:
+        assert not worker.busy
+        assert worker.take() is None
+        assert worker.submit('a', divmod, 17, 5)
+        assert worker.busy
+        assert not worker.submit('b', divmod, 1, 1), 'a second job while one is running'
+        assert worker.take(wait=True) == ('a', (3, 2))
+        assert not worker.busy
+        assert worker.submit('nice', os.nice, 0)
+        niceness = worker.take(wait=True)[1]
+        assert niceness == (os.nice(0) + 3 if mode == 'process' else os.nice(0))
+        assert worker.submit('bad', math.sqrt, -1.0)
+        with pytest.raises(RuntimeError, match='test job: ValueError: math domain error'):
+            worker.take(wait=True)
+        assert worker.submit('again', divmod, 9, 4)  # usable after a failed job
+        assert worker.take(wait=True) == ('again', (2, 1))
+    finally:
+        worker.close()
+
+
+def test_background_worker_replaces_a_worker_process_that_died():
+    import os
+    import signal
+
+    from rf_annotate_ros._node_utils import BackgroundWorker
+
+    worker = BackgroundWorker('test job')
+    try:
+        assert worker.submit('pid', os.getpid)
+        pid = worker.take(wait=True)[1]
+        assert pid != os.getpid()
+        assert worker.submit('sleep', time.sleep, 30)
+        os.kill(pid, signal.SIGKILL)
+        with pytest.raises(RuntimeError, match='test job: the worker process ended'):
+            worker.take(wait=True)
+        assert worker.submit('pid', os.getpid)
+        assert worker.take(wait=True)[1] not in (pid, os.getpid())
+    finally:
+        worker.close()
+
+
+def test_a_solve_and_the_final_tracks_made_in_a_worker_process_equal_the_in_process_ones(
+        offline_scene):
+    from rf_annotate_core.pipeline import match_scene
+    from rf_annotate_core.registration import final_tracks
+    from rf_annotate_ros._node_utils import BackgroundWorker
+
+    annotator, result = offline_scene['annotator'], offline_scene['result']
+    registrar = annotator.registrar
+    stamps, antenna = annotator.frame_geometry()
+    worker = BackgroundWorker('test solve')
+    try:
+        assert worker.submit('solve', match_scene, annotator.config, result.tracks,
+                             annotator.reads, stamps, antenna)
+        solved = worker.take(wait=True)[1]
+        assert worker.submit('tracks', final_tracks, registrar.established(), registrar.config)
+        tracks = worker.take(wait=True)[1]
+    finally:
+        worker.close()
+    assert solved.frame_tracks == ()  # the live solve leaves the reprojection to the node
+    assert solved.epc_of_track, 'the offline solve should match some tags on these frames'
+    assert solved.epc_of_track == result.epc_of_track
+    assert solved.confidence_of_track == result.confidence_of_track
+    np.testing.assert_array_equal(solved.match.reward_matrix, result.match.reward_matrix)
+    want = registrar.tracks()
+    assert [t.track_id for t in tracks] == [t.track_id for t in want]
+    for a, b in zip(tracks, want):
+        np.testing.assert_array_equal(a.points, b.points)
+        np.testing.assert_array_equal(a.frame_centroids, b.frame_centroids)
+
+
+def test_background_worker_names_a_bad_mode():
+    from rf_annotate_core.errors import ConfigError
+    from rf_annotate_ros._node_utils import BackgroundWorker
+
+    with pytest.raises(ConfigError, match="tracks: worker mode 'fork': use process or thread"):
+        BackgroundWorker('tracks', 'fork')
 
 
 def test_probe_reads_the_stamp_of_a_serialized_message_without_decoding_it():

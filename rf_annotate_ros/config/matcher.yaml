@@ -41,6 +41,11 @@ matcher:
     publish_overlay: true
     # JSON/YAML file {EPC or EPC prefix: class name}; empty: EPCs are classes.
     label_map: ''
+    # Where live solves run: ``process`` (a child process at lower priority, off the
+    # interpreter lock of the callbacks) or ``thread``.
+    live_solve_worker: process
+    # Niceness added to the live solves' process (0-19).
+    live_solve_nice: 5
     # Subscription queues (reliable).
     queue_depth: 300
     # Publisher queues of the per-frame outputs.
