@@ -350,6 +350,9 @@ def voxel_downsample(points: NDArray[np.floating], voxel_size: float) -> FloatAr
 
 
 _DENSE_VOXELS = 1 << 17
+_PRUNE = True
+"""Skip the distances to candidates that cannot match an instance (a test turns it off to
+show that the answers do not change)."""
 
 
 def backproject_instances(frame: RGBDFrame, labels: NDArray[np.integer],
@@ -547,7 +550,8 @@ class InstanceRegistrar:
 
         Returns:
             forward: (m,) trimmed Chamfer distance instance -> candidate, over the instance
-                points that do not lie on another candidate only.
+                points that do not lie on another candidate only; inf for a candidate that
+                cannot match (too far, or too few of the points within reach of its box).
             reverse: (m, 2) trimmed Chamfer distance and inlier share of the candidate's
                 visible points -> instance.
             inlier: (m,) share of instance points on the candidate.
@@ -556,18 +560,26 @@ class InstanceRegistrar:
         """
         cfg = self.config
         m = len(self._candidates)
-        bound = 4 * cfg.chamfer_threshold_m
+        bound, r = 4 * cfg.chamfer_threshold_m, cfg.inlier_distance_m
+        # a candidate holding less than this share of the points can match in no way
+        useful = min(cfg.min_inlier_fraction, cfg.min_part_inlier_fraction)
         pts = cap_points(inst.points_world, cfg.chamfer_samples, self._rng)
         lo, hi = inst.points_world.min(axis=0), inst.points_world.max(axis=0)
+        established = np.array([self._established(c) for c in self._candidates], dtype=bool)
         dist = np.full((m, pts.shape[0]), bound)
         near = np.zeros(m, dtype=bool)
         for j, cand in enumerate(self._candidates):
             if box_gap(lo, hi, cand.lo, cand.hi) > bound:
                 continue
-            near[j] = True
-            dist[j] = nearest_distances(pts, cand.tree, bound)
-        on = dist < cfg.inlier_distance_m
-        established = np.array([self._established(c) for c in self._candidates])
+            # only points in the candidate's box grown by r can lie on it (inlier <= share)
+            reach = np.all((pts >= cand.lo - r) & (pts <= cand.hi + r), axis=1)
+            if not _PRUNE or np.count_nonzero(reach) >= useful * pts.shape[0]:
+                near[j] = True
+                dist[j] = nearest_distances(pts, cand.tree, bound)
+            elif established[j] and reach.any():
+                # it cannot match, but the points on it count against the other candidates
+                dist[j, reach] = nearest_distances(pts[reach], cand.tree, r)
+        on = dist < r
         on_known = on & established[:, None]
         on_other = on_known.sum(axis=0)[None, :] - on_known > 0
         inlier = on.mean(axis=1)

@@ -303,6 +303,47 @@ def test_matching_a_frame_and_committing_it_later_gives_the_tracks_of_add_frame(
         np.testing.assert_array_equal(ta.frame_centroids, tb.frame_centroids)
 
 
+def test_skipping_candidates_that_cannot_match_changes_no_answer(monkeypatch) -> None:
+    from rf_annotate_core import registration
+
+    touching = Tabletop([Box((0.10, 0.08, 0.10), (-0.05, 0.0), RED),
+                         Box((0.08, 0.08, 0.06), (0.04, 0.0), GREEN),
+                         Box((0.06, 0.06, 0.12), (0.0, 0.07), BLUE)])
+    frames = []
+    for k in range(20):
+        frame, truth = touching.render(camera_at(0.3 + 1.2 * k / 19, distance=0.7), INTR,
+                                       index=k)
+        if k % 4 == 3:  # under-segmented: red and green as one region, half on each
+            truth = np.where(truth == 2, 1, truth)
+        frames.append((frame, truth))
+    reg = InstanceRegistrar()
+    cfg = reg.config
+    useful = min(cfg.min_inlier_fraction, cfg.min_part_inlier_fraction)
+    compared = skipped = 0
+    for frame, truth in frames:
+        views = [reg._view(c, frame) for c in reg._candidates]
+        for inst in backproject_instances(frame, truth, cfg) if views else []:
+            state = reg._rng.bit_generator.state  # both runs draw the same samples
+            scores = {}
+            for prune in (False, True):
+                monkeypatch.setattr(registration, '_PRUNE', prune)
+                reg._rng.bit_generator.state = state
+                scores[prune] = reg._scores(inst, views)
+            (f0, r0, i0, c0), (f1, r1, i1, c1) = scores[False], scores[True]
+            can = i0 >= useful  # the candidates the instance may match, without skipping
+            np.testing.assert_array_equal(f1[can], f0[can])
+            np.testing.assert_array_equal(r1[can], r0[can])
+            np.testing.assert_array_equal(i1[can], i0[can])
+            np.testing.assert_array_equal(c1[can], c0[can])
+            assert np.all(np.isinf(f1[~can]) | (f1[~can] == f0[~can]))
+            compared += int(can.sum())
+            skipped += int(np.isinf(f1[~can]).sum() - np.isinf(f0[~can]).sum())
+        reg.add_frame(frame, truth)
+    assert compared >= 40
+    assert skipped >= 20, 'the touching neighbours should have been skipped'
+    assert len(reg.tracks()) == 3
+
+
 def test_the_back_projection_stride_grows_with_the_image_rows() -> None:
     cfg = RegistrationConfig()
     assert [cfg.stride_for(r) for r in (120, 168, 240, 480, 720)] == [2, 2, 2, 4, 6]
