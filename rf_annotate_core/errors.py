@@ -37,3 +37,7 @@ class GroundTruthError(RFAnnotateError):
 
 class ModelError(RFAnnotateError):
     """A segmentation model cannot be loaded or does not match what is expected."""
+
+
+class WorkerError(RFAnnotateError):
+    """A background job failed, or its worker process could not start or ended."""

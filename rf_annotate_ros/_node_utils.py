@@ -4,8 +4,8 @@
   descriptions from its docstring) and read back into an instance of it.
 - :class:`DropCounter`: counts what a node dropped and warns, throttled per topic and reason.
 - :func:`run_node`: ``main()`` of every node (quiet on Ctrl-C and external shutdown).
-- :class:`BackgroundWorker`: one slow job at a time (a live solve, the tracks) in a
-  low-priority child process, away from the callbacks on the latency path.
+- :class:`BackgroundWorker`: one slow job at a time (a live solve, the tracks) in a thread
+  or a low-priority child process, away from the callbacks on the latency path.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, TypeVar
 
-from rf_annotate_core.errors import ConfigError, RFAnnotateError
+from rf_annotate_core.errors import ConfigError, RFAnnotateError, WorkerError
 
 C = TypeVar('C')
 
@@ -218,6 +218,8 @@ def make_executor(choice: str | None = None) -> Any:
 
 
 WORKER_MODES = ('process', 'thread')
+WORKER_START_TIMEOUT_S = 60.0
+"""Longest wait for a worker process to start (s)."""
 
 
 def _quiet_low_priority(nice: int) -> None:
@@ -234,16 +236,17 @@ def _quiet_low_priority(nice: int) -> None:
 class BackgroundWorker:
     """One job at a time off the executor's thread; the node polls for its result.
 
-    With ``mode='process'`` (the default of the nodes) the job runs in a child process started
-    once (spawned, so that it shares nothing with the DDS threads) at ``nice`` priority. A
-    thread would share the interpreter lock with the callbacks: a one-second live solve then
-    holds up every frame's mask for a few milliseconds at a time, and at normal priority it
-    takes a core from the frame path. ``mode='thread'`` is kept for platforms without process
-    pools. The job's function and arguments must then be picklable: plain core functions on
-    plain data.
+    ``mode='thread'`` (the nodes' default) runs the job in a thread: it shares the interpreter
+    lock with the callbacks, so a long live solve holds a frame's callback up for a few
+    milliseconds at a time, but it can never use more than the node's own core.
+    ``mode='process'`` runs it in a child process started once (spawned, so that it shares
+    nothing with the DDS threads) at ``nice`` priority, whose function and arguments must be
+    picklable (plain core functions on plain data): the callbacks run free of it, which pays
+    where a core is to spare; on cores that the frame path already fills it competes with
+    the frames unless niced to the bottom (measured in docs/ros.md).
     """
 
-    def __init__(self, name: str, mode: str = 'process', nice: int = 5) -> None:
+    def __init__(self, name: str, mode: str = 'thread', nice: int = 19) -> None:
         if mode not in WORKER_MODES:
             msg = f'{name}: worker mode {mode!r}: use {" or ".join(WORKER_MODES)}'
             raise ConfigError(msg)
@@ -263,7 +266,15 @@ class BackgroundWorker:
             return
         self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context('spawn'),
                                          initializer=_quiet_low_priority, initargs=(self.nice,))
-        self._pool.submit(int)  # start the child now, not at the first job
+        # start the child now and wait for its imports (about a second of CPU): done before
+        # the node takes data, not while the first frames want the cores
+        try:
+            self._pool.submit(int).result(timeout=WORKER_START_TIMEOUT_S)
+        except Exception as err:
+            msg = (f'{self.name}: the worker process did not start within '
+                   f'{WORKER_START_TIMEOUT_S:g} s ({type(err).__name__}: {err}); '
+                   f"set the node's worker parameter to thread to run without it")
+            raise WorkerError(msg) from err
 
     @property
     def busy(self) -> bool:
@@ -289,7 +300,8 @@ class BackgroundWorker:
         """``(tag, result)`` of the finished job, else None (``wait``: wait for it first).
 
         Raises:
-            RuntimeError: The job failed: its exception, chained, with the worker's name.
+            WorkerError: The job failed (its exception chained, with the worker's name), or
+                the worker process ended (a new one is started for the next job).
         """
         from concurrent.futures.process import BrokenProcessPool
 
@@ -301,10 +313,10 @@ class BackgroundWorker:
         except BrokenProcessPool as err:
             self._start()  # the child died (killed, out of memory): a new one for next time
             msg = f'{self.name}: the worker process ended: {err}'
-            raise RuntimeError(msg) from err
+            raise WorkerError(msg) from err
         except Exception as err:
             msg = f'{self.name}: {type(err).__name__}: {err}'
-            raise RuntimeError(msg) from err
+            raise WorkerError(msg) from err
 
     def close(self) -> None:
         """Stop the worker (a running job is abandoned)."""

@@ -5,7 +5,7 @@ by the pipeline's segmenter and registrar, exactly as ``rf-annotate annotate`` d
 frame gives one FrameInstances message (segmentation, candidate mask, world clouds); the
 current tracks (pruned and merged) are published latched, at most every ``tracks_period_s``
 and once more after the last frame, so the matcher always gets the final state; their
-merges run in a low-priority child process, off the frame path.
+merges run in a background thread (or a low-priority child process), off the frame path.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Any
 from rclpy.node import Node
 
 from rf_annotate_core import conversions as cv
-from rf_annotate_core.errors import ConfigError, MessageError
+from rf_annotate_core.errors import ConfigError, MessageError, WorkerError
 from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator
 from rf_annotate_core.registration import final_tracks
 from rf_annotate_ros import qos
@@ -43,8 +43,8 @@ class RegistrarConfig:
         frame_queue_depth: Subscription queue of frames; deep, so that a backlog is not lost.
         output_queue_depth: Publisher queue of frame instances.
         tracks_period_s: Least time between two TrackArray messages (s).
-        tracks_worker: Where the tracks' final merges run: ``process`` (a child process at
-            lower priority, off the interpreter lock of the frame callback) or ``thread``.
+        tracks_worker: Where the tracks' final merges run: ``thread`` or ``process`` (a
+            child process at ``tracks_nice``, off the interpreter lock of the frame callback).
         tracks_nice: Niceness added to the tracks' process (0-19).
     """
 
@@ -55,8 +55,8 @@ class RegistrarConfig:
     frame_queue_depth: int = 300
     output_queue_depth: int = 300
     tracks_period_s: float = 0.5
-    tracks_worker: str = 'process'
-    tracks_nice: int = 5
+    tracks_worker: str = 'thread'
+    tracks_nice: int = 19
 
     def __post_init__(self) -> None:
         if not self.tracks_period_s > 0:
@@ -100,7 +100,7 @@ class InstanceRegistrarNode(Node):
 
     def _on_reset(self, _msg: Any) -> None:
         self.get_logger().info(f'reset after {self.frames} frames')
-        with contextlib.suppress(RuntimeError):  # tracks of the scene that is over
+        with contextlib.suppress(WorkerError):  # tracks of the scene that is over
             self.worker.take(wait=True)
         self._new_scene()
 
@@ -153,7 +153,7 @@ class InstanceRegistrarNode(Node):
     def _publish_finished_tracks(self) -> None:
         try:
             done = self.worker.take()
-        except RuntimeError as err:
+        except WorkerError as err:
             self.get_logger().error(f'tracks failed: {err}')
             self.tracks_published_at = -1  # try again when due
             return

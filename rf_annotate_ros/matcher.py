@@ -1,8 +1,8 @@
 """matcher: tag reads + frame instances + tracks -> EPC-labelled masks and assignments.
 
 The matching (paper III-B/C: spatial profiles, w(t), reward, Hungarian) is re-solved by the
-pipeline every ``solve_every_frames`` frames on everything received so far, in a
-low-priority child process so that frames keep flowing while it runs; each frame's
+pipeline every ``solve_every_frames`` frames on everything received so far, in a background
+thread (or a low-priority child process) so that frames keep flowing while it runs; each frame's
 instances are mapped to the tracks of the latest solve (III-D) and published at once as a
 labelled mask (16UC1, 0 = unlabelled), its labelled instances and an overlay. The sequence
 is finalised by the ``/rf_annotate/finalize`` service or after ``finalize_after_idle_s``
@@ -23,7 +23,7 @@ from rclpy.node import Node
 
 from rf_annotate_core import conversions as cv
 from rf_annotate_core import output as out
-from rf_annotate_core.errors import ConfigError, MessageError
+from rf_annotate_core.errors import ConfigError, MessageError, WorkerError
 from rf_annotate_core.pipeline import (
     FrameRecord,
     PipelineConfig,
@@ -71,8 +71,9 @@ class MatcherConfig:
             assignments (what ``rf-annotate annotate`` writes).
         publish_overlay: Publish the overlay picture (drawn only while it has subscribers).
         label_map: JSON/YAML file {EPC or EPC prefix: class name}; empty: EPCs are classes.
-        live_solve_worker: Where live solves run: ``process`` (a child process at lower
-            priority, off the interpreter lock of the callbacks) or ``thread``.
+        live_solve_worker: Where live solves run: ``thread`` or ``process`` (a child process
+            at ``live_solve_nice``, off the interpreter lock of the callbacks: for a robot
+            with a core to spare; see docs/ros.md).
         live_solve_nice: Niceness added to the live solves' process (0-19).
         queue_depth: Subscription queues (reliable).
         output_queue_depth: Publisher queues of the per-frame outputs.
@@ -95,8 +96,8 @@ class MatcherConfig:
     republish_final: bool = False
     publish_overlay: bool = True
     label_map: str = ''
-    live_solve_worker: str = 'process'
-    live_solve_nice: int = 5
+    live_solve_worker: str = 'thread'
+    live_solve_nice: int = 19
     queue_depth: int = 300
     output_queue_depth: int = 300
 
@@ -279,7 +280,7 @@ class MatcherNode(Node):
         """Take over a finished background solve (in the executor's thread)."""
         try:
             done = self.worker.take()
-        except RuntimeError as err:  # keep labelling with the previous solve
+        except WorkerError as err:  # keep labelling with the previous solve
             self.get_logger().error(f'live solve failed: {err}')
             return
         if done is None:
@@ -288,7 +289,7 @@ class MatcherNode(Node):
         self.pub_assignments.publish(self._assignments_msg(self.result, False))
 
     def _discard_live_solve(self) -> None:
-        with contextlib.suppress(RuntimeError):  # its scene is over
+        with contextlib.suppress(WorkerError):  # its scene is over
             self.worker.take(wait=True)
 
     def finalize(self) -> Any:

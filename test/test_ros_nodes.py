@@ -665,6 +665,7 @@ def test_node_executor_is_chosen_by_environment_and_a_bad_choice_is_named(monkey
 def test_background_worker_runs_one_job_at_a_time_and_reports_failures(mode):
     import os
 
+    from rf_annotate_core.errors import WorkerError
     from rf_annotate_ros._node_utils import BackgroundWorker
 
     worker = BackgroundWorker('test job', mode, nice=3)
@@ -680,7 +681,7 @@ def test_background_worker_runs_one_job_at_a_time_and_reports_failures(mode):
         niceness = worker.take(wait=True)[1]
         assert niceness == (os.nice(0) + 3 if mode == 'process' else os.nice(0))
         assert worker.submit('bad', math.sqrt, -1.0)
-        with pytest.raises(RuntimeError, match='test job: ValueError: math domain error'):
+        with pytest.raises(WorkerError, match='test job: ValueError: math domain error'):
             worker.take(wait=True)
         assert worker.submit('again', divmod, 9, 4)  # usable after a failed job
         assert worker.take(wait=True) == ('again', (2, 1))
@@ -692,16 +693,17 @@ def test_background_worker_replaces_a_worker_process_that_died():
     import os
     import signal
 
+    from rf_annotate_core.errors import WorkerError
     from rf_annotate_ros._node_utils import BackgroundWorker
 
-    worker = BackgroundWorker('test job')
+    worker = BackgroundWorker('test job', 'process')
     try:
         assert worker.submit('pid', os.getpid)
         pid = worker.take(wait=True)[1]
         assert pid != os.getpid()
         assert worker.submit('sleep', time.sleep, 30)
         os.kill(pid, signal.SIGKILL)
-        with pytest.raises(RuntimeError, match='test job: the worker process ended'):
+        with pytest.raises(WorkerError, match='test job: the worker process ended'):
             worker.take(wait=True)
         assert worker.submit('pid', os.getpid)
         assert worker.take(wait=True)[1] not in (pid, os.getpid())
@@ -718,7 +720,7 @@ def test_a_solve_and_the_final_tracks_made_in_a_worker_process_equal_the_in_proc
     annotator, result = offline_scene['annotator'], offline_scene['result']
     registrar = annotator.registrar
     stamps, antenna = annotator.frame_geometry()
-    worker = BackgroundWorker('test solve')
+    worker = BackgroundWorker('test solve', 'process')
     try:
         assert worker.submit('solve', match_scene, annotator.config, result.tracks,
                              annotator.reads, stamps, antenna)

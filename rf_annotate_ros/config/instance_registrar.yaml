@@ -16,8 +16,8 @@ instance_registrar:
     output_queue_depth: 300
     # Least time between two TrackArray messages (s).
     tracks_period_s: 0.5
-    # Where the tracks' final merges run: ``process`` (a child process at lower priority, off
-    # the interpreter lock of the frame callback) or ``thread``.
-    tracks_worker: process
+    # Where the tracks' final merges run: ``thread`` or ``process`` (a child process at
+    # ``tracks_nice``, off the interpreter lock of the frame callback).
+    tracks_worker: thread
     # Niceness added to the tracks' process (0-19).
-    tracks_nice: 5
+    tracks_nice: 19

@@ -41,11 +41,12 @@ matcher:
     publish_overlay: true
     # JSON/YAML file {EPC or EPC prefix: class name}; empty: EPCs are classes.
     label_map: ''
-    # Where live solves run: ``process`` (a child process at lower priority, off the
-    # interpreter lock of the callbacks) or ``thread``.
-    live_solve_worker: process
+    # Where live solves run: ``thread`` or ``process`` (a child process at
+    # ``live_solve_nice``, off the interpreter lock of the callbacks: for a robot with a core
+    # to spare; see docs/ros.md).
+    live_solve_worker: thread
     # Niceness added to the live solves' process (0-19).
-    live_solve_nice: 5
+    live_solve_nice: 19
     # Subscription queues (reliable).
     queue_depth: 300
     # Publisher queues of the per-frame outputs.
