@@ -180,7 +180,7 @@ def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneR
     category_id = {name: i + 1 for i, name in enumerate(category_names)}
     reads_per_epc = dict(zip(*np.unique(read_epcs, return_counts=True)))
     track_of_epc = {epc: tid for tid, epc in result.epc_of_track.items()}
-    names = {result.label_of_epc(e): _short_name(e, label_map) for e in result.epcs}
+    names = label_map.short_names(result.epcs)
     images: list[dict[str, Any]] = []
     annotations: list[dict[str, Any]] = []
     sheet: list[NDArray[np.uint8]] = []
@@ -226,26 +226,19 @@ def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneR
     return tags
 
 
-def _short_name(epc: str, label_map: LabelMap) -> str:
-    cat = label_map.category_of(epc)
-    return f'{cat} ..{epc[-4:]}' if cat != epc else f'..{epc[-6:]}'
-
-
 def _annotations(image_id: int, labels: NDArray[np.uint16], result: SceneResult,
                  category_id: dict[str, int], label_map: LabelMap, track_of_epc: dict[str, int],
                  first_id: int) -> list[dict[str, Any]]:
     anns: list[dict[str, Any]] = []
-    counts = np.bincount(labels.ravel())
-    present = np.flatnonzero(counts)
     labels_t = np.ascontiguousarray(labels.T)  # masks come out column-major, as RLE wants
-    for value in present[present > 0].tolist():
-        epc = result.epcs[int(value) - 1]
+    for value, area, bbox in out_mod.label_boxes(labels):
+        epc = result.epcs[value - 1]
         mask = (labels_t == value).T
         tid = track_of_epc[epc]
         anns.append({'id': first_id + len(anns) + 1, 'image_id': image_id,
                      'category_id': category_id[label_map.category_of(epc)],
-                     'segmentation': out_mod.encode_rle(mask), 'area': int(counts[value]),
-                     'bbox': out_mod.bbox_of(mask), 'iscrowd': 0, 'epc': epc,
+                     'segmentation': out_mod.encode_rle(mask), 'area': area,
+                     'bbox': bbox, 'iscrowd': 0, 'epc': epc,
                      'track_id': int(tid), 'score': round(result.confidence_of_track[tid], 4),
                      'label': int(value)})
     return anns

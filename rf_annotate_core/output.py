@@ -16,7 +16,7 @@ import shutil
 import struct
 import tempfile
 import zlib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -48,6 +48,15 @@ class LabelMap:
             if epc.startswith(prefix) and len(prefix) > len(best):
                 best = prefix
         return self.entries[best] if best else epc
+
+    def short_names(self, epcs: Sequence[str]) -> dict[int, str]:
+        """Label (1-based position in ``epcs``) -> the name an overlay shows: the class and the
+        EPC's last 4 characters, or the last 6 where the class is the EPC itself."""
+        names = {}
+        for label, epc in enumerate(epcs, start=1):
+            cat = self.category_of(epc)
+            names[label] = f'{cat} ..{epc[-4:]}' if cat != epc else f'..{epc[-6:]}'
+        return names
 
     @classmethod
     def load(cls, path: str | Path) -> LabelMap:
@@ -87,15 +96,6 @@ def encode_rle(mask: NDArray[np.bool_]) -> dict[str, Any]:
     rle = mask_utils.encode(np.asfortranarray(m, dtype=np.uint8))
     return {'size': [int(rle['size'][0]), int(rle['size'][1])],
             'counts': rle['counts'].decode('ascii')}
-
-
-def bbox_of(mask: NDArray[np.bool_]) -> list[int]:
-    """[x, y, w, h] of a mask's true pixels."""
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
-    if rows.size == 0:
-        return [0, 0, 0, 0]
-    return [int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)]
 
 
 def label_boxes(labels: NDArray[np.integer]) -> list[tuple[int, int, list[int]]]:

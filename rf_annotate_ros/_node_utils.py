@@ -318,6 +318,12 @@ class BackgroundWorker:
             msg = f'{self.name}: {type(err).__name__}: {err}'
             raise WorkerError(msg) from err
 
+    def discard(self) -> None:
+        """Wait for the running job, if any, and drop its result or its error (its scene is
+        over)."""
+        with contextlib.suppress(WorkerError):
+            self.take(wait=True)
+
     def close(self) -> None:
         """Stop the worker (a running job is abandoned)."""
         self._job = None

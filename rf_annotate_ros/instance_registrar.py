@@ -10,7 +10,6 @@ merges run in a background thread (or a low-priority child process), off the fra
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import time
 from dataclasses import dataclass
@@ -100,8 +99,7 @@ class InstanceRegistrarNode(Node):
 
     def _on_reset(self, _msg: Any) -> None:
         self.get_logger().info(f'reset after {self.frames} frames')
-        with contextlib.suppress(WorkerError):  # tracks of the scene that is over
-            self.worker.take(wait=True)
+        self.worker.discard()  # tracks of the scene that is over
         self._new_scene()
 
     def _on_frame(self, msg: Any) -> None:

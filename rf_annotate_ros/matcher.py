@@ -11,7 +11,6 @@ without frames: the final assignments then equal ``rf-annotate annotate`` on the
 
 from __future__ import annotations
 
-import contextlib
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -288,13 +287,9 @@ class MatcherNode(Node):
         self.solved_frames, self.result = done
         self.pub_assignments.publish(self._assignments_msg(self.result, False))
 
-    def _discard_live_solve(self) -> None:
-        with contextlib.suppress(WorkerError):  # its scene is over
-            self.worker.take(wait=True)
-
     def finalize(self) -> Any:
         """Solve on everything received, publish the final assignments (and masks)."""
-        self._discard_live_solve()
+        self.worker.discard()  # the final solve covers everything
         msg = self._solve(final=True)
         self.final_frames = len(self.frames)
         result = self.result
@@ -314,7 +309,7 @@ class MatcherNode(Node):
 
         self.get_logger().info(f'reset after {len(self.frames)} frames')
         self.pub_reset.publish(Empty())
-        self._discard_live_solve()
+        self.worker.discard()
         self._new_scene()
 
     # --- outputs ------------------------------------------------------------------------
@@ -356,13 +351,8 @@ class MatcherNode(Node):
             self.drops.drop(self.cfg.frame_topic, stamp, str(err).split(': ', 1)[-1])
             return
         epcs = result.epcs if result is not None else ()
-        names = {result.label_of_epc(e): self._short_name(e) for e in epcs} if result else {}
-        pic = out.overlay_image(rgb, labels, names, len(epcs))
+        pic = out.overlay_image(rgb, labels, self.label_map.short_names(epcs), len(epcs))
         self.pub_overlay.publish(cv.rgb_to_image(pic, stamp, frame_id, self.factory))
-
-    def _short_name(self, epc: str) -> str:
-        cat = self.label_map.category_of(epc)
-        return f'{cat} ..{epc[-4:]}' if cat != epc else f'..{epc[-6:]}'
 
     def _instances_msg(self, labels: NDArray[np.uint16], result: SceneResult | None,
                        info: _Frame) -> Any:

@@ -11,7 +11,7 @@ from pycocotools import mask as mask_utils
 
 from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.output import (
-    bbox_of,
+    LabelMap,
     encode_rle,
     label_boxes,
     overlay_image,
@@ -59,6 +59,13 @@ def test_overlays_tint_labelled_pixels_and_leave_the_rest():
     assert np.any(pic[15:25, 15:18] != rgb[15:25, 15:18])
 
 
+def _bbox(mask: np.ndarray) -> list[int]:
+    """[x, y, w, h] of a mask's true pixels, from their rows and columns."""
+    rows, cols = np.nonzero(mask)
+    return [int(cols.min()), int(rows.min()), int(cols.max() - cols.min() + 1),
+            int(rows.max() - rows.min() + 1)]
+
+
 def test_label_boxes_give_each_present_value_its_area_and_box() -> None:
     rng = np.random.default_rng(3)
     labels = np.zeros((48, 64), dtype=np.uint16)
@@ -67,8 +74,16 @@ def test_label_boxes_give_each_present_value_its_area_and_box() -> None:
         labels[y:y + rng.integers(1, 8), x:x + rng.integers(1, 20)] = value
     labels[rng.random(labels.shape) < 0.02] = 5  # scattered pixels widen 5's box
     labels[47, 63] = 2
-    want = [(v, int((labels == v).sum()), bbox_of(labels == v))
+    want = [(v, int((labels == v).sum()), _bbox(labels == v))
             for v in np.unique(labels).tolist() if v]
     assert label_boxes(labels) == want
     assert [v for v, _a, _b in want] == [1, 2, 5, 9]  # 3, 4, 6, 7, 8 are absent
     assert label_boxes(np.zeros((4, 4), dtype=np.uint16)) == []
+
+
+def test_label_map_names_each_label_by_its_longest_prefix_class_or_by_the_epc() -> None:
+    labels = LabelMap({'30AB': 'box', '30ABCD': 'cup'})
+    epcs = ['30ABCD000001', '30AB00000002', '3099FF123456']
+    assert [labels.category_of(e) for e in epcs] == ['cup', 'box', '3099FF123456']
+    assert labels.short_names(epcs) == {1: 'cup ..0001', 2: 'box ..0002', 3: '..123456'}
+    assert labels.short_names([]) == {}

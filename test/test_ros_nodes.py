@@ -685,6 +685,10 @@ def test_background_worker_runs_one_job_at_a_time_and_reports_failures(mode):
             worker.take(wait=True)
         assert worker.submit('again', divmod, 9, 4)  # usable after a failed job
         assert worker.take(wait=True) == ('again', (2, 1))
+        assert worker.submit('dropped', math.sqrt, -1.0)
+        worker.discard()  # waits, and drops the error with the job
+        assert not worker.busy
+        assert worker.take() is None
     finally:
         worker.close()
 
