@@ -11,7 +11,6 @@ from __future__ import annotations
 import array
 import importlib
 import struct
-import zlib
 from collections.abc import Callable, Iterable, Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -500,11 +499,11 @@ def frame_labels_and_record(msg: Any, index: int,
                       points_world=_points(m.points, f'{topic} instance {m.label}'),
                       centroid=np.array([m.centroid.x, m.centroid.y, m.centroid.z]),
                       pixel_count=int(m.pixel_count)) for m in msg.instances)
-    return labels, FrameRecord(index=index, stamp_ns=stamp_to_ns(msg.header.stamp),
-                               shape=(int(labels.shape[0]), int(labels.shape[1])),
-                               labels_z=zlib.compress(labels.tobytes(), 1), instances=instances,
-                               t_world_camera=pose_to_matrix(msg.camera_pose),
-                               t_world_antenna=pose_to_matrix(msg.antenna_pose))
+    return labels, FrameRecord.of_labels(labels, index=index,
+                                         stamp_ns=stamp_to_ns(msg.header.stamp),
+                                         instances=instances,
+                                         t_world_camera=pose_to_matrix(msg.camera_pose),
+                                         t_world_antenna=pose_to_matrix(msg.antenna_pose))
 
 
 def tracks_msg(tracks: Sequence[Track], *, stamp_ns: int, world_frame: str, frames: int,

@@ -119,6 +119,16 @@ class FrameRecord:
     t_world_camera: FloatArray
     t_world_antenna: FloatArray
 
+    @classmethod
+    def of_labels(cls, labels: NDArray[np.integer], *, index: int, stamp_ns: int,
+                  instances: tuple[FrameInstance, ...], t_world_camera: FloatArray,
+                  t_world_antenna: FloatArray) -> FrameRecord:
+        """A record keeping the (H, W) segmentation ``labels`` compressed."""
+        seg = np.ascontiguousarray(labels, dtype=np.uint16)
+        return cls(index=index, stamp_ns=stamp_ns, shape=(int(seg.shape[0]), int(seg.shape[1])),
+                   labels_z=zlib.compress(seg.tobytes(), 1), instances=instances,
+                   t_world_camera=t_world_camera, t_world_antenna=t_world_antenna)
+
     def labels(self) -> NDArray[np.uint16]:
         """The (H, W) segmentation label image."""
         raw = np.frombuffer(zlib.decompress(self.labels_z), dtype=np.uint16)
@@ -236,9 +246,8 @@ class SceneAnnotator:
         matched = self.registrar.add_frame(frame, seg)
         self.timings['segmentation'] += t1 - t0
         self.timings['registration'] += time.perf_counter() - t1
-        record = FrameRecord(
-            index=len(self.records), stamp_ns=frame.stamp_ns, shape=seg.shape[:2],
-            labels_z=zlib.compress(np.ascontiguousarray(seg, dtype=np.uint16).tobytes(), 1),
+        record = FrameRecord.of_labels(
+            seg, index=len(self.records), stamp_ns=frame.stamp_ns,
             instances=self.thinned(frame.index, [inst for inst, _cid in matched]),
             t_world_camera=frame.t_world_camera, t_world_antenna=frame.t_world_antenna)
         self.records.append(record)
