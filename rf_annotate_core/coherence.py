@@ -21,6 +21,22 @@ with more reads and more motion count more: a stretch through which the rig hard
 gives every hypothesis the same value. kappa is estimated per tag from the residual spread
 at its best position.
 
+Multipath bumps bias the phase smoothly for up to a second, on every channel alike, and a
+tag on a face the camera never saw sits a few cm from its track's cloud. Within a 0.2-0.4 s
+dwell of a hopping reader either looks like motion, so a read-level outlier model cannot see
+it: all reads of the dwell agree with each other, just not with the hypothesis. The stretch
+is the unit of that failure, so each stretch's LL is capped softly,
+
+    LL_s(p) -> log(exp(LL_s(p)) + exp(LL_s^lin - stretch_cap)),
+
+where LL_s^lin is the LL of the stretch's reads under the best linear phase trend (its rate
+bounded by the antenna's speed), a yardstick of what a place can explain in a short stretch.
+A hypothesis that falls more than ``stretch_cap`` below it in a stretch pays about
+``stretch_cap`` there, however bad the fit: one bent dwell cannot decide alone, while many
+dwells that agree still add up. A tag where the geometry says is not touched: within a dwell
+the geometry explains the reads about as well as the trend (better where the motion curves).
+A 4 s fixed-channel stretch is not linear in time, so the cap hardly acts on it.
+
 Per tag, the free maximum-likelihood position p* is found by Gauss-Newton from the best
 candidates on every track, with its Fisher information I. A track's value LL_k is the best
 LL over positions within ``surface_tolerance_m`` of its cloud (the tag lies on the object's
@@ -113,6 +129,12 @@ class CoherenceConfig:
             they cannot win), so the cost per tag stops growing with the scene; 0 fits all.
         rank_candidates: Coarse candidates per track of that ranking (the centroid and others
             spread over the cloud).
+        stretch_cap: How far a hypothesis's LL in one stretch may fall below the stretch's
+            best linear phase trend before it costs no more (LL units, soft): a dwell bent by
+            multipath, or fitted to a tag a few cm off its track's cloud, cannot decide alone;
+            0 turns the cap off.
+        reference_slopes: Phase rates tried for that best linear trend, spread evenly over
+            +-(the antenna's top speed) x k_i.
     """
 
     candidate_voxel_m: float = 0.02
@@ -135,6 +157,8 @@ class CoherenceConfig:
     temperature: float = 4.0
     full_tracks: int = 6
     rank_candidates: int = 8
+    stretch_cap: float = 6.0
+    reference_slopes: int = 121
 
     def __post_init__(self) -> None:
         if self.candidate_voxel_m <= 0 or self.max_candidates < 1 or self.segment_s <= 0:
@@ -150,6 +174,10 @@ class CoherenceConfig:
                    f'temperature > 0, got {self.surface_tolerance_m}, {self.distractor_llr}, '
                    f'{self.temperature}')
             raise ConfigError(msg)
+        if self.stretch_cap < 0 or self.reference_slopes < 2:
+            msg = (f'CoherenceConfig needs stretch_cap >= 0 and reference_slopes >= 2, got '
+                   f'{self.stretch_cap} and {self.reference_slopes}')
+            raise ConfigError(msg)
         if self.full_tracks < 0 or self.rank_candidates < 1:
             msg = (f'CoherenceConfig needs full_tracks >= 0 and rank_candidates >= 1, got '
                    f'{self.full_tracks} and {self.rank_candidates}')
@@ -164,8 +192,10 @@ class TagEvidence:
         antenna: (N, 3) antenna centre at each read (m), interpolated from the frames.
         angle: (N,) measured phase mapped onto the circle, 2 pi theta / P (rad).
         turns: (N,) predicted-angle factor 2 pi (4 pi / lambda) / P per metre (rad/m).
-        segment: (N,) stretch index of each read, 0..S-1.
+        segment: (N,) stretch index of each read, 0..S-1 (non-decreasing).
         n_segments: Number of stretches S.
+        time_s: (N,) time of each read from the middle of its stretch (s).
+        max_rate: (S,) top phase rate in each stretch, k x the antenna's top speed (rad/s).
     """
 
     antenna: FloatArray
@@ -173,11 +203,22 @@ class TagEvidence:
     turns: FloatArray
     segment: IntArray
     n_segments: int
+    time_s: FloatArray = field(default_factory=lambda: np.zeros(0))
+    max_rate: FloatArray = field(default_factory=lambda: np.zeros(0))
+    _references: dict[tuple[float, float, int], FloatArray] = field(
+        default_factory=dict, compare=False, repr=False)
 
     @property
     def n_reads(self) -> int:
         """Reads in counted stretches."""
         return int(self.segment.size)
+
+    def stretch_reference(self, kappa: float, eps: float, slopes: int) -> FloatArray:
+        """(S,) LL of each stretch under its best linear phase trend (memoised per model)."""
+        key = (float(kappa), float(eps), int(slopes))
+        if key not in self._references:
+            self._references[key] = _linear_reference(self, kappa, eps, slopes)
+        return self._references[key]
 
 
 @dataclass(frozen=True)
@@ -339,8 +380,24 @@ def prepare_tag(inputs: MatchInputs, tag_index: int, config: CoherenceConfig) ->
     index[kept] = np.arange(kept.size)
     keep = index[seg] >= 0 if seg.size else np.zeros(0, bool)
     ant = _antenna_at(inputs, sel.stamp_ns[keep])
+    segment, n_seg = index[seg[keep]], int(kept.size)
+    t = (sel.stamp_ns[keep] - stamps[0]).astype(np.float64) * 1e-9
+    n_per = np.maximum(np.bincount(segment, minlength=n_seg), 1)
+    middle = np.bincount(segment, t, n_seg) / n_per
+    k_top = np.zeros(n_seg)
+    np.maximum.at(k_top, segment, turns[keep])
     return TagEvidence(ant, np.asarray(angle[keep], np.float64),
-                       np.asarray(turns[keep], np.float64), index[seg[keep]], int(kept.size))
+                       np.asarray(turns[keep], np.float64), segment, n_seg,
+                       t - middle[segment], k_top * _top_speed(inputs))
+
+
+def _top_speed(inputs: MatchInputs) -> float:
+    """Fastest the antenna moved between two frames, plus a tenth (m/s)."""
+    ant = np.asarray(inputs.antenna_positions, dtype=np.float64).reshape(-1, 3)
+    dt = np.diff(np.asarray(inputs.frame_stamps_ns, dtype=np.int64)).astype(np.float64) * 1e-9
+    if dt.size == 0 or not bool(np.all(dt > 0)):
+        return 0.0
+    return 1.1 * float((np.linalg.norm(np.diff(ant, axis=0), axis=1) / dt).max())
 
 
 # --- read model ------------------------------------------------------------------------------
@@ -379,29 +436,51 @@ def _residuals(ev: TagEvidence, points: FloatArray, kappa: float, eps: float,
 
 def log_likelihood(ev: TagEvidence, points: FloatArray, kappa: float,
                    config: CoherenceConfig) -> FloatArray:
-    """(P,) LL of the tag's reads for a tag at each of ``points`` (P, 3), offsets profiled."""
+    """(P,) LL of the tag's reads for a tag at each of ``points`` (P, 3), offsets profiled and
+    each stretch capped softly at ``stretch_cap`` below its linear reference."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if ev.n_reads == 0 or len(pts) == 0:
         return np.zeros(len(pts))
+    level = cap_level(ev, kappa, config)
     out = np.empty(len(pts))
     chunk = max(1, 400_000 // max(ev.n_reads, 1))
     for a in range(0, len(pts), chunk):
         out[a:a + chunk] = _log_likelihood_block(ev, pts[a:a + chunk], kappa,
-                                                 config.outlier_share)
+                                                 config.outlier_share, level)
     return out
 
 
+def cap_level(ev: TagEvidence, kappa: float, config: CoherenceConfig) -> FloatArray | None:
+    """(S,) LL below which a stretch counts as corrupted (None: the cap is off)."""
+    if config.stretch_cap <= 0 or ev.n_segments == 0:
+        return None
+    ref = ev.stretch_reference(kappa, config.outlier_share, config.reference_slopes)
+    return ref - config.stretch_cap
+
+
 def _log_likelihood_block(ev: TagEvidence, points: FloatArray, kappa: float, eps: float,
-                          ) -> FloatArray:
+                          level: FloatArray | None) -> FloatArray:
     """(P,) LL at points (P, 3): :func:`_residuals` in real arithmetic (the hot path).
 
-    Only the real part of the residual enters the likelihood, so the phasors are kept as
-    cosine and sine arrays; distances come from one matrix product.
+    Distances come from one matrix product; each stretch's LL is capped softly at ``level``.
     """
     ant = ev.antenna
     d2 = (np.einsum('ij,ij->i', ant, ant)[:, None] + np.einsum('ij,ij->i', points, points)[None]
           - 2.0 * ant @ points.T)
     phase = ev.angle[:, None] - ev.turns[:, None] * np.sqrt(np.maximum(d2, 0.0))
+    per_stretch = _stretch_log_likelihood(ev, phase, kappa, eps)
+    if level is not None:
+        per_stretch = np.logaddexp(per_stretch, level[:, None])
+    return np.asarray(per_stretch.sum(axis=0), dtype=np.float64)
+
+
+def _stretch_log_likelihood(ev: TagEvidence, phase: FloatArray, kappa: float, eps: float,
+                            ) -> FloatArray:
+    """(S, P) LL per stretch of residual angles ``phase`` (N, P), offsets profiled.
+
+    Only the real part of the residual enters the likelihood, so the phasors are kept as
+    cosine and sine arrays.
+    """
     # single precision from here: phases of ~100 rad keep ~1e-5 rad, far below the read noise
     phase32 = phase.astype(np.float32)
     c, s = np.cos(phase32), np.sin(phase32)
@@ -420,7 +499,22 @@ def _log_likelihood_block(ev: TagEvidence, points: FloatArray, kappa: float, eps
         cos_r = c * mc + s * ms
         if k + 1 < _ROBUST_PASSES:
             w = _inlier_share(cos_r, kappa, eps)
-    return _read_log_terms(cos_r, kappa, eps).sum(axis=0, dtype=np.float64)
+    terms = _read_log_terms(cos_r, kappa, eps)
+    return np.asarray(np.add.reduceat(terms, starts, axis=0, dtype=np.float64), np.float64)
+
+
+def _linear_reference(ev: TagEvidence, kappa: float, eps: float, slopes: int) -> FloatArray:
+    """(S,) best LL of each stretch under a linear phase trend within its rate bound."""
+    if ev.n_segments == 0:
+        return np.zeros(0)
+    frac = np.linspace(-1.0, 1.0, slopes)
+    best = np.full(ev.n_segments, -np.inf)
+    chunk = max(1, 400_000 // max(ev.n_reads, 1))
+    ramp = (ev.max_rate[ev.segment] * ev.time_s)[:, None]
+    for a in range(0, slopes, chunk):
+        phase = ev.angle[:, None] - ramp * frac[None, a:a + chunk]
+        best = np.maximum(best, _stretch_log_likelihood(ev, phase, kappa, eps).max(axis=1))
+    return best
 
 
 def _vm_terms(cos_r: NDArray[np.float32], kappa: float, eps: float,
@@ -479,7 +573,7 @@ def refine_position(ev: TagEvidence, start: FloatArray, kappa: float,
         dist = np.linalg.norm(diff, axis=1)
         g = ev.turns[:, None] * diff / np.maximum(dist, 1e-6)[:, None]
         res, w = _residuals(ev, p[None, :], kappa, config.outlier_share)
-        r, w = np.angle(res[:, 0]), w[:, 0]
+        r, w = np.angle(res[:, 0]), w[:, 0] * _stretch_inlier(ev, res[:, 0], kappa, config)
         wsum = np.maximum(np.bincount(ev.segment, w, ev.n_segments), 1e-12)
         gbar = np.stack([np.bincount(ev.segment, w * g[:, a], ev.n_segments) for a in range(3)],
                         axis=1) / wsum[:, None]
@@ -496,6 +590,18 @@ def refine_position(ev: TagEvidence, start: FloatArray, kappa: float,
         if size < 1e-5:
             break
     return p, info
+
+
+def _stretch_inlier(ev: TagEvidence, res: NDArray[np.complex128], kappa: float,
+                    config: CoherenceConfig) -> FloatArray:
+    """(N,) posterior that each read's stretch is not corrupted, given residuals (N,)."""
+    level = cap_level(ev, kappa, config)
+    if level is None:
+        return np.ones(ev.n_reads)
+    terms, _ = _read_terms(np.real(res), kappa, config.outlier_share)
+    own = np.bincount(ev.segment, terms, ev.n_segments)
+    post = 0.5 * (1.0 + np.tanh(0.5 * (own - level)))
+    return np.asarray(post[ev.segment], dtype=np.float64)
 
 
 def _near_points(cloud: FloatArray, centre: FloatArray, info: FloatArray,
@@ -721,8 +827,9 @@ class CoherentMatcher:
 __all__ = [
     'REASON_BELOW', 'REASON_NO_TRACK', 'CoherenceConfig', 'CoherenceScores', 'CoherentMatcher',
     'TagEvidence', 'TagFit', 'TrackSurface', 'assign_with_none', 'candidate_points',
-    'coherence_at', 'estimate_kappa', 'fit_tag', 'log_likelihood', 'orientation_log_likelihood',
-    'pair_confidence', 'prepare_tag', 'refine_position', 'search_grid', 'track_surface',
+    'cap_level', 'coherence_at', 'estimate_kappa', 'fit_tag', 'log_likelihood',
+    'orientation_log_likelihood', 'pair_confidence', 'prepare_tag', 'refine_position',
+    'search_grid', 'track_surface',
 ]
 
 register_matcher(CoherentMatcher())
