@@ -60,13 +60,16 @@ def simulate(frames: int, width: int, height: int, storage: str = 'mcap') -> Pat
 
 def run_rate(bag: Path, rate: float, tmp: Path, max_rows: int = 0,
              matcher_params: dict[str, object] | None = None,
-             registrar_params: dict[str, object] | None = None) -> dict[str, float]:
+             registrar_params: dict[str, object] | None = None,
+             stages: bool = False) -> dict[str, float]:
     """Play ``bag`` at ``rate`` through the graph; latency figures (s) and drop counts.
 
     ``max_rows`` > 0 has the registrar segment frames taller than that at a fraction of their
     resolution (``ClassicalConfig.max_rows``); ``matcher_params`` and ``registrar_params``
-    are given to the matcher and to the registrar.
+    are given to the matcher and to the registrar. ``stages`` also times the arrival of each
+    frame's synchronised frame and instances (``*_stage_s``: medians from the colour frame).
     """
+    from rf_annotate_core import conversions as cv
     from rf_annotate_ros import qos
 
     with rh.graph(tmp / f'rate{rate:g}', f'bench{rate:g}', print_logs=False) as g:
@@ -74,6 +77,9 @@ def run_rate(bag: Path, rate: float, tmp: Path, max_rows: int = 0,
 
         colours = g.collect_stamps(Image, COLOR, qos.sensor())
         masks = g.collect_stamps(Image, MASK, qos.output())
+        factory = cv.rclpy_factory()
+        probes = ({name: g.collect_stamps(factory(kind), topic, qos.internal(300))
+                   for name, kind, topic in STAGES} if stages else {})
         g.start_node('matcher', {'finalize_after_idle_s': 0.0, **(matcher_params or {})})
         segmenter = {'pipeline.segmenter_options': json.dumps({'max_rows': max_rows})}
         g.start_node('instance_registrar',
@@ -94,13 +100,23 @@ def run_rate(bag: Path, rate: float, tmp: Path, max_rows: int = 0,
                 break
         sent = dict(zip(colours.messages, colours.stamps))
         got = dict(zip(masks.messages, masks.stamps))
+        reached = {name: dict(zip(c.messages, c.stamps)) for name, c in probes.items()}
     lat = np.array([got[s] - sent[s] for s in sent if s in got])
     played_s = colours.stamps[-1] - colours.stamps[0] if colours.stamps else float('nan')
-    return {'frames': len(sent), 'masks': len(lat), 'dropped': len(sent) - len(lat),
-            'played_s': played_s,
-            'median_s': float(np.median(lat)) if lat.size else float('nan'),
-            'p95_s': float(np.percentile(lat, 95)) if lat.size else float('nan'),
-            'max_s': float(lat.max()) if lat.size else float('nan')}
+    out = {'frames': len(sent), 'masks': len(lat), 'dropped': len(sent) - len(lat),
+           'played_s': played_s,
+           'median_s': float(np.median(lat)) if lat.size else float('nan'),
+           'p95_s': float(np.percentile(lat, 95)) if lat.size else float('nan'),
+           'max_s': float(lat.max()) if lat.size else float('nan')}
+    for name, at in reached.items():
+        gaps = [at[s] - sent[s] for s in sent if s in at]
+        out[f'{name}_stage_s'] = float(np.median(gaps)) if gaps else float('nan')
+    return out
+
+
+# the graph's intermediate topics, timed with --stages (from the colour frame's arrival)
+STAGES = (('frame', 'rf_annotate_msgs/msg/RGBDFrame', '/rf_annotate/frame'),
+          ('instances', 'rf_annotate_msgs/msg/FrameInstances', '/rf_annotate/frame_instances'))
 
 
 def main() -> int:
@@ -121,6 +137,10 @@ def main() -> int:
     parser.add_argument('--registrar-param', action='append', default=[], metavar='KEY=VALUE',
                         help='instance_registrar parameter, repeatable (e.g. '
                              'tracks_worker=thread)')
+    parser.add_argument('--stages', action='store_true',
+                        help='also time when each frame reaches /rf_annotate/frame and '
+                             '/rf_annotate/frame_instances (the probe then takes the frames '
+                             'too, about 1.5 MB each)')
     args = parser.parse_args()
     try:
         matcher_params = key_values(args.matcher_param, '--matcher-param')
@@ -142,7 +162,7 @@ def main() -> int:
         for rate in args.rates:
             print(f'playing {bag.name} at {rate:g}x ...', flush=True)
             rows.append((rate, run_rate(bag, rate, Path(tmp), args.max_rows, matcher_params,
-                                           registrar_params)))
+                                           registrar_params, args.stages)))
     load = ', '.join(f'{x:.1f}' for x in os.getloadavg())
     seg = (f'segmentation at <= {args.max_rows} rows' if args.max_rows
            else 'full-resolution segmentation')
@@ -156,6 +176,11 @@ def main() -> int:
     for rate, r in rows:
         print(f'{rate:>4g}x {r["played_s"]:>9.1f} {r["masks"]:>3}/{r["frames"]:<3} '
               f'{r["dropped"]:>8} {r["median_s"]:>9.3f} {r["p95_s"]:>8.3f} {r["max_s"]:>8.3f}')
+    if args.stages:
+        print('median time from the colour frame to (s): ' + '; '.join(
+            f'{rate:g}x: ' + ', '.join(f'{name} {r[f"{name}_stage_s"]:.3f}'
+                                       for name, _k, _t in STAGES) + f', mask {r["median_s"]:.3f}'
+            for rate, r in rows))
     return 0
 
 

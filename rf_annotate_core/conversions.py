@@ -77,9 +77,15 @@ def make_header(stamp_ns: int, frame_id: str, factory: MessageFactory) -> Any:
 # --- images -----------------------------------------------------------------------------
 
 def _image_buffer(msg: Any, bytes_per_pixel: int, topic: str) -> NDArray[np.uint8]:
+    """The image's (H, W * bytes_per_pixel) pixel bytes, a copy where the message's data is
+    a mutable ``array('B')`` (rclpy), so that the pixels do not alias the message."""
+    return _image_rows(msg, bytes_per_pixel, topic, copy=isinstance(msg.data, array.array))
+
+
+def _image_rows(msg: Any, bytes_per_pixel: int, topic: str, *, copy: bool = False,
+                ) -> NDArray[np.uint8]:
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
-    data = np.frombuffer(bytes(msg.data) if isinstance(msg.data, array.array) else msg.data,
-                         dtype=np.uint8)
+    data = np.frombuffer(bytes(msg.data) if copy else msg.data, dtype=np.uint8)
     if height <= 0 or width <= 0:
         raise MessageError(f'{topic}: image has no pixels ({width}x{height})')
     if step < width * bytes_per_pixel:
@@ -89,6 +95,37 @@ def _image_buffer(msg: Any, bytes_per_pixel: int, topic: str) -> NDArray[np.uint
         raise MessageError(msg_)
     rows = data.reshape(height, step)[:, : width * bytes_per_pixel]
     return rows
+
+
+def check_color_image(msg: Any, topic: str = 'image') -> tuple[int, int]:
+    """(H, W) of a colour image that :func:`image_to_rgb` accepts, checked in place (no copy).
+
+    Raises:
+        MessageError: As :func:`image_to_rgb`.
+    """
+    enc = str(msg.encoding)
+    if enc not in COLOR_ENCODINGS:
+        raise MessageError(f'{topic}: colour encoding {enc!r} is not supported; use rgb8 or bgr8')
+    _image_rows(msg, 3, topic)
+    return int(msg.height), int(msg.width)
+
+
+def depth_image_has_data(msg: Any, topic: str = 'depth') -> bool:
+    """Whether a depth image that :func:`image_to_depth` accepts has a pixel with depth,
+    checked in place: no copy, no conversion to metres.
+
+    Raises:
+        MessageError: As :func:`image_to_depth`.
+    """
+    enc = str(msg.encoding)
+    if enc in ('16UC1', 'mono16'):
+        return bool(np.any(_image_rows(msg, 2, topic)))  # a nonzero byte: a nonzero pixel
+    if enc == '32FC1':
+        rows = _image_rows(msg, 4, topic)
+        metres = rows.view('>f4' if bool(msg.is_bigendian) else '<f4')
+        return bool(np.any(np.isfinite(metres) & (metres > 0)))
+    msg_ = f'{topic}: depth encoding {enc!r} is not supported; use 16UC1 (mm) or 32FC1 (m)'
+    raise MessageError(msg_)
 
 
 def image_to_rgb(msg: Any, topic: str = 'image') -> NDArray[np.uint8]:
@@ -122,9 +159,18 @@ def _image_msg(stamp_ns: int, frame_id: str, encoding: str, pixels: NDArray[Any]
     cls = factory('sensor_msgs/msg/Image')
     h, w = pixels.shape[:2]
     raw = np.ascontiguousarray(pixels).view(np.uint8).reshape(h, -1)
-    data: Any = raw.reshape(-1) if _is_rosbags(cls) else raw.tobytes()
+    data: Any = raw.reshape(-1) if _is_rosbags(cls) else _byte_array(raw)
     return cls(header=make_header(stamp_ns, frame_id, factory), height=h, width=w,
                encoding=encoding, is_bigendian=0, step=raw.shape[1], data=data)
+
+
+def _byte_array(raw: NDArray[np.uint8]) -> array.array[int]:
+    """The bytes of ``raw`` as the ``array('B')`` that rclpy keeps a uint8[] field in: given
+    ``bytes``, rclpy converts element by element when it publishes (0.7 ms more per 640x480
+    colour image than this one copy)."""
+    out = array.array('B')
+    out.frombytes(np.ascontiguousarray(raw).data.cast('B'))
+    return out
 
 
 def rgb_to_image(rgb: NDArray[np.uint8], stamp_ns: int, frame_id: str,
@@ -369,11 +415,11 @@ def as_rgb8(color: Any, topic: str, factory: MessageFactory) -> Any:
     Raises:
         MessageError: Unknown encoding or data size not matching height * step.
     """
-    rgb = image_to_rgb(color, topic)
+    check_color_image(color, topic)
     if str(color.encoding) == 'rgb8' and int(color.step) == int(color.width) * 3:
         return color
-    return rgb_to_image(rgb, stamp_to_ns(color.header.stamp), str(color.header.frame_id),
-                           factory)
+    return rgb_to_image(image_to_rgb(color, topic), stamp_to_ns(color.header.stamp),
+                        str(color.header.frame_id), factory)
 
 
 def rgbd_frame_from_msg(msg: Any, topic: str = '/rf_annotate/frame') -> RGBDFrame:
@@ -490,7 +536,18 @@ def frame_labels_and_record(msg: Any, index: int,
                             ) -> tuple[NDArray[np.uint16], FrameRecord]:
     """Like :func:`frame_record_from_msg`, also giving the decoded (H, W) label image (which
     the record keeps compressed)."""
-    from rf_annotate_core.pipeline import FrameRecord
+    labels, instances = frame_labels_and_instances(msg, topic)
+    return labels, frame_record_of(msg, labels, instances, index)
+
+
+def frame_labels_and_instances(msg: Any, topic: str = '/rf_annotate/frame_instances',
+                               ) -> tuple[NDArray[np.uint16], tuple[FrameInstance, ...]]:
+    """The (H, W) label image and the instances of rf_annotate_msgs/FrameInstances: what a
+    frame's mask is painted from, before :func:`frame_record_of` compresses the labels.
+
+    Raises:
+        MessageError: The label image or a cloud is malformed.
+    """
     from rf_annotate_core.registration import FrameInstance
 
     labels = image_to_labels(msg.labels, f'{topic} labels')
@@ -499,11 +556,19 @@ def frame_labels_and_record(msg: Any, index: int,
                       points_world=_points(m.points, f'{topic} instance {m.label}'),
                       centroid=np.array([m.centroid.x, m.centroid.y, m.centroid.z]),
                       pixel_count=int(m.pixel_count)) for m in msg.instances)
-    return labels, FrameRecord.of_labels(labels, index=index,
-                                         stamp_ns=stamp_to_ns(msg.header.stamp),
-                                         instances=instances,
-                                         t_world_camera=pose_to_matrix(msg.camera_pose),
-                                         t_world_antenna=pose_to_matrix(msg.antenna_pose))
+    return labels, instances
+
+
+def frame_record_of(msg: Any, labels: NDArray[np.uint16], instances: tuple[FrameInstance, ...],
+                    index: int) -> FrameRecord:
+    """The :class:`FrameRecord` of a FrameInstances message from its decoded labels and
+    instances (:func:`frame_labels_and_instances`)."""
+    from rf_annotate_core.pipeline import FrameRecord
+
+    return FrameRecord.of_labels(labels, index=index, stamp_ns=stamp_to_ns(msg.header.stamp),
+                                 instances=instances,
+                                 t_world_camera=pose_to_matrix(msg.camera_pose),
+                                 t_world_antenna=pose_to_matrix(msg.antenna_pose))
 
 
 def tracks_msg(tracks: Sequence[Track], *, stamp_ns: int, world_frame: str, frames: int,

@@ -373,7 +373,10 @@ def backproject_instances(frame: RGBDFrame, labels: NDArray[np.integer],
     if lab.shape != depth.shape:
         msg = f'Frame {frame.index}: labels {lab.shape} and depth {depth.shape} differ in size'
         raise ConfigError(msg)
-    pixel_counts = np.bincount(np.clip(lab, 0, None).ravel().astype(np.int64))
+    flat = lab.ravel()
+    # segmenters give labels >= 0: clip (a copy of the whole image) only when needed
+    pixel_counts = np.bincount(flat if flat.size == 0 or (lab.dtype.kind in 'ui' and int(
+        flat.min()) >= 0) else np.clip(flat, 0, None).astype(np.int64))
     step = config.stride_for(lab.shape[0])
     sub = lab[::step, ::step]
     dsub = np.asarray(depth[::step, ::step], dtype=np.float64)
@@ -568,6 +571,7 @@ class InstanceRegistrar:
         established = np.array([self._established(c) for c in self._candidates], dtype=bool)
         dist = np.full((m, pts.shape[0]), bound)
         near = np.zeros(m, dtype=bool)
+        blockers = []
         for j, cand in enumerate(self._candidates):
             if box_gap(lo, hi, cand.lo, cand.hi) > bound:
                 continue
@@ -577,8 +581,15 @@ class InstanceRegistrar:
                 near[j] = True
                 dist[j] = nearest_distances(pts, cand.tree, bound)
             elif established[j] and reach.any():
-                # it cannot match, but the points on it count against the other candidates
-                dist[j, reach] = nearest_distances(pts[reach], cand.tree, r)
+                blockers.append((j, reach))
+        if blockers and near.any():
+            # a candidate that cannot match still counts against the near ones, at the points
+            # some near candidate does not already hold (the others change no score)
+            open_ = np.any(dist[near] >= r, axis=0)
+            for j, reach in blockers:
+                ask = reach & open_
+                if ask.any():
+                    dist[j, ask] = nearest_distances(pts[ask], self._candidates[j].tree, r)
         on = dist < r
         on_known = on & established[:, None]
         on_other = on_known.sum(axis=0)[None, :] - on_known > 0

@@ -350,31 +350,38 @@ def upsample_labels(labels: LabelImage, frame: RGBDFrame, small: RGBDFrame,
     c0 = np.clip((np.arange(w) - o) // step, 0, ws - 1)
     next_row = np.minimum(np.arange(hs) + 1, hs - 1)
     next_col = np.minimum(np.arange(ws) + 1, ws - 1)
-    down = lab[next_row]
-    mixed = (lab[:, next_col] != lab) | (down != lab) | (down[:, next_col] != lab)
     out = np.ascontiguousarray(np.take(np.take(lab, r0, axis=0), c0, axis=1))
-    vv, uu = np.nonzero(np.take(np.take(mixed, r0, axis=0), c0, axis=1))
-    if vv.size == 0:
+    # flat indices (one nonzero over a 1-D view: a 2-D nonzero costs about 8x as much)
+    flat = np.flatnonzero(np.take(np.take(_mixed_cells(lab), r0, axis=0), c0, axis=1))
+    if flat.size == 0:
         return out
-    rs, cs = r0[vv], c0[uu]
-    rn, cn = next_row[rs], next_col[cs]
-    corners = [(rs, cs), (rs, cn), (rn, cs), (rn, cn)]
-    z = np.asarray(frame.depth, dtype=np.float32)[vv, uu]
-    rgb = np.asarray(frame.color)[vv, uu].astype(np.float32)
-    small_z = np.asarray(small.depth, dtype=np.float32)
-    small_c = np.asarray(small.color)
-    cost = np.empty((4, vv.size), dtype=np.float32)
-    for k, (r, c) in enumerate(corners):
-        zs = small_z[r, c]
-        both = (z > 0) & (zs > 0)
-        dz = np.where(both, np.abs(z - zs), np.where((z > 0) == (zs > 0), 0.0,
-                                                        _UPSAMPLE_MISSING_DEPTH_M))
-        dc = np.abs(rgb - small_c[r, c].astype(np.float32)).sum(axis=1)
-        cost[k] = dz / _UPSAMPLE_DEPTH_UNIT_M + dc / _UPSAMPLE_COLOUR_UNIT
-    best = np.argmin(cost, axis=0)
-    cand = np.stack([lab[r, c] for r, c in corners])
-    out[vv, uu] = cand[best, np.arange(vv.size)]
+    vv, uu = np.divmod(flat, w)
+    r, c = r0[vv], c0[uu]
+    rows = np.stack([r, r, next_row[r], next_row[r]]) * ws
+    corners = rows + np.stack([c, next_col[c], c, next_col[c]])  # (4, n) flat sample ids
+    z = np.asarray(frame.depth, dtype=np.float32).reshape(-1)[flat]
+    zs = np.asarray(small.depth, dtype=np.float32).reshape(-1)[corners]
+    seen, seen_s = z > 0, zs > 0
+    dz = np.where(seen & seen_s, np.abs(z - zs),
+                  np.where(seen == seen_s, np.float32(0.0), np.float32(_UPSAMPLE_MISSING_DEPTH_M)))
+    rgb = np.asarray(frame.color).reshape(-1, 3)[flat].astype(np.float32)
+    dc = np.abs(rgb - np.asarray(small.color).reshape(-1, 3)[corners]).sum(axis=2)
+    cost = dz / np.float32(_UPSAMPLE_DEPTH_UNIT_M) + dc / np.float32(_UPSAMPLE_COLOUR_UNIT)
+    best = np.argmin(cost, axis=0)  # the first of equal costs, as before
+    out.reshape(-1)[flat] = lab.reshape(-1)[corners[best, np.arange(flat.size)]]
     return out
+
+
+def _mixed_cells(lab: LabelImage) -> NDArray[np.bool_]:
+    """Cells of the sample grid whose four corners (the sample, right, below, diagonal;
+    clamped at the last row and column) do not all carry the same label."""
+    right = np.empty_like(lab)
+    right[:, :-1] = lab[:, 1:]
+    right[:, -1] = lab[:, -1]
+    mixed = right != lab
+    mixed[:-1] |= lab[1:] != lab[:-1]
+    mixed[:-1] |= right[1:] != lab[:-1]
+    return mixed
 
 
 _UPSAMPLE_DEPTH_UNIT_M = 0.01
@@ -434,7 +441,7 @@ def _segment_crop(c: _Crop, cfg: ClassicalConfig, min_area: int) -> LabelImage:
         core = ndimage.binary_erosion(core, iterations=cfg.erode_px)
     seeds, _ = ndimage.label(core)
     seeds = _drop_small(seeds.astype(np.int32), min_area)
-    seeds = _drop_large(seeds, c.rays.points(c.z), cfg.max_object_extent_m)
+    seeds = _drop_large(seeds, c.z, c.rays, cfg.max_object_extent_m)
     if cfg.stand_margin_m > 0:
         seeds = _split_standing(seeds, pts, normals, c, cfg, min_area)
     grow = (c.above | c.near_plane | ~c.valid) & (seeds == 0)
@@ -769,16 +776,21 @@ def _drop_small(labels: LabelImage, min_area: int) -> LabelImage:
     return np.where(keep[labels], labels, 0).astype(np.int32)
 
 
-def _drop_large(labels: LabelImage, pts: NDArray[np.float32], max_extent: float,
+def _drop_large(labels: LabelImage, z: NDArray[np.float32], rays: _Rays, max_extent: float,
                 max_samples: int = 2000) -> LabelImage:
-    """Remove components whose 3-D bounding box diagonal exceeds ``max_extent`` (m)."""
+    """Remove components whose 3-D bounding box diagonal exceeds ``max_extent`` (m), judged
+    on up to about ``max_samples`` of their pixels (back-projected alone, not the image)."""
     out = labels
     for k, box in enumerate(ndimage.find_objects(labels), start=1):
         if box is None:
             continue
         inside = np.flatnonzero(labels[box] == k)
         inside = inside[::max(1, inside.size // max_samples)]
-        p = pts[:, box[0], box[1]].reshape(3, -1)[:, inside]
+        rows, cols = np.divmod(inside, box[1].stop - box[1].start)
+        rows += box[0].start
+        cols += box[1].start
+        zk = z[rows, cols]
+        p = np.stack([rays.ru[0, cols] * zk, rays.rv[rows, 0] * zk, zk])
         if float(np.linalg.norm(p.max(axis=1) - p.min(axis=1))) > max_extent:
             if out is labels:
                 out = labels.copy()
@@ -794,13 +806,16 @@ def _regrow(seeds: LabelImage, grow: NDArray[np.bool_], z: NDArray[np.float32],
         return seeds
     dist, (iy, ix) = ndimage.distance_transform_cdt(seeds == 0, metric='chessboard',
                                                     return_indices=True)
-    v, u = np.nonzero(grow & (dist <= cfg.regrow_radius_px))
-    sv, su = iy[v, u], ix[v, u]
-    diff = np.abs(color[v, u].astype(np.int16) - color[sv, su].astype(np.int16)).max(axis=-1)
+    # flat indices throughout: 2-D nonzero and (row, column) gathers cost about 4x as much
+    at = np.flatnonzero(grow & (dist <= cfg.regrow_radius_px))
+    src = iy.reshape(-1)[at] * seeds.shape[1] + ix.reshape(-1)[at]
+    rgb = color.reshape(-1, color.shape[-1])
+    diff = np.abs(rgb[at].astype(np.int16) - rgb[src].astype(np.int16)).max(axis=-1)
     ok = diff <= cfg.regrow_colour_tolerance
-    ok &= ~valid[v, u] | (np.abs(z[v, u] - z[sv, su]) <= cfg.regrow_depth_m)
+    zf = z.reshape(-1)
+    ok &= ~valid.reshape(-1)[at] | (np.abs(zf[at] - zf[src]) <= cfg.regrow_depth_m)
     out = seeds.copy()
-    out[v[ok], u[ok]] = seeds[sv[ok], su[ok]]
+    out.reshape(-1)[at[ok]] = seeds.reshape(-1)[src[ok]]
     return out
 
 

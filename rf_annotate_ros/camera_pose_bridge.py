@@ -203,16 +203,17 @@ class CameraPoseBridge(Node):
     def _enqueue(self, item: Synchronised[Any]) -> None:
         """Check a paired frame's images once, then queue it for its pose."""
         where = self.cfg.color_topic
-        try:
-            depth = cv.image_to_depth(item.depth, self.cfg.depth_topic)
-            color = cv.image_to_rgb(item.color, self.cfg.color_topic)
+        try:  # checked in place: converting the images cost 2-3 ms a frame
+            has_depth = cv.depth_image_has_data(item.depth, self.cfg.depth_topic)
+            size = cv.check_color_image(item.color, self.cfg.color_topic)
             intr = cv.camera_info_to_intrinsics(item.info, self.cfg.camera_info_topic)
         except MessageError as err:
             self.drops.drop(where, item.stamp_ns, str(err).split(':', 1)[-1].strip())
             return
-        if color.shape[:2] != depth.shape or (intr.height, intr.width) != depth.shape:
+        depth_size = (int(item.depth.height), int(item.depth.width))
+        if size != depth_size or (intr.height, intr.width) != depth_size:
             self.drops.drop(where, item.stamp_ns, 'colour, depth and camera_info sizes differ')
-        elif not np.any(depth > 0):
+        elif not has_depth:
             self.drops.drop(where, item.stamp_ns, 'empty depth')
         else:
             self.pending.append(item)

@@ -30,7 +30,7 @@ from rf_annotate_core.pipeline import (
     SceneResult,
     match_scene,
 )
-from rf_annotate_core.registration import Track
+from rf_annotate_core.registration import FrameInstance, Track
 from rf_annotate_core.reprojection import Reprojector, paint_labels
 from rf_annotate_ros import qos
 from rf_annotate_ros._node_utils import (
@@ -200,17 +200,22 @@ class MatcherNode(Node):
     def _on_instances(self, msg: Any) -> None:
         stamp = cv.stamp_to_ns(msg.header.stamp)
         try:
-            labels, record = cv.frame_labels_and_record(msg, len(self.annotator.records),
-                                                        self.cfg.frame_instances_topic)
-        except MessageError as err:
+            labels, instances = cv.frame_labels_and_instances(msg, self.cfg.frame_instances_topic)
+            poses = cv.pose_to_matrix(msg.camera_pose), cv.pose_to_matrix(msg.antenna_pose)
+        except (MessageError, ConfigError) as err:  # ConfigError: a quaternion of norm 0
             self.drops.drop(self.cfg.frame_instances_topic, stamp, str(err).split(': ', 1)[-1])
             return
-        self.annotator.add_record(record)
+        index = len(self.annotator.records)
         self.frames.append(_Frame(msg.header, int(msg.frame_index)))
         self.last_frame_time = time.monotonic()
         self._adopt_live_solve()
+        self._publish_frame(index, instances, labels, self.pub_mask, self.pub_instances,
+                            overlay=True)
+        # after the mask: compressing the labels for the record is off the latency path
+        self.annotator.add_record(FrameRecord.of_labels(
+            labels, index=index, stamp_ns=stamp, instances=instances, t_world_camera=poses[0],
+            t_world_antenna=poses[1]))
         self._start_live_solve_if_due()  # until the first one is done, nothing is labelled
-        self._publish_frame(record, self.pub_mask, self.pub_instances, overlay=True, seg=labels)
 
     def _follow_overlay_subscribers(self) -> None:
         """Subscribe to the colour frames only while someone subscribes to the overlay.
@@ -299,8 +304,8 @@ class MatcherNode(Node):
                                    f'tracks, {matched}/{len(result.epcs)} tags matched')
         if self.cfg.republish_final:
             for record in self.annotator.records:
-                self._publish_frame(record, self.pub_final_mask, self.pub_final_instances,
-                                    overlay=False)
+                self._publish_frame(record.index, record.instances, record.labels(),
+                                    self.pub_final_mask, self.pub_final_instances, overlay=False)
         return msg
 
     def reset(self) -> None:
@@ -314,27 +319,28 @@ class MatcherNode(Node):
 
     # --- outputs ------------------------------------------------------------------------
 
-    def _frame_labels(self, record: FrameRecord, result: SceneResult | None,
-                      seg: NDArray[np.uint16] | None) -> NDArray[np.uint16]:
+    def _frame_labels(self, index: int, instances: tuple[FrameInstance, ...],
+                      seg: NDArray[np.uint16], result: SceneResult | None) -> NDArray[np.uint16]:
         if result is None:
-            return np.zeros(record.shape, dtype=np.uint16)
-        if record.index < len(result.frame_tracks):
-            tracks_of = result.frame_tracks[record.index]
+            return np.zeros(seg.shape, dtype=np.uint16)
+        if index < len(result.frame_tracks):
+            tracks_of = result.frame_tracks[index]
         else:
             if self._reprojector is None or self._reprojector[0] is not result:
                 self._reprojector = (result, self.annotator.reprojector(result.tracks))
-            tracks_of = self._reprojector[1].assign(list(record.instances))
+            tracks_of = self._reprojector[1].assign(list(instances))
         label_of_track = result.label_of_track
-        return paint_labels(record.labels() if seg is None else seg,
-                            {inst: label_of_track.get(tid, 0) for inst, tid in tracks_of.items()})
+        return paint_labels(seg, {inst: label_of_track.get(tid, 0)
+                                  for inst, tid in tracks_of.items()})
 
-    def _publish_frame(self, record: FrameRecord, pub_mask: Any, pub_instances: Any, *,
-                       overlay: bool, seg: NDArray[np.uint16] | None = None) -> None:
-        """Publish a frame's labelled mask and objects (and overlay); ``seg``: its decoded
-        segmentation, if at hand. Before the first solve is done the mask is all 0."""
+    def _publish_frame(self, index: int, instances: tuple[FrameInstance, ...],
+                       seg: NDArray[np.uint16], pub_mask: Any, pub_instances: Any, *,
+                       overlay: bool) -> None:
+        """Publish a frame's labelled mask and objects (and overlay) from its instances and
+        decoded segmentation ``seg``. Before the first solve is done the mask is all 0."""
         result = self.result
-        info = self.frames[record.index]
-        labels = self._frame_labels(record, result, seg)
+        info = self.frames[index]
+        labels = self._frame_labels(index, instances, seg, result)
         stamp, frame_id = cv.stamp_to_ns(info.header.stamp), str(info.header.frame_id)
         pub_mask.publish(cv.labels_to_image(labels, stamp, frame_id, self.factory))
         pub_instances.publish(self._instances_msg(labels, result, info))

@@ -59,6 +59,25 @@ def test_zero_quaternion_is_rejected():
         transform_from([0, 0, 0], [0, 0, 0, 0])
 
 
+def test_quaternion_of_a_transform_is_scipys_to_the_bit():
+    from scipy.spatial.transform import Rotation
+
+    from rf_annotate_core.geometry import quaternion_of
+
+    half_turns = [np.diag(d) for d in ([1, -1, -1], [-1, 1, -1], [-1, -1, 1])]
+    # each branch of the method: the trace largest, or one of the three diagonal entries
+    matrices = [np.eye(3), *half_turns, *Rotation.random(500, random_state=3).as_matrix()]
+    branches = set()
+    for m in matrices:
+        t = np.eye(4)
+        t[:3, :3], t[:3, 3] = m, [0.3, -2.0, 5.0]
+        q = quaternion_of(t)
+        np.testing.assert_array_equal(q, Rotation.from_matrix(m).as_quat())
+        np.testing.assert_allclose(transform_from([0, 0, 0], q)[:3, :3], m, atol=1e-14)
+        branches.add(int(np.argmax([*np.diag(m), np.trace(m)])))
+    assert branches == {0, 1, 2, 3}
+
+
 def test_transform_from_a_quaternion_of_any_norm_is_scipys_rotation_of_the_unit_one():
     from scipy.spatial.transform import Rotation
 

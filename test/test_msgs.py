@@ -116,3 +116,74 @@ def _assert_same_reads(store, raw: bytes, reads: TagReads) -> None:
 
 def test_typestore_is_cached_and_shared():
     assert typestore() is typestore()
+
+
+def _image(factory, encoding: str, pixels: np.ndarray, *, pad: int = 0, big: bool = False,
+           cut: int = 0):
+    """sensor_msgs/Image of ``pixels`` (rows padded by ``pad`` bytes, ``cut`` bytes short)."""
+    raw = np.ascontiguousarray(pixels.astype(pixels.dtype.newbyteorder('>' if big else '<')))
+    rows = raw.view(np.uint8).reshape(pixels.shape[0], -1)
+    rows = np.concatenate([rows, np.full((rows.shape[0], pad), 7, np.uint8)], axis=1)
+    data = rows.reshape(-1)[:rows.size - cut]
+    rosbags = hasattr(factory('sensor_msgs/msg/Image'), '__msgtype__')
+    return factory('sensor_msgs/msg/Image')(
+        header=cv.make_header(5, 'cam', factory), height=pixels.shape[0],
+        width=pixels.shape[1], encoding=encoding, is_bigendian=int(big), step=rows.shape[1],
+        data=data.copy() if rosbags else data.tobytes())
+
+
+def _outcome(fn, *args):
+    try:
+        return fn(*args)
+    except cv.MessageError:
+        return 'error'
+
+
+@pytest.mark.parametrize('side', ['rosbags', 'rclpy'])
+def test_in_place_image_checks_agree_with_the_conversions(side, store):
+    if side == 'rclpy':
+        pytest.importorskip('sensor_msgs.msg', reason='ROS 2 message packages not installed')
+    factory = cv.rosbags_factory(store) if side == 'rosbags' else cv.rclpy_factory()
+    rng = np.random.default_rng(3)
+    mm = rng.integers(0, 3000, (6, 5)).astype(np.uint16)
+    metres = rng.uniform(0.2, 2.0, (6, 5)).astype(np.float32)
+    odd = np.full((6, 5), np.nan, np.float32)
+    odd[2, 3], odd[4, 1] = -1.0, np.inf  # neither counts as depth
+    depths = [('16UC1', mm, {}), ('16UC1', mm, {'big': True, 'pad': 4}),
+              ('16UC1', np.zeros_like(mm), {}), ('16UC1', mm, {'cut': 3}),
+              ('mono16', mm * 0 + np.eye(6, 5, dtype=np.uint16), {'pad': 2}),
+              ('32FC1', metres, {'big': True}), ('32FC1', odd, {}),
+              ('32FC1', np.where(odd > 0, 0, 0.5).astype(np.float32), {'pad': 8}),
+              ('8UC1', mm.astype(np.uint8), {})]
+    answers = set()
+    for encoding, pixels, kw in depths:
+        msg = _image(factory, encoding, pixels, **kw)
+        full = _outcome(cv.image_to_depth, msg)
+        expected = 'error' if isinstance(full, str) else bool(np.any(full > 0))
+        assert _outcome(cv.depth_image_has_data, msg) == expected, (encoding, kw)
+        answers.add(expected)
+    assert answers == {True, False, 'error'}
+    rgb = rng.integers(0, 255, (6, 5, 3)).astype(np.uint8)
+    for encoding, kw in [('rgb8', {}), ('bgr8', {'pad': 3}), ('rgb8', {'cut': 1}),
+                         ('rgba8', {})]:
+        msg = _image(factory, encoding, rgb, **kw)
+        full = _outcome(cv.image_to_rgb, msg)
+        expected = 'error' if isinstance(full, str) else full.shape[:2]
+        assert _outcome(cv.check_color_image, msg) == expected, (encoding, kw)
+
+
+def test_rclpy_images_hold_their_pixels_as_a_byte_array_that_round_trips():
+    serialization = pytest.importorskip('rclpy.serialization')
+    image_cls = pytest.importorskip('sensor_msgs.msg').Image
+    labels = np.random.default_rng(4).integers(0, 700, (7, 9)).astype(np.uint16)
+    msg = cv.labels_to_image(labels, 12, 'cam', cv.rclpy_factory())
+    assert msg.data.typecode == 'B'  # not bytes: rclpy converts those element by element
+    back = serialization.deserialize_message(serialization.serialize_message(msg), image_cls)
+    np.testing.assert_array_equal(cv.image_to_labels(back, 'labels'), labels)
+    rgb = np.random.default_rng(5).integers(0, 255, (4, 3, 3)).astype(np.uint8)
+    pic = cv.rgb_to_image(rgb[:, ::-1], 12, 'cam', cv.rclpy_factory())  # not contiguous
+    np.testing.assert_array_equal(cv.image_to_rgb(pic), rgb[:, ::-1])
+    received = serialization.deserialize_message(serialization.serialize_message(pic), image_cls)
+    converted = cv.image_to_rgb(received)  # a copy: the pixels do not alias the message
+    assert not np.shares_memory(converted, np.frombuffer(received.data, np.uint8))
+    np.testing.assert_array_equal(converted, rgb[:, ::-1])
