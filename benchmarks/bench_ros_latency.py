@@ -125,9 +125,10 @@ def main() -> int:
     parser.add_argument('--width', type=int, default=640)
     parser.add_argument('--height', type=int, default=480)
     parser.add_argument('--rates', type=float, nargs='+', default=[1.0, 2.0])
-    parser.add_argument('--max-rows', type=int, default=0,
-                        help='segment frames taller than this at a fraction of their resolution '
-                             '(0: full resolution, the default of the pipeline)')
+    parser.add_argument('--max-rows', type=int, default=240,
+                        help='segment frames taller than this at a fraction of their resolution, '
+                             'as the launch file does (default 240); 0: full resolution, the '
+                             'default of the nodes and of rf-annotate annotate')
     parser.add_argument('--storage', choices=['sqlite3', 'mcap'], default='sqlite3',
                         help='storage of the simulated recording: sqlite3 (uncompressed, the '
                              'default: the player then costs about what a camera driver does) '

@@ -48,14 +48,15 @@ def simulate(bag: Path, kw: dict[str, Any]) -> None:
         write_recording(SceneConfig(**kw), bag, progress=False)
 
 
-def annotate(bag: Path, out_root: Path, matchers: list[str]) -> dict[str, float]:
+def annotate(bag: Path, out_root: Path, matchers: list[str],
+             segmenter_options: dict[str, object] | None = None) -> dict[str, float]:
     """Register once, match with every matcher, write one output per matcher."""
     from rf_annotate_core.annotate import AnnotateOptions, write_output
     from rf_annotate_core.bagio import Recording
-    from rf_annotate_core.pipeline import SceneAnnotator
+    from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator
 
     t0 = time.perf_counter()
-    annotator = SceneAnnotator()
+    annotator = SceneAnnotator(PipelineConfig(segmenter_options=segmenter_options or {}))
     with Recording(bag) as rec:
         annotator.add_reads(rec.static_scene().reads)
         for frame in rec.frames():
@@ -80,7 +81,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--height', type=int, default=240)
     p.add_argument('--matchers', default='paper,paper-unweighted,coherent')
     p.add_argument('--jobs', type=int, default=2)
+    p.add_argument('--segmenter-option', action='append', default=[], metavar='KEY=VALUE',
+                   help='segmenter option, repeatable (e.g. max_rows=240)')
     args = p.parse_args(argv)
+    from rf_annotate_core.commands.annotate import key_values
+    from rf_annotate_core.errors import ConfigError
+
+    try:
+        seg_options = key_values(args.segmenter_option, '--segmenter-option')
+    except ConfigError as err:
+        p.error(str(err))
     from rf_annotate_core import evaluation as ev
 
     matchers = args.matchers.split(',')
@@ -93,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f'simulated {len(bags)} scenes in {time.perf_counter() - t0:.0f} s', flush=True)
         t1 = time.perf_counter()
         timings = list(pool.map(annotate, bags, [args.root / 'out'] * len(bags),
-                                [matchers] * len(bags)))
+                                [matchers] * len(bags), [seg_options] * len(bags)))
     print(f'annotated in {time.perf_counter() - t1:.0f} s '
           f'({sum(t["seconds"] for t in timings) / len(bags):.1f} s per scene)', flush=True)
     report: dict[str, Any] = {'scenes': [n for n, _ in specs], 'matchers': {}}

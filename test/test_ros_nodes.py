@@ -597,6 +597,31 @@ def test_launch_file_starts_the_four_node_executables_with_their_parameter_files
     assert 'fastdds_localhost.xml' in LAUNCH.read_text()
 
 
+def test_launched_registrar_segments_at_half_resolution_by_a_launch_argument():
+    from rf_annotate_core.segmentation import ClassicalConfig
+
+    tree = ast.parse(LAUNCH.read_text())
+    defaults = {ast.literal_eval(c.args[0]): ast.literal_eval(k.value)
+                for c in ast.walk(tree) if isinstance(c, ast.Call)
+                and getattr(c.func, 'id', '') == 'DeclareLaunchArgument'
+                for k in c.keywords if k.arg == 'default_value'
+                and isinstance(k.value, ast.Constant)}
+    options = json.loads(defaults['segmenter_options'])
+    assert options == {'max_rows': 240}
+    assert ClassicalConfig(**options).max_rows == 240
+    given = {}
+    for call in ast.walk(tree):
+        if isinstance(call, ast.Call) and getattr(call.func, 'id', '') == 'Node':
+            kw = {k.arg: k.value for k in call.keywords}
+            for item in kw['parameters'].elts:
+                if isinstance(item, ast.Dict):
+                    for key, value in zip(item.keys, item.values):
+                        given.setdefault(ast.literal_eval(kw['name']), {})[
+                            ast.literal_eval(key)] = ast.unparse(value)
+    assert given['instance_registrar']['pipeline.segmenter_options'] == \
+        "arg('segmenter_options')"
+
+
 def _flat(d, prefix=''):
     out = {}
     for k, v in d.items():

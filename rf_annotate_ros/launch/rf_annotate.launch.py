@@ -5,7 +5,10 @@
 
 Each node reads its parameters from ``share/rf_annotate_ros/config/<node>.yaml``;
 instance_registrar and matcher also read ``pipeline.yaml``, so that both use the same
-pipeline settings. The arguments below override the most common ones. The Fast DDS profile
+pipeline settings. The arguments below override the most common ones; one differs from
+the nodes' own default: ``segmenter_options`` segments frames taller than 240 rows at half
+resolution (``rf-annotate annotate --segmenter-option max_rows=240`` gives the launched
+graph's answer offline). The Fast DDS profile
 shipped with the package (shared memory with 16 MiB segments, UDP on loopback only) is used
 unless ``dds_profile:=''``: give the path of your own profile when nodes run on several
 hosts.
@@ -38,6 +41,12 @@ def generate_launch_description() -> LaunchDescription:
                               description="pose topic type: 'odometry' or 'pose_stamped'"),
         DeclareLaunchArgument('label_map', default_value='',
                               description='JSON/YAML file {EPC or prefix: class name}'),
+        DeclareLaunchArgument('segmenter_options', default_value='{"max_rows": 240}',
+                              description='instance_registrar pipeline.segmenter_options '
+                                          '(JSON): the default segments frames taller than '
+                                          '240 rows at half resolution, which keeps 640x480 '
+                                          'at 15 Hz within 50 ms on two cores; {} for full '
+                                          'resolution'),
         DeclareLaunchArgument('dds_profile',
                               default_value=os.path.join(config, 'fastdds_localhost.xml'),
                               description="Fast DDS profile; '' keeps the environment's"),
@@ -56,7 +65,8 @@ def generate_launch_description() -> LaunchDescription:
                          {'pose_type': arg('pose_type')}]),
         Node(package=PACKAGE, executable='instance_registrar', name='instance_registrar',
              output='screen',
-             parameters=[pipeline, os.path.join(config, 'instance_registrar.yaml')]),
+             parameters=[pipeline, os.path.join(config, 'instance_registrar.yaml'),
+                         {'pipeline.segmenter_options': arg('segmenter_options')}]),
         Node(package=PACKAGE, executable='matcher', name='matcher', output='screen',
              parameters=[pipeline, os.path.join(config, 'matcher.yaml'),
                          {'label_map': arg('label_map')}]),
