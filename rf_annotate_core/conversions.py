@@ -158,7 +158,8 @@ def _image_msg(stamp_ns: int, frame_id: str, encoding: str, pixels: NDArray[Any]
                factory: MessageFactory) -> Any:
     cls = factory('sensor_msgs/msg/Image')
     h, w = pixels.shape[:2]
-    raw = np.ascontiguousarray(pixels).view(np.uint8).reshape(h, -1)
+    row_bytes = w * pixels.itemsize * int(np.prod(pixels.shape[2:], dtype=np.int64))
+    raw = np.ascontiguousarray(pixels).view(np.uint8).reshape(h, row_bytes)  # also 0 x W
     data: Any = raw.reshape(-1) if _is_rosbags(cls) else _byte_array(raw)
     return cls(header=make_header(stamp_ns, frame_id, factory), height=h, width=w,
                encoding=encoding, is_bigendian=0, step=raw.shape[1], data=data)
@@ -169,7 +170,8 @@ def _byte_array(raw: NDArray[np.uint8]) -> array.array[int]:
     ``bytes``, rclpy converts element by element when it publishes (0.7 ms more per 640x480
     colour image than this one copy)."""
     out = array.array('B')
-    out.frombytes(np.ascontiguousarray(raw).data.cast('B'))
+    if raw.size:  # a memoryview with a 0 in its shape cannot be cast
+        out.frombytes(np.ascontiguousarray(raw).data.cast('B'))
     return out
 
 

@@ -187,3 +187,15 @@ def test_rclpy_images_hold_their_pixels_as_a_byte_array_that_round_trips():
     converted = cv.image_to_rgb(received)  # a copy: the pixels do not alias the message
     assert not np.shares_memory(converted, np.frombuffer(received.data, np.uint8))
     np.testing.assert_array_equal(converted, rgb[:, ::-1])
+
+
+@pytest.mark.parametrize('side', ['rosbags', 'rclpy'])
+@pytest.mark.parametrize('shape', [(0, 5), (3, 0)])
+def test_an_image_without_pixels_gets_a_message_with_its_size(side, shape, store):
+    if side == 'rclpy':
+        pytest.importorskip('sensor_msgs.msg', reason='ROS 2 message packages not installed')
+    factory = cv.rosbags_factory(store) if side == 'rosbags' else cv.rclpy_factory()
+    msg = cv.labels_to_image(np.zeros(shape, np.uint16), 1, 'cam', factory)
+    assert (msg.height, msg.width, msg.step, len(msg.data)) == (*shape, 2 * shape[1], 0)
+    rgb = cv.rgb_to_image(np.zeros((*shape, 3), np.uint8), 1, 'cam', factory)
+    assert (rgb.height, rgb.width, rgb.step, len(rgb.data)) == (*shape, 3 * shape[1], 0)
