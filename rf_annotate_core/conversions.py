@@ -97,15 +97,32 @@ def _image_rows(msg: Any, bytes_per_pixel: int, topic: str, *, copy: bool = Fals
     return rows
 
 
+def _color_encoding(msg: Any, topic: str) -> str:
+    """The colour image's encoding; MessageError unless rgb8 or bgr8."""
+    enc = str(msg.encoding)
+    if enc not in COLOR_ENCODINGS:
+        raise MessageError(f'{topic}: colour encoding {enc!r} is not supported; use rgb8 or bgr8')
+    return enc
+
+
+def _depth_bytes_per_pixel(msg: Any, topic: str) -> int:
+    """2 for 16UC1 (mm) depth, 4 for 32FC1 (m); MessageError for any other encoding."""
+    enc = str(msg.encoding)
+    if enc in ('16UC1', 'mono16'):
+        return 2
+    if enc == '32FC1':
+        return 4
+    msg_ = f'{topic}: depth encoding {enc!r} is not supported; use 16UC1 (mm) or 32FC1 (m)'
+    raise MessageError(msg_)
+
+
 def check_color_image(msg: Any, topic: str = 'image') -> tuple[int, int]:
     """(H, W) of a colour image that :func:`image_to_rgb` accepts, checked in place (no copy).
 
     Raises:
         MessageError: As :func:`image_to_rgb`.
     """
-    enc = str(msg.encoding)
-    if enc not in COLOR_ENCODINGS:
-        raise MessageError(f'{topic}: colour encoding {enc!r} is not supported; use rgb8 or bgr8')
+    _color_encoding(msg, topic)
     _image_rows(msg, 3, topic)
     return int(msg.height), int(msg.width)
 
@@ -117,41 +134,33 @@ def depth_image_has_data(msg: Any, topic: str = 'depth') -> bool:
     Raises:
         MessageError: As :func:`image_to_depth`.
     """
-    enc = str(msg.encoding)
-    if enc in ('16UC1', 'mono16'):
-        return bool(np.any(_image_rows(msg, 2, topic)))  # a nonzero byte: a nonzero pixel
-    if enc == '32FC1':
-        rows = _image_rows(msg, 4, topic)
-        metres = rows.view('>f4' if bool(msg.is_bigendian) else '<f4')
-        return bool(np.any(np.isfinite(metres) & (metres > 0)))
-    msg_ = f'{topic}: depth encoding {enc!r} is not supported; use 16UC1 (mm) or 32FC1 (m)'
-    raise MessageError(msg_)
+    size = _depth_bytes_per_pixel(msg, topic)
+    rows = _image_rows(msg, size, topic)
+    if size == 2:
+        return bool(np.any(rows))  # a nonzero byte: a nonzero pixel
+    metres = rows.view('>f4' if bool(msg.is_bigendian) else '<f4')
+    return bool(np.any(np.isfinite(metres) & (metres > 0)))
 
 
 def image_to_rgb(msg: Any, topic: str = 'image') -> NDArray[np.uint8]:
     """sensor_msgs/Image (rgb8 or bgr8) to an (H, W, 3) uint8 RGB array."""
-    enc = str(msg.encoding)
-    if enc not in COLOR_ENCODINGS:
-        raise MessageError(f'{topic}: colour encoding {enc!r} is not supported; use rgb8 or bgr8')
+    enc = _color_encoding(msg, topic)
     rgb = _image_buffer(msg, 3, topic).reshape(int(msg.height), int(msg.width), 3)
     return np.ascontiguousarray(rgb[..., ::-1] if enc == 'bgr8' else rgb)
 
 
 def image_to_depth(msg: Any, topic: str = 'depth') -> NDArray[np.float32]:
     """sensor_msgs/Image depth (16UC1 mm or 32FC1 m) to (H, W) float32 metres, 0 = no data."""
-    enc = str(msg.encoding)
+    size = _depth_bytes_per_pixel(msg, topic)
     h, w = int(msg.height), int(msg.width)
     big = bool(msg.is_bigendian)
-    if enc in ('16UC1', 'mono16'):
+    if size == 2:
         raw = _image_buffer(msg, 2, topic).copy().view('>u2' if big else '<u2').reshape(h, w)
         return raw.astype(np.float32) * np.float32(1e-3)
-    if enc == '32FC1':
-        raw32 = _image_buffer(msg, 4, topic).copy().view('>f4' if big else '<f4').reshape(h, w)
-        d = raw32.astype(np.float32)
-        d[~np.isfinite(d) | (d < 0)] = 0.0
-        return d
-    msg_ = f'{topic}: depth encoding {enc!r} is not supported; use 16UC1 (mm) or 32FC1 (m)'
-    raise MessageError(msg_)
+    raw32 = _image_buffer(msg, 4, topic).copy().view('>f4' if big else '<f4').reshape(h, w)
+    d = raw32.astype(np.float32)
+    d[~np.isfinite(d) | (d < 0)] = 0.0
+    return d
 
 
 def _image_msg(stamp_ns: int, frame_id: str, encoding: str, pixels: NDArray[Any],
@@ -530,22 +539,19 @@ def frame_record_from_msg(msg: Any, index: int,
     Raises:
         MessageError: The label image or a cloud is malformed.
     """
-    return frame_labels_and_record(msg, index, topic)[1]
+    from rf_annotate_core.pipeline import FrameRecord
 
-
-def frame_labels_and_record(msg: Any, index: int,
-                            topic: str = '/rf_annotate/frame_instances',
-                            ) -> tuple[NDArray[np.uint16], FrameRecord]:
-    """Like :func:`frame_record_from_msg`, also giving the decoded (H, W) label image (which
-    the record keeps compressed)."""
     labels, instances = frame_labels_and_instances(msg, topic)
-    return labels, frame_record_of(msg, labels, instances, index)
+    return FrameRecord.of_labels(labels, index=index, stamp_ns=stamp_to_ns(msg.header.stamp),
+                                 instances=instances,
+                                 t_world_camera=pose_to_matrix(msg.camera_pose),
+                                 t_world_antenna=pose_to_matrix(msg.antenna_pose))
 
 
 def frame_labels_and_instances(msg: Any, topic: str = '/rf_annotate/frame_instances',
                                ) -> tuple[NDArray[np.uint16], tuple[FrameInstance, ...]]:
     """The (H, W) label image and the instances of rf_annotate_msgs/FrameInstances: what a
-    frame's mask is painted from, before :func:`frame_record_of` compresses the labels.
+    frame's mask is painted from, before a record compresses the labels.
 
     Raises:
         MessageError: The label image or a cloud is malformed.
@@ -559,18 +565,6 @@ def frame_labels_and_instances(msg: Any, topic: str = '/rf_annotate/frame_instan
                       centroid=np.array([m.centroid.x, m.centroid.y, m.centroid.z]),
                       pixel_count=int(m.pixel_count)) for m in msg.instances)
     return labels, instances
-
-
-def frame_record_of(msg: Any, labels: NDArray[np.uint16], instances: tuple[FrameInstance, ...],
-                    index: int) -> FrameRecord:
-    """The :class:`FrameRecord` of a FrameInstances message from its decoded labels and
-    instances (:func:`frame_labels_and_instances`)."""
-    from rf_annotate_core.pipeline import FrameRecord
-
-    return FrameRecord.of_labels(labels, index=index, stamp_ns=stamp_to_ns(msg.header.stamp),
-                                 instances=instances,
-                                 t_world_camera=pose_to_matrix(msg.camera_pose),
-                                 t_world_antenna=pose_to_matrix(msg.antenna_pose))
 
 
 def tracks_msg(tracks: Sequence[Track], *, stamp_ns: int, world_frame: str, frames: int,
