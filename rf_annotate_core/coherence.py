@@ -44,7 +44,8 @@ surface): points of the cloud are ranked by the quadratic drop (q - p*)^T I (q -
 the best few evaluated exactly. The score of a pair is the log-likelihood ratio
 LLR_kj = LL_k - LL(p*) <= 0, a model comparison against "the tag is somewhere else". The
 assignment maximises the sum of LLRs with the Hungarian algorithm over the tracks plus one
-"on no track" option per tag at ``-distractor_llr``: a distractor tag, whose reads fit a
+"on no track" option per tag at ``-distractor_llr`` (less for a tag with fewer than
+``distractor_reads`` reads, in proportion): a distractor tag, whose reads fit a
 place no track reaches far better than any track, stays unmatched instead of stealing a
 track. The confidence of a pair is the posterior probability of the chosen assignment
 against its best rival without that pair (another track, another tag, or none), from
@@ -120,6 +121,12 @@ class CoherenceConfig:
             the cue only helps a reader whose rate falls off sharply behind a tag.
         distractor_llr: Log-likelihood ratio of the free position over the best track above
             which a tag is on no track (stays unmatched).
+        distractor_reads: Reads from which a tag's "on no track" score is the full
+            ``-distractor_llr``; a tag with n fewer reads scores it at -distractor_llr * n /
+            distractor_reads. A wrong place costs LL about in proportion to the reads, so a
+            tag read a few dozen times cannot show a track is wrong for it, and should not
+            hold a track against a tag read hundreds of times that fits it a little worse;
+            0 gives every tag the full score.
         min_informative_reads: Fewest reads in counted stretches for a tag to be matched.
         temperature: Divides log-likelihood differences in the confidence (>= 1: reads are
             not independent).
@@ -153,6 +160,7 @@ class CoherenceConfig:
     normal_neighbours: int = 12
     back_floor: float = 1.0
     distractor_llr: float = 60.0
+    distractor_reads: float = 150.0
     min_informative_reads: float = 20.0
     temperature: float = 4.0
     full_tracks: int = 6
@@ -173,6 +181,9 @@ class CoherenceConfig:
             msg = (f'CoherenceConfig needs surface_tolerance_m >= 0, distractor_llr > 0 and '
                    f'temperature > 0, got {self.surface_tolerance_m}, {self.distractor_llr}, '
                    f'{self.temperature}')
+            raise ConfigError(msg)
+        if self.distractor_reads < 0:
+            msg = f'CoherenceConfig.distractor_reads must be >= 0, got {self.distractor_reads}'
             raise ConfigError(msg)
         if self.stretch_cap < 0 or self.reference_slopes < 2:
             msg = (f'CoherenceConfig needs stretch_cap >= 0 and reference_slopes >= 2, got '
@@ -711,14 +722,15 @@ def fit_tag(ev: TagEvidence, surfaces: list[TrackSurface], candidates: list[Floa
 
 # --- assignment ------------------------------------------------------------------------------
 
-def assign_with_none(llr: FloatArray, allowed: NDArray[np.bool_], none_score: float,
+def assign_with_none(llr: FloatArray, allowed: NDArray[np.bool_],
+                     none_score: float | NDArray[np.floating],
                      ) -> tuple[list[tuple[int, int]], float]:
     """Best one-to-one assignment of tags to tracks or to "no track", and its total score.
 
     Args:
         llr: (K, M) pair scores (higher is better).
         allowed: (K, M) pairs that may be assigned.
-        none_score: Score of leaving a tag unmatched.
+        none_score: Score of leaving a tag unmatched: one for all tags, or (M,) one per tag.
 
     Returns:
         The (track, tag) pairs chosen and the total score (pairs plus unmatched tags).
@@ -726,17 +738,29 @@ def assign_with_none(llr: FloatArray, allowed: NDArray[np.bool_], none_score: fl
     k, m = llr.shape
     if m == 0:
         return [], 0.0
-    forbidden = none_score - 1e6
+    none = np.broadcast_to(np.asarray(none_score, dtype=np.float64), (m,))
+    forbidden = float(none.min()) - 1e6
     big = np.full((k + m, m), forbidden)
     big[:k] = np.where(allowed, llr, forbidden)
-    big[k + np.arange(m), np.arange(m)] = none_score
+    big[k + np.arange(m), np.arange(m)] = none
     rows, cols = linear_sum_assignment(big, maximize=True)
     pairs = [(int(r), int(c)) for r, c in zip(rows, cols) if r < k and allowed[r, c]]
-    total = sum(float(llr[r, c]) for r, c in pairs) + none_score * (m - len(pairs))
+    unmatched = np.ones(m, dtype=bool)
+    unmatched[[c for _, c in pairs]] = False
+    total = sum(float(llr[r, c]) for r, c in pairs) + float(none[unmatched].sum())
     return pairs, total
 
 
-def pair_confidence(llr: FloatArray, allowed: NDArray[np.bool_], none_score: float,
+def none_scores(n_reads: NDArray[np.floating], config: CoherenceConfig) -> FloatArray:
+    """(M,) score of leaving each tag on no track (see ``CoherenceConfig.distractor_reads``)."""
+    n = np.asarray(n_reads, dtype=np.float64)
+    if config.distractor_reads <= 0:
+        return np.full(n.shape, -config.distractor_llr)
+    return -config.distractor_llr * np.minimum(1.0, n / config.distractor_reads)
+
+
+def pair_confidence(llr: FloatArray, allowed: NDArray[np.bool_],
+                    none_score: float | NDArray[np.floating],
                     total: float, pair: tuple[int, int], temperature: float) -> float:
     """Posterior of the chosen assignment against its best rival without ``pair``.
 
@@ -796,7 +820,7 @@ class CoherentMatcher:
         usable = s.n_reads >= cfg.min_informative_reads
         allowed = np.isfinite(s.llr) & usable[None, :]
         llr = np.where(allowed, s.llr, 0.0)
-        none = -cfg.distractor_llr
+        none = none_scores(s.n_reads, cfg)
         chosen, total = assign_with_none(llr, allowed, none) if k and m else ([], 0.0)
         pairs = [Assignment(i, j, float(llr[i, j]), float(s.coherence[i, j]),
                             pair_confidence(llr, allowed, none, total, (i, j), cfg.temperature))
@@ -811,7 +835,7 @@ class CoherentMatcher:
                 continue
             if not allowed[:, j].any():
                 tag_reason[j] = REASON_NO_READS if s.n_reads[j] == 0 else REASON_NO_OVERLAP
-            elif llr[:, j].max() < none:
+            elif llr[:, j].max() < none[j]:
                 tag_reason[j] = REASON_NO_TRACK
             else:
                 tag_reason[j] = REASON_LOST
@@ -819,7 +843,7 @@ class CoherentMatcher:
             pairs=tuple(sorted(pairs, key=lambda p: p.track_index)),
             unmatched_tracks=tuple(Unmatched(i, r) for i, r in sorted(track_reason.items())),
             unmatched_tags=tuple(Unmatched(j, r) for j, r in sorted(tag_reason.items())),
-            reward_matrix=np.where(allowed, s.llr, none), normalised_matrix=s.coherence,
+            reward_matrix=np.where(allowed, s.llr, none[None, :]), normalised_matrix=s.coherence,
             weights=inputs.weights, delta_s_x=inputs.delta_s_x, delta_s_y=inputs.delta_s_y,
             matcher=self.name)
 
@@ -827,7 +851,7 @@ class CoherentMatcher:
 __all__ = [
     'REASON_BELOW', 'REASON_NO_TRACK', 'CoherenceConfig', 'CoherenceScores', 'CoherentMatcher',
     'TagEvidence', 'TagFit', 'TrackSurface', 'assign_with_none', 'candidate_points',
-    'cap_level', 'coherence_at', 'estimate_kappa', 'fit_tag', 'log_likelihood',
+    'cap_level', 'coherence_at', 'estimate_kappa', 'fit_tag', 'log_likelihood', 'none_scores',
     'orientation_log_likelihood', 'pair_confidence', 'prepare_tag', 'refine_position',
     'search_grid', 'track_surface',
 ]

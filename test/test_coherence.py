@@ -15,6 +15,7 @@ from rf_annotate_core.coherence import (
     _segments,
     assign_with_none,
     log_likelihood,
+    none_scores,
     pair_confidence,
     prepare_tag,
     search_grid,
@@ -194,6 +195,51 @@ def test_confidence_is_the_posterior_against_the_best_rival_assignment():
     assert conf == pytest.approx(1.0 / (1.0 + np.exp(-2.0)))
 
 
+def test_a_tag_with_few_reads_scores_no_track_in_proportion_to_them():
+    cfg = CoherenceConfig(distractor_llr=60.0, distractor_reads=300.0)
+    assert none_scores(np.array([0.0, 30.0, 150.0, 300.0, 2000.0]), cfg) == pytest.approx(
+        [0.0, -6.0, -30.0, -60.0, -60.0])
+    flat = dataclasses.replace(cfg, distractor_reads=0.0)
+    assert none_scores(np.array([30.0, 2000.0]), flat) == pytest.approx([-60.0, -60.0])
+    # one track wanted by a tag that fits it a little worse and a tag with little evidence
+    llr = np.array([[-20.0, -0.5]])
+    allowed = np.ones((1, 2), bool)
+    assert assign_with_none(llr, allowed, -60.0) == ([(0, 1)], pytest.approx(-60.5))
+    pairs, total = assign_with_none(llr, allowed, np.array([-60.0, -9.0]))
+    assert pairs == [(0, 0)]
+    assert total == pytest.approx(-29.0)
+
+
+@pytest.mark.parametrize('seed', [5, 6, 7, 8, 9])
+def test_a_tag_read_a_few_dozen_times_does_not_take_a_track_from_its_tag(seed):
+    """Fixed channel: the track's tag sits 6 mm beyond the cloud's surface tolerance (LLR -12
+    to -24 measured), a second tag on the cloud is read 5 times a second (47-49 counted reads,
+    LLR > -1). With the full "no track" score for both, the second takes the track."""
+    rng = np.random.default_rng(seed)
+    stamps = T0 + np.round(np.arange(150) * 1e9 / FPS).astype(np.int64)
+    antenna = antenna_path(150)
+    own = hopping_reads(rng, (TRACKS[0] + [0.036, -0.03, 0.01])[None], stamps, antenna,
+                        fixed_channel=True)
+    weak = hopping_reads(rng, on_face(TRACKS[0])[None], stamps, antenna, rate_hz=5.0,
+                         fixed_channel=True)
+    weak = dataclasses.replace(weak, epc=np.full(weak.epc.shape, 'E20000000000000000001111'))
+    inputs = build_match_inputs(
+        track_ids=[1, 2, 3], track_centroids=TRACKS,
+        track_points=[cube_cloud(c, seed=i) for i, c in enumerate(TRACKS)],
+        antenna_positions=antenna, frame_stamps_ns=stamps,
+        reads=TagReads.concatenate([own, weak]))
+    assert inputs.epcs[1] == 'E20000000000000000001111'
+    scores = CoherentMatcher().scores(inputs)
+    assert scores.n_reads[1] < 60 < 500 < scores.n_reads[0]
+    assert scores.llr[0, 1] > -2.0 > -10.0 > scores.llr[0, 0] > -CoherenceConfig().distractor_llr
+    result = CoherentMatcher().match(inputs, MatchConfig())
+    assert [(p.track_index, p.tag_index) for p in result.pairs] == [(0, 0)]
+    assert result.pairs[0].confidence > 0.9
+    flat = CoherentMatcher(config=CoherenceConfig(distractor_reads=0.0))
+    assert [(p.track_index, p.tag_index) for p in flat.match(inputs, MatchConfig()).pairs] == [
+        (0, 1)]
+
+
 def test_search_grid_spans_the_tracks_and_the_margin():
     cfg = CoherenceConfig(free_grid_m=0.1, free_margin_m=0.2)
     grid = search_grid([np.zeros((1, 3))], np.zeros((1, 3)), cfg)
@@ -218,6 +264,7 @@ def test_scenes_without_tracks_or_tags_match_nothing():
     ({'temperature': 0.0}, 'temperature'),
     ({'stretch_cap': -1.0}, 'stretch_cap'),
     ({'reference_slopes': 1}, 'reference_slopes'),
+    ({'distractor_reads': -1.0}, 'distractor_reads'),
 ])
 def test_invalid_configuration_is_refused_with_the_bad_value(kwargs, match):
     with pytest.raises(ConfigError, match=match):
