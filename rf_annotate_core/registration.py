@@ -130,6 +130,17 @@ class RegistrationConfig:
             one's points ...
         handover_max_together: ... and were seen in the same frame in at most this share of
             the frames of the less seen one are one object whose candidate was started again.
+        enclosed_fraction: A final candidate with at least this share of its points inside a
+            larger one's convex hull (give or take enclosed_tolerance_m) ...
+        enclosed_tolerance_m: ... (m) ...
+        enclosed_max_seen: ... and seen in at most this share of the other's frames is a
+            fragment of it (solid objects do not overlap): a piece of a face that only showed
+            beside an occluder, or a side only seen from a few places.
+        beside_together: A final candidate lying on a larger one's surface that was seen as an
+            instance of its own beside it in at least this share of its frames ...
+        beside_seen: ... and in at least this share as many frames as the larger one is
+            another object, not a fragment: a neighbour that the larger one took in where the
+            two were segmented as one; neither is merged or dropped. 0 turns this off.
         drop_after_frames: A candidate seen in fewer than ``min_seen_frames`` frames and missed
             in this many frames where it should have been visible is forgotten while streaming
             (it could no longer reach ``min_visible_fraction``); 0 keeps every candidate.
@@ -163,6 +174,8 @@ class RegistrationConfig:
     enclosed_fraction: float = 0.5
     enclosed_tolerance_m: float = 0.015
     enclosed_max_seen: float = 0.5
+    beside_together: float = 0.5
+    beside_seen: float = 0.5
     drop_after_frames: int = 30
     seed: int = 0
     brute_force: bool = False
@@ -188,7 +201,8 @@ class RegistrationConfig:
         fractions = ('chamfer_trim', 'min_visible_fraction', 'visible_point_fraction',
                      'min_inlier_fraction', 'max_conflict_fraction',
                      'min_reverse_inlier_fraction', 'handover_overlap', 'handover_max_together',
-                     'min_part_inlier_fraction', 'enclosed_fraction', 'enclosed_max_seen')
+                     'min_part_inlier_fraction', 'enclosed_fraction', 'enclosed_max_seen',
+                     'beside_together', 'beside_seen')
         for name in fractions:
             value = getattr(self, name)
             if not 0.0 <= value < 1.0 + (name != 'chamfer_trim'):
@@ -836,7 +850,8 @@ def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
     while k < len(out):
         big = out[k]
         tree = cfg.index(big.points)
-        parts = [t for t in out[k + 1:] if _on_surface(t, big, tree, cfg)]
+        parts = [t for t in out[k + 1:]
+                 if not _seen_beside(t, big, cfg) and _on_surface(t, big, tree, cfg)]
         if not parts:
             k += 1
             continue
@@ -846,6 +861,16 @@ def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
         else:
             del out[k]
     return out
+
+
+def _seen_beside(part: Track, big: Track, cfg: RegistrationConfig) -> bool:
+    """Whether ``part`` was seen as an instance of its own beside ``big`` often enough to be
+    another object (in ``beside_together`` of its frames and ``beside_seen`` of big's)."""
+    if cfg.beside_together <= 0.0:
+        return False
+    together = np.intersect1d(part.frame_indices, big.frame_indices).size
+    return (together >= cfg.beside_together * part.seen_count
+            and part.seen_count >= cfg.beside_seen * big.seen_count)
 
 
 def _on_surface(part: Track, big: Track, tree: SpatialIndex, cfg: RegistrationConfig) -> bool:

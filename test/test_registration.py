@@ -25,6 +25,7 @@ from rf_annotate_core.registration import (
     Track,
     backproject_instances,
     chamfer_distance,
+    final_tracks,
     voxel_downsample,
 )
 from rf_annotate_core.types import RGBDFrame
@@ -234,6 +235,44 @@ def test_two_objects_segmented_as_one_in_a_few_frames_stay_two_tracks() -> None:
     tracks = reg.tracks()
     assert sorted(nearest_object(t) for t in tracks) == [1, 2, 3]
     assert {t.seen_count for t in tracks} == {17, 20}
+
+
+def cube_surface(centre: tuple[float, float, float], side: float, spacing: float = 0.004,
+                 ) -> NDArray[np.float64]:
+    """Grid points on the six faces of an axis-aligned cube (m)."""
+    g = np.arange(-side / 2, side / 2 + 1e-9, spacing)
+    a, b = (m.ravel() for m in np.meshgrid(g, g))
+    faces = []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            f = np.zeros((a.size, 3))
+            f[:, axis] = sign * side / 2
+            f[:, [k for k in range(3) if k != axis]] = np.stack([a, b], axis=1)
+            faces.append(f)
+    return np.unique(np.concatenate(faces), axis=0) + np.asarray(centre)
+
+
+def track_of(track_id: int, points: NDArray[np.float64], frames: range) -> Track:
+    idx = np.asarray(frames, dtype=np.int64)
+    return Track(track_id, points, points.mean(axis=0), idx,
+                 np.repeat(points.mean(axis=0)[None], idx.size, axis=0), idx.size, idx.size)
+
+
+@pytest.mark.parametrize(('neighbour_frames', 'kept'), [(range(4, 28), 2), (range(10, 16), 1)])
+def test_a_neighbour_the_larger_track_took_in_stays_its_own_track_when_seen_beside_it(
+        neighbour_frames: range, kept: int) -> None:
+    """A 12 cm box seen in 30 frames whose cloud also holds a touching 5 cm cube (the two
+    were segmented as one in some frames), and the cube's own track. Seen beside the box in
+    24 frames, the cube is another object; seen in 6, it is a fragment and is merged."""
+    box = cube_surface((0.0, 0.0, 0.06), 0.12)
+    cube = cube_surface((0.085, 0.0, 0.025), 0.05)
+    big = track_of(1, np.concatenate([box, cube]), range(30))
+    small = track_of(2, cube, neighbour_frames)
+    tracks = final_tracks([big, small], RegistrationConfig())
+    assert len(tracks) == kept
+    assert tracks[0].track_id == 1
+    # with the guard off the cube is always folded into the box's track
+    assert len(final_tracks([big, small], RegistrationConfig(beside_together=0.0))) == 1
 
 
 def test_an_object_first_seen_on_the_far_side_of_the_sweep_gets_its_own_track() -> None:

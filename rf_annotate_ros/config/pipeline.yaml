@@ -79,6 +79,13 @@
         # objects do not overlap): a piece of a face that only showed beside an occluder, or a
         # side only seen from a few places.
         enclosed_max_seen: 0.5
+        # A final candidate lying on a larger one's surface that was seen as an instance of its
+        # own beside it in at least this share of its frames ...
+        beside_together: 0.5
+        # ... and in at least this share as many frames as the larger one is another object, not a
+        # fragment: a neighbour that the larger one took in where the two were segmented as one;
+        # neither is merged or dropped. 0 turns this off.
+        beside_seen: 0.5
         # A candidate seen in fewer than ``min_seen_frames`` frames and missed in this many frames
         # where it should have been visible is forgotten while streaming (it could no longer reach
         # ``min_visible_fraction``); 0 keeps every candidate.
