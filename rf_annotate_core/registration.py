@@ -141,6 +141,10 @@ class RegistrationConfig:
         beside_seen: ... and in at least this share as many frames as the larger one is
             another object, not a fragment: a neighbour that the larger one took in where the
             two were segmented as one; neither is merged or dropped. 0 turns this off.
+        restart_share: A larger candidate with parts on its surface that were seen more often
+            than it is dropped as several objects segmented as one, unless the most seen part
+            covers at least this share of its points: then it is that object seen again after
+            it was lost, and the parts are merged into it.
         drop_after_frames: A candidate seen in fewer than ``min_seen_frames`` frames and missed
             in this many frames where it should have been visible is forgotten while streaming
             (it could no longer reach ``min_visible_fraction``); 0 keeps every candidate.
@@ -176,6 +180,7 @@ class RegistrationConfig:
     enclosed_max_seen: float = 0.5
     beside_together: float = 0.5
     beside_seen: float = 0.5
+    restart_share: float = 0.5
     drop_after_frames: int = 30
     seed: int = 0
     brute_force: bool = False
@@ -202,7 +207,7 @@ class RegistrationConfig:
                      'min_inlier_fraction', 'max_conflict_fraction',
                      'min_reverse_inlier_fraction', 'handover_overlap', 'handover_max_together',
                      'min_part_inlier_fraction', 'enclosed_fraction', 'enclosed_max_seen',
-                     'beside_together', 'beside_seen')
+                     'beside_together', 'beside_seen', 'restart_share')
         for name in fractions:
             value = getattr(self, name)
             if not 0.0 <= value < 1.0 + (name != 'chamfer_trim'):
@@ -843,7 +848,11 @@ def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
     A track whose points all lie on a larger track's surface is either a fragment of that
     object (the larger one was seen at least as often: merge the fragment into it) or the
     larger one is several objects segmented as one (a part was seen on its own more often:
-    drop the larger one).
+    drop the larger one), unless that part covers most of the larger one (``restart_share``):
+    then it is the same object, seen again after its first track was lost, and they merge.
+    A track seen as an instance of its own beside the larger one in most of its frames is a
+    neighbour whose surface the larger one took in (``beside_together``, ``beside_seen``):
+    it is no part of it.
     """
     out = sorted(tracks, key=lambda t: -t.points.shape[0])
     k = 0
@@ -855,12 +864,20 @@ def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
         if not parts:
             k += 1
             continue
-        if big.seen_count >= max(p.seen_count for p in parts):
+        most_seen = max(parts, key=lambda p: p.seen_count)
+        if (big.seen_count >= most_seen.seen_count
+                or _covered_share(big, most_seen, cfg) >= cfg.restart_share):
             out = _fold_into(out, k, parts, cfg)
             k += 1
         else:
             del out[k]
     return out
+
+
+def _covered_share(big: Track, part: Track, cfg: RegistrationConfig) -> float:
+    """Share of ``big``'s points that lie on ``part``'s cloud (within the inlier distance)."""
+    dist = nearest_distances(big.points, cfg.index(part.points), 4 * cfg.inlier_distance_m)
+    return float(np.mean(dist < cfg.inlier_distance_m))
 
 
 def _seen_beside(part: Track, big: Track, cfg: RegistrationConfig) -> bool:

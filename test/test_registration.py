@@ -275,6 +275,28 @@ def test_a_neighbour_the_larger_track_took_in_stays_its_own_track_when_seen_besi
     assert len(final_tracks([big, small], RegistrationConfig(beside_together=0.0))) == 1
 
 
+def test_a_larger_track_its_more_often_seen_part_covers_is_the_same_object_seen_again() -> None:
+    """The whole cube seen in 60 frames, then only four of its faces in 140 more: one object,
+    every face kept. A track of two cubes seen in 60 frames, then each cube on its own more
+    often: two objects segmented as one, the joint track is dropped."""
+    cube = cube_surface((0.0, 0.0, 0.04), 0.08)
+    sides = cube[np.abs(cube[:, 2] - 0.04) < 0.04 - 1e-9]
+    whole = track_of(1, cube, range(60))
+    tracks = final_tracks([whole, track_of(2, sides, range(60, 200))], RegistrationConfig())
+    assert len(tracks) == 1
+    assert tracks[0].points[:, 2].max() == pytest.approx(0.08, abs=0.003)
+    dropped = final_tracks([whole, track_of(2, sides, range(60, 200))],
+                           RegistrationConfig(restart_share=1.0))
+    assert len(dropped) == 1
+    assert dropped[0].points[:, 2].max() < 0.08 - 0.003
+    small = cube_surface((0.0, 0.0, 0.03), 0.06)
+    large = cube_surface((0.2, 0.0, 0.05), 0.10)
+    joint = track_of(1, np.concatenate([small, large]), range(60))
+    kept = final_tracks([joint, track_of(2, small, range(60, 200)),
+                         track_of(3, large, range(60, 190))], RegistrationConfig())
+    assert sorted(t.track_id for t in kept) == [2, 3]
+
+
 def test_an_object_first_seen_on_the_far_side_of_the_sweep_gets_its_own_track() -> None:
     scene = Tabletop([*OBJECTS, Box((0.05, 0.05, 0.12), (0.3, -0.3), YELLOW)])
     reg = InstanceRegistrar()

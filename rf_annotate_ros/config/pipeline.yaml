@@ -86,6 +86,11 @@
         # fragment: a neighbour that the larger one took in where the two were segmented as one;
         # neither is merged or dropped. 0 turns this off.
         beside_seen: 0.5
+        # A larger candidate with parts on its surface that were seen more often than it is
+        # dropped as several objects segmented as one, unless the most seen part covers at least
+        # this share of its points: then it is that object seen again after it was lost, and the
+        # parts are merged into it.
+        restart_share: 0.5
         # A candidate seen in fewer than ``min_seen_frames`` frames and missed in this many frames
         # where it should have been visible is forgotten while streaming (it could no longer reach
         # ``min_visible_fraction``); 0 keeps every candidate.
