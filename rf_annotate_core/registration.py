@@ -785,12 +785,10 @@ def _handover(a: Track, b: Track, cfg: RegistrationConfig) -> bool:
     if together > cfg.handover_max_together * min(a.seen_count, b.seen_count):
         return False
     small, big = sorted((a, b), key=lambda t: t.points.shape[0])
-    bound = 4 * cfg.inlier_distance_m
     if box_gap(small.points.min(0), small.points.max(0), big.points.min(0),
-                big.points.max(0)) > bound:
+                big.points.max(0)) > 4 * cfg.inlier_distance_m:
         return False
-    dist = nearest_distances(small.points, cfg.index(big.points), bound)
-    return float(np.mean(dist < cfg.inlier_distance_m)) >= cfg.handover_overlap
+    return _share_on(small, big, cfg) >= cfg.handover_overlap
 
 
 def _merge_enclosed(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
@@ -866,7 +864,7 @@ def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
             continue
         most_seen = max(parts, key=lambda p: p.seen_count)
         if (big.seen_count >= most_seen.seen_count
-                or _covered_share(big, most_seen, cfg) >= cfg.restart_share):
+                or _share_on(big, most_seen, cfg) >= cfg.restart_share):
             out = _fold_into(out, k, parts, cfg)
             k += 1
         else:
@@ -874,9 +872,9 @@ def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
     return out
 
 
-def _covered_share(big: Track, part: Track, cfg: RegistrationConfig) -> float:
-    """Share of ``big``'s points that lie on ``part``'s cloud (within the inlier distance)."""
-    dist = nearest_distances(big.points, cfg.index(part.points), 4 * cfg.inlier_distance_m)
+def _share_on(track: Track, other: Track, cfg: RegistrationConfig) -> float:
+    """Share of ``track``'s points that lie on ``other``'s cloud (within the inlier distance)."""
+    dist = nearest_distances(track.points, cfg.index(other.points), 4 * cfg.inlier_distance_m)
     return float(np.mean(dist < cfg.inlier_distance_m))
 
 
