@@ -42,7 +42,9 @@ candidates on every track, with its Fisher information I. A track's value LL_k i
 LL over positions within ``surface_tolerance_m`` of its cloud (the tag lies on the object's
 surface): points of the cloud are ranked by the quadratic drop (q - p*)^T I (q - p*) / 2 and
 the best few evaluated exactly. The score of a pair is the log-likelihood ratio
-LLR_kj = LL_k - LL(p*) <= 0, a model comparison against "the tag is somewhere else". The
+LLR_kj = LL_k - LL(p*) <= 0, a model comparison against "the tag is somewhere else", plus
+the facing term of :mod:`rf_annotate_core.facing` (<= 0): a tag whose RSSI says its face
+points into the track at its best place there costs up to that log-likelihood. The
 assignment maximises the sum of LLRs with the Hungarian algorithm over the tracks plus one
 "on no track" option per tag at ``-distractor_llr`` (less for a tag with fewer than
 ``distractor_reads`` reads, in proportion): a distractor tag, whose reads fit a
@@ -67,6 +69,7 @@ from scipy.spatial import cKDTree
 from scipy.special import i0e
 
 from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.facing import FacingConfig, FacingEvidence, facing_evidence, facing_penalty
 from rf_annotate_core.matching import (
     REASON_BELOW,
     REASON_LOST,
@@ -142,6 +145,9 @@ class CoherenceConfig:
             0 turns the cap off.
         reference_slopes: Phase rates tried for that best linear trend, spread evenly over
             +-(the antenna's top speed) x k_i.
+        facing: The RSSI facing term (:mod:`rf_annotate_core.facing`): a pair whose tag,
+            by its RSSI, faces into the track costs up to its log-likelihood; weight 0 turns
+            it off.
     """
 
     candidate_voxel_m: float = 0.02
@@ -167,6 +173,7 @@ class CoherenceConfig:
     rank_candidates: int = 8
     stretch_cap: float = 6.0
     reference_slopes: int = 121
+    facing: FacingConfig = field(default_factory=FacingConfig)
 
     def __post_init__(self) -> None:
         if self.candidate_voxel_m <= 0 or self.max_candidates < 1 or self.segment_s <= 0:
@@ -207,6 +214,8 @@ class TagEvidence:
         n_segments: Number of stretches S.
         time_s: (N,) time of each read from the middle of its stretch (s).
         max_rate: (S,) top phase rate in each stretch, k x the antenna's top speed (rad/s).
+        facing: The RSSI of all the tag's reads in the frames' span (stretches too short
+            for the phase included), in bins, for the facing term (None: no usable RSSI).
     """
 
     antenna: FloatArray
@@ -216,6 +225,7 @@ class TagEvidence:
     n_segments: int
     time_s: FloatArray = field(default_factory=lambda: np.zeros(0))
     max_rate: FloatArray = field(default_factory=lambda: np.zeros(0))
+    facing: FacingEvidence | None = None
     _references: dict[tuple[float, float, int], FloatArray] = field(
         default_factory=dict, compare=False, repr=False)
 
@@ -265,16 +275,19 @@ class CoherenceScores:
     """Scores of all K x M pairs.
 
     Attributes:
-        llr: (K, M) log-likelihood ratio of track k against tag j's free position (<= 0).
+        llr: (K, M) log-likelihood ratio of track k against tag j's free position (<= 0),
+            the facing term included.
         coherence: (K, M) robust mean cos of the residual at the track's best position.
         n_reads: (M,) reads in counted stretches per tag.
         fits: The M tag fits (None for a tag without usable reads).
+        facing: (K, M) the facing term of each pair (<= 0), part of ``llr``.
     """
 
     llr: FloatArray
     coherence: FloatArray
     n_reads: FloatArray
     fits: tuple[TagFit | None, ...] = field(default_factory=tuple)
+    facing: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
 
 
 # --- evidence --------------------------------------------------------------------------------
@@ -390,16 +403,19 @@ def prepare_tag(inputs: MatchInputs, tag_index: int, config: CoherenceConfig) ->
     index = np.full(counts.size, -1, dtype=np.int64)
     index[kept] = np.arange(kept.size)
     keep = index[seg] >= 0 if seg.size else np.zeros(0, bool)
-    ant = _antenna_at(inputs, sel.stamp_ns[keep])
+    ant_all = _antenna_at(inputs, sel.stamp_ns)
+    t_all = (sel.stamp_ns - stamps[0]).astype(np.float64) * 1e-9
+    ant, t = ant_all[keep], t_all[keep]
     segment, n_seg = index[seg[keep]], int(kept.size)
-    t = (sel.stamp_ns[keep] - stamps[0]).astype(np.float64) * 1e-9
     n_per = np.maximum(np.bincount(segment, minlength=n_seg), 1)
     middle = np.bincount(segment, t, n_seg) / n_per
     k_top = np.zeros(n_seg)
     np.maximum.at(k_top, segment, turns[keep])
+    facing = (facing_evidence(ant_all, sel.rssi, seg, t_all, config.facing)
+              if config.facing.weight > 0 else None)
     return TagEvidence(ant, np.asarray(angle[keep], np.float64),
                        np.asarray(turns[keep], np.float64), segment, n_seg,
-                       t - middle[segment], k_top * _top_speed(inputs))
+                       t - middle[segment], k_top * _top_speed(inputs), facing)
 
 
 def _top_speed(inputs: MatchInputs) -> float:
@@ -795,6 +811,9 @@ class CoherentMatcher:
         cands = [candidate_points(clouds[i], inputs.track_centroids[i], self.config)
                  for i in range(k)]
         grid = search_grid(clouds, inputs.track_centroids, self.config)
+        centroids = np.asarray(inputs.track_centroids, np.float64).reshape(-1, 3)
+        look = centroids.mean(axis=0) if k else np.zeros(3)
+        facing = np.zeros((k, m))
         for j in range(m):
             ev = prepare_tag(inputs, j, self.config)
             n_reads[j] = ev.n_reads
@@ -802,10 +821,12 @@ class CoherentMatcher:
             fits.append(fit)
             if fit is None:
                 continue
-            llr[:, j] = fit.llr
             for i in range(k):
+                facing[i, j] = facing_penalty(ev.facing, fit.track_position[i], centroids[i],
+                                              look, self.config.facing)
                 coh[i, j] = coherence_at(ev, fit.track_position[i], fit.kappa, self.config)
-        return CoherenceScores(llr, coh, n_reads, tuple(fits))
+            llr[:, j] = fit.llr + facing[:, j]
+        return CoherenceScores(llr, coh, n_reads, tuple(fits), facing)
 
     def score_matrix(self, inputs: MatchInputs) -> tuple[FloatArray, FloatArray]:
         """(K, M) log-likelihood ratios and (M,) reads per tag."""
