@@ -25,17 +25,20 @@ Multipath bumps bias the phase smoothly for up to a second, on every channel ali
 tag on a face the camera never saw sits a few cm from its track's cloud. Within a 0.2-0.4 s
 dwell of a hopping reader either looks like motion, so a read-level outlier model cannot see
 it: all reads of the dwell agree with each other, just not with the hypothesis. The stretch
-is the unit of that failure, so each stretch's LL is capped softly,
+is the unit of that failure. Each stretch is cut into windows of at most ``cap_window_s``
+(a hopping dwell is one window; a 4 s fixed-channel stretch, eight), and each window's LL,
+its stretch's offset profiled, is capped softly,
 
-    LL_s(p) -> log(exp(LL_s(p)) + exp(LL_s^lin - stretch_cap)),
+    LL_w(p) -> log(exp(LL_w(p)) + exp(LL_w^lin - stretch_cap)),
 
-where LL_s^lin is the LL of the stretch's reads under the best linear phase trend (its rate
-bounded by the antenna's speed), a yardstick of what a place can explain in a short stretch.
-A hypothesis that falls more than ``stretch_cap`` below it in a stretch pays about
-``stretch_cap`` there, however bad the fit: one bent dwell cannot decide alone, while many
-dwells that agree still add up. A tag where the geometry says is not touched: within a dwell
-the geometry explains the reads about as well as the trend (better where the motion curves).
-A 4 s fixed-channel stretch is not linear in time, so the cap hardly acts on it.
+where LL_w^lin is the LL of the window's reads under the best linear phase trend with an
+offset of its own (its rate bounded by the antenna's speed), a yardstick of what a place can
+explain in a short window. A hypothesis that falls more than ``stretch_cap`` below it in a
+window pays about ``stretch_cap`` there, however bad the fit: one bent dwell, or one second
+of a long fixed-channel stretch bent by a multipath bump, cannot decide alone, while many
+windows that agree still add up. A tag where the geometry says is not touched: within a
+window the geometry explains the reads about as well as the trend (better where the motion
+curves).
 
 Per tag, the free maximum-likelihood position p* is found by Gauss-Newton from the best
 candidates on every track, with its Fisher information I. A track's value LL_k is the best
@@ -145,6 +148,10 @@ class CoherenceConfig:
             0 turns the cap off.
         reference_slopes: Phase rates tried for that best linear trend, spread evenly over
             +-(the antenna's top speed) x k_i.
+        cap_window_s: Longest window of a stretch whose LL is capped on its own (s): a
+            stretch is cut into equal windows no longer than this. A hopping dwell is one
+            window; a long fixed-channel stretch keeps one offset (its absolute change of
+            distance still counts) but a multipath bump bends only a window or two of it.
         facing: The RSSI facing term (:mod:`rf_annotate_core.facing`): a pair whose tag,
             by its RSSI, faces into the track costs up to its log-likelihood; weight 0 turns
             it off.
@@ -173,6 +180,7 @@ class CoherenceConfig:
     rank_candidates: int = 8
     stretch_cap: float = 6.0
     reference_slopes: int = 121
+    cap_window_s: float = 0.5
     facing: FacingConfig = field(default_factory=FacingConfig)
 
     def __post_init__(self) -> None:
@@ -192,9 +200,10 @@ class CoherenceConfig:
         if self.distractor_reads < 0:
             msg = f'CoherenceConfig.distractor_reads must be >= 0, got {self.distractor_reads}'
             raise ConfigError(msg)
-        if self.stretch_cap < 0 or self.reference_slopes < 2:
-            msg = (f'CoherenceConfig needs stretch_cap >= 0 and reference_slopes >= 2, got '
-                   f'{self.stretch_cap} and {self.reference_slopes}')
+        if self.stretch_cap < 0 or self.reference_slopes < 2 or self.cap_window_s <= 0:
+            msg = (f'CoherenceConfig needs stretch_cap >= 0, reference_slopes >= 2 and '
+                   f'cap_window_s > 0, got {self.stretch_cap}, {self.reference_slopes} and '
+                   f'{self.cap_window_s}')
             raise ConfigError(msg)
         if self.full_tracks < 0 or self.rank_candidates < 1:
             msg = (f'CoherenceConfig needs full_tracks >= 0 and rank_candidates >= 1, got '
@@ -212,8 +221,11 @@ class TagEvidence:
         turns: (N,) predicted-angle factor 2 pi (4 pi / lambda) / P per metre (rad/m).
         segment: (N,) stretch index of each read, 0..S-1 (non-decreasing).
         n_segments: Number of stretches S.
-        time_s: (N,) time of each read from the middle of its stretch (s).
-        max_rate: (S,) top phase rate in each stretch, k x the antenna's top speed (rad/s).
+        time_s: (N,) time of each read from the middle of its window (s).
+        max_rate: (W,) top phase rate in each window, k x the antenna's top speed (rad/s).
+        window: (N,) capped window of each read, 0..W-1 (non-decreasing, each inside one
+            stretch); empty: one window per stretch.
+        n_windows: Number of windows W (0: one per stretch).
         facing: The RSSI of all the tag's reads in the frames' span (stretches too short
             for the phase included), in bins, for the facing term (None: no usable RSSI).
     """
@@ -226,6 +238,8 @@ class TagEvidence:
     time_s: FloatArray = field(default_factory=lambda: np.zeros(0))
     max_rate: FloatArray = field(default_factory=lambda: np.zeros(0))
     facing: FacingEvidence | None = None
+    window: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
+    n_windows: int = 0
     _references: dict[tuple[float, float, int], FloatArray] = field(
         default_factory=dict, compare=False, repr=False)
 
@@ -234,8 +248,15 @@ class TagEvidence:
         """Reads in counted stretches."""
         return int(self.segment.size)
 
+    @property
+    def windows(self) -> tuple[IntArray, int]:
+        """Window index of each read and the number of windows (stretches without windows)."""
+        if self.n_windows > 0:
+            return self.window, self.n_windows
+        return self.segment, self.n_segments
+
     def stretch_reference(self, kappa: float, eps: float, slopes: int) -> FloatArray:
-        """(S,) LL of each stretch under its best linear phase trend (memoised per model)."""
+        """(W,) LL of each window under its best linear phase trend (memoised per model)."""
         key = (float(kappa), float(eps), int(slopes))
         if key not in self._references:
             self._references[key] = _linear_reference(self, kappa, eps, slopes)
@@ -407,15 +428,45 @@ def prepare_tag(inputs: MatchInputs, tag_index: int, config: CoherenceConfig) ->
     t_all = (sel.stamp_ns - stamps[0]).astype(np.float64) * 1e-9
     ant, t = ant_all[keep], t_all[keep]
     segment, n_seg = index[seg[keep]], int(kept.size)
-    n_per = np.maximum(np.bincount(segment, minlength=n_seg), 1)
-    middle = np.bincount(segment, t, n_seg) / n_per
-    k_top = np.zeros(n_seg)
-    np.maximum.at(k_top, segment, turns[keep])
+    window, n_win = _windows(segment, n_seg, t, config.cap_window_s)
+    n_per = np.maximum(np.bincount(window, minlength=n_win), 1)
+    middle = np.bincount(window, t, n_win) / n_per
+    k_top = np.zeros(n_win)
+    np.maximum.at(k_top, window, turns[keep])
     facing = (facing_evidence(ant_all, sel.rssi, seg, t_all, config.facing)
               if config.facing.weight > 0 else None)
     return TagEvidence(ant, np.asarray(angle[keep], np.float64),
                        np.asarray(turns[keep], np.float64), segment, n_seg,
-                       t - middle[segment], k_top * _top_speed(inputs), facing)
+                       t - middle[window], k_top * _top_speed(inputs), facing, window, n_win)
+
+
+def _windows(segment: IntArray, n_seg: int, time_s: FloatArray,
+             width_s: float) -> tuple[IntArray, int]:
+    """Cut each stretch into equal windows no longer than ``width_s``.
+
+    Args:
+        segment: (N,) stretch of each read (non-decreasing).
+        n_seg: Number of stretches.
+        time_s: (N,) time of each read (s, increasing within a stretch).
+        width_s: Longest window (s).
+
+    Returns:
+        (N,) window of each read (non-decreasing, empty windows left out) and their number.
+    """
+    if segment.size == 0:
+        return np.zeros(0, np.int64), 0
+    first = np.full(n_seg, np.inf)
+    last = np.full(n_seg, -np.inf)
+    np.minimum.at(first, segment, time_s)
+    np.maximum.at(last, segment, time_s)
+    span = np.maximum(last - first, 0.0)
+    parts = np.maximum(1, np.ceil(span / width_s - 1e-9)).astype(np.int64)
+    frac = (time_s - first[segment]) / np.maximum(span, 1e-12)[segment]
+    local = np.minimum((frac * parts[segment]).astype(np.int64), parts[segment] - 1)
+    base = np.r_[0, np.cumsum(parts)[:-1]]
+    _, window = np.unique(base[segment] + local, return_inverse=True)
+    window = np.asarray(window, dtype=np.int64).reshape(-1)
+    return window, int(window.max()) + 1
 
 
 def _top_speed(inputs: MatchInputs) -> float:
@@ -478,7 +529,7 @@ def log_likelihood(ev: TagEvidence, points: FloatArray, kappa: float,
 
 
 def cap_level(ev: TagEvidence, kappa: float, config: CoherenceConfig) -> FloatArray | None:
-    """(S,) LL below which a stretch counts as corrupted (None: the cap is off)."""
+    """(W,) LL below which a window counts as corrupted (None: the cap is off)."""
     if config.stretch_cap <= 0 or ev.n_segments == 0:
         return None
     ref = ev.stretch_reference(kappa, config.outlier_share, config.reference_slopes)
@@ -489,29 +540,35 @@ def _log_likelihood_block(ev: TagEvidence, points: FloatArray, kappa: float, eps
                           level: FloatArray | None) -> FloatArray:
     """(P,) LL at points (P, 3): :func:`_residuals` in real arithmetic (the hot path).
 
-    Distances come from one matrix product; each stretch's LL is capped softly at ``level``.
+    Distances come from one matrix product; each window's LL is capped softly at ``level``.
     """
     ant = ev.antenna
     d2 = (np.einsum('ij,ij->i', ant, ant)[:, None] + np.einsum('ij,ij->i', points, points)[None]
           - 2.0 * ant @ points.T)
     phase = ev.angle[:, None] - ev.turns[:, None] * np.sqrt(np.maximum(d2, 0.0))
-    per_stretch = _stretch_log_likelihood(ev, phase, kappa, eps)
+    per_window = _window_log_likelihood(ev, phase, kappa, eps)
     if level is not None:
-        per_stretch = np.logaddexp(per_stretch, level[:, None])
-    return np.asarray(per_stretch.sum(axis=0), dtype=np.float64)
+        per_window = np.logaddexp(per_window, level[:, None])
+    return np.asarray(per_window.sum(axis=0), dtype=np.float64)
 
 
-def _stretch_log_likelihood(ev: TagEvidence, phase: FloatArray, kappa: float, eps: float,
-                            ) -> FloatArray:
-    """(S, P) LL per stretch of residual angles ``phase`` (N, P), offsets profiled.
+def _run_starts(groups: IntArray) -> IntArray:
+    """First read of each run of equal values of a non-decreasing index."""
+    return np.flatnonzero(np.r_[True, groups[1:] != groups[:-1]])
 
-    Only the real part of the residual enters the likelihood, so the phasors are kept as
-    cosine and sine arrays.
+
+def _window_log_likelihood(ev: TagEvidence, phase: FloatArray, kappa: float, eps: float,
+                           *, own_offsets: bool = False) -> FloatArray:
+    """(W, P) LL per window of residual angles ``phase`` (N, P), offsets profiled.
+
+    The offset is one per stretch, or one per window with ``own_offsets``. Only the real part
+    of the residual enters the likelihood, so the phasors are kept as cosine and sine arrays.
     """
     # single precision from here: phases of ~100 rad keep ~1e-5 rad, far below the read noise
     phase32 = phase.astype(np.float32)
     c, s = np.cos(phase32), np.sin(phase32)
-    starts = np.flatnonzero(np.r_[True, ev.segment[1:] != ev.segment[:-1]])
+    window = ev.windows[0]
+    starts = _run_starts(window if own_offsets else ev.segment)
     counts = np.diff(np.r_[starts, len(ev.segment)])
     w: NDArray[np.float32] | None = None
     cos_r = c
@@ -527,20 +584,24 @@ def _stretch_log_likelihood(ev: TagEvidence, phase: FloatArray, kappa: float, ep
         if k + 1 < _ROBUST_PASSES:
             w = _inlier_share(cos_r, kappa, eps)
     terms = _read_log_terms(cos_r, kappa, eps)
-    return np.asarray(np.add.reduceat(terms, starts, axis=0, dtype=np.float64), np.float64)
+    return np.asarray(np.add.reduceat(terms, _run_starts(window), axis=0, dtype=np.float64),
+                      np.float64)
 
 
 def _linear_reference(ev: TagEvidence, kappa: float, eps: float, slopes: int) -> FloatArray:
-    """(S,) best LL of each stretch under a linear phase trend within its rate bound."""
-    if ev.n_segments == 0:
+    """(W,) best LL of each window under a linear phase trend within its rate bound, with an
+    offset of its own."""
+    window, n_win = ev.windows
+    if n_win == 0:
         return np.zeros(0)
     frac = np.linspace(-1.0, 1.0, slopes)
-    best = np.full(ev.n_segments, -np.inf)
+    best = np.full(n_win, -np.inf)
     chunk = max(1, 400_000 // max(ev.n_reads, 1))
-    ramp = (ev.max_rate[ev.segment] * ev.time_s)[:, None]
+    ramp = (ev.max_rate[window] * ev.time_s)[:, None]
     for a in range(0, slopes, chunk):
         phase = ev.angle[:, None] - ramp * frac[None, a:a + chunk]
-        best = np.maximum(best, _stretch_log_likelihood(ev, phase, kappa, eps).max(axis=1))
+        ll = _window_log_likelihood(ev, phase, kappa, eps, own_offsets=True)
+        best = np.maximum(best, ll.max(axis=1))
     return best
 
 
@@ -621,14 +682,15 @@ def refine_position(ev: TagEvidence, start: FloatArray, kappa: float,
 
 def _stretch_inlier(ev: TagEvidence, res: NDArray[np.complex128], kappa: float,
                     config: CoherenceConfig) -> FloatArray:
-    """(N,) posterior that each read's stretch is not corrupted, given residuals (N,)."""
+    """(N,) posterior that each read's window is not corrupted, given residuals (N,)."""
     level = cap_level(ev, kappa, config)
     if level is None:
         return np.ones(ev.n_reads)
     terms, _ = _read_terms(np.real(res), kappa, config.outlier_share)
-    own = np.bincount(ev.segment, terms, ev.n_segments)
+    window, n_win = ev.windows
+    own = np.bincount(window, terms, n_win)
     post = 0.5 * (1.0 + np.tanh(0.5 * (own - level)))
-    return np.asarray(post[ev.segment], dtype=np.float64)
+    return np.asarray(post[window], dtype=np.float64)
 
 
 def _near_points(cloud: FloatArray, centre: FloatArray, info: FloatArray,
