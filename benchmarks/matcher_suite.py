@@ -79,12 +79,12 @@ class Tally:
 
 
 def run_condition(names: Sequence[str], seeds: Sequence[int], *, clutter: str, hopping: bool,
-                  distractors: int) -> dict[str, Tally]:
+                  distractors: int, n_frames: int = 200) -> dict[str, Tally]:
     """Run every matcher on the same scenes of one condition."""
     tallies = {n: Tally() for n in names}
     for seed in seeds:
         inputs, truth = scene_inputs(seed=seed, clutter=clutter, hopping=hopping,
-                                     distractors=distractors)
+                                     distractors=distractors, n_frames=n_frames)
         for name in names:
             t0 = time.perf_counter()
             result = get_matcher(name).match(inputs, MatchConfig())
@@ -129,8 +129,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--clutter', default='free,touching,stacked')
     parser.add_argument('--hopping', default='1,0', help='1 hopping, 0 fixed channel')
     parser.add_argument('--distractors', default='0,1')
+    parser.add_argument('--frames', type=int, default=200,
+                        help='frames per recording at 15 fps (200: 13.3 s)')
     args = parser.parse_args(argv)
     names = args.matchers.split(',')
+    if args.frames < 30:
+        parser.error(f'--frames must be at least 30 (2 s at 15 fps), got {args.frames}')
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     pooled: dict[str, list[tuple[float, bool]]] = {n: [] for n in names}
     print('| clutter | channels | distractors | matcher | precision | recall | distractor '
@@ -140,7 +144,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for hop in (h == '1' for h in args.hopping.split(',')):
             for n_d in (int(d) for d in args.distractors.split(',')):
                 tallies = run_condition(names, seeds, clutter=clutter, hopping=hop,
-                                        distractors=n_d)
+                                        distractors=n_d, n_frames=args.frames)
                 for name, tally in tallies.items():
                     pooled[name] += tally.confidences
                     print(f'| {clutter} | {"hopping" if hop else "fixed"} | {n_d} | {name} | '

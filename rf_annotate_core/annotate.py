@@ -44,6 +44,10 @@ class AnnotateOptions:
     progress: bool = True
 
 
+CLOSE_CALL = 0.6
+"""Confidence below which the summary calls an assignment a close call."""
+
+
 @dataclass(frozen=True)
 class TagSummary:
     """One tag's outcome."""
@@ -88,6 +92,12 @@ class AnnotateSummary:
             else:
                 out.append(f'  {t.epc}  -> track {t.track_id:3d}  confidence {t.confidence:.2f}'
                            f'  [{t.category}]')
+        close = [t for t in self.assignments if t.confidence < CLOSE_CALL]
+        if close:
+            out.append(f'  {len(close)} of {len(self.assignments)} assignments are close calls '
+                       f'(confidence < {CLOSE_CALL}): the reads fit another assignment almost '
+                       f'as well; --min-confidence {CLOSE_CALL} leaves them unlabelled (see '
+                       f'docs/matching.md)')
         if self.unmatched_tracks:
             out.append(f'  unmatched tracks: {", ".join(map(str, self.unmatched_tracks))}')
         if self.skipped:

@@ -109,6 +109,24 @@ def test_min_confidence_leaves_only_the_less_confident_pairs_unmatched(annotated
             assert tag['track_id'] == before['track_id']
 
 
+def test_the_summary_names_close_calls_and_how_to_settle_them(annotated):
+    import dataclasses
+
+    from rf_annotate_core.annotate import CLOSE_CALL
+
+    _level, _bag, _out, summary = annotated
+    assert summary.assignments
+    sure = dataclasses.replace(summary, tags=tuple(
+        dataclasses.replace(t, confidence=max(t.confidence, CLOSE_CALL)) for t in summary.tags))
+    assert not any('close call' in line for line in sure.lines())
+    first = summary.assignments[0].epc
+    unsure = dataclasses.replace(summary, tags=tuple(
+        dataclasses.replace(t, confidence=0.55) if t.epc == first else t for t in sure.tags))
+    [line] = [ln for ln in unsure.lines() if 'close call' in ln]
+    assert line.strip().startswith(f'1 of {len(summary.assignments)} assignments')
+    assert '--min-confidence 0.6' in line
+
+
 def test_an_existing_output_directory_is_refused_before_any_work(tmp_path):
     out = tmp_path / 'exists'
     out.mkdir()
