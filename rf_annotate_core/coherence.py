@@ -661,7 +661,7 @@ def refine_position(ev: TagEvidence, start: FloatArray, kappa: float,
         dist = np.linalg.norm(diff, axis=1)
         g = ev.turns[:, None] * diff / np.maximum(dist, 1e-6)[:, None]
         res, w = _residuals(ev, p[None, :], kappa, config.outlier_share)
-        r, w = np.angle(res[:, 0]), w[:, 0] * _stretch_inlier(ev, res[:, 0], kappa, config)
+        r, w = np.angle(res[:, 0]), w[:, 0] * _window_inlier(ev, res[:, 0], kappa, config)
         wsum = np.maximum(np.bincount(ev.segment, w, ev.n_segments), 1e-12)
         gbar = np.stack([np.bincount(ev.segment, w * g[:, a], ev.n_segments) for a in range(3)],
                         axis=1) / wsum[:, None]
@@ -680,7 +680,7 @@ def refine_position(ev: TagEvidence, start: FloatArray, kappa: float,
     return p, info
 
 
-def _stretch_inlier(ev: TagEvidence, res: NDArray[np.complex128], kappa: float,
+def _window_inlier(ev: TagEvidence, res: NDArray[np.complex128], kappa: float,
                     config: CoherenceConfig) -> FloatArray:
     """(N,) posterior that each read's window is not corrupted, given residuals (N,)."""
     level = cap_level(ev, kappa, config)
