@@ -106,6 +106,18 @@ class AnnotateSummary:
         return out
 
 
+def _overlay_names(label_map: LabelMap, result: SceneResult) -> dict[int, str]:
+    """Label -> the name an overlay shows; a close call (confidence below CLOSE_CALL) is
+    marked with its confidence, e.g. ``..3F1A2B ?0.55``, so that a reviewer sees which labels
+    the reads hardly support."""
+    names = label_map.short_names(result.epcs)
+    for track_id, epc in result.epc_of_track.items():
+        conf = result.confidence_of_track.get(track_id, 1.0)
+        if conf < CLOSE_CALL:
+            names[result.label_of_epc(epc)] += f' ?{conf:.2f}'
+    return names
+
+
 def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None = None,
                  options: AnnotateOptions | None = None) -> AnnotateSummary:
     """Annotate one recording and write the output directory (whole or not at all)."""
@@ -190,7 +202,7 @@ def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneR
     category_id = {name: i + 1 for i, name in enumerate(category_names)}
     reads_per_epc = dict(zip(*np.unique(read_epcs, return_counts=True)))
     track_of_epc = {epc: tid for tid, epc in result.epc_of_track.items()}
-    names = label_map.short_names(result.epcs)
+    names = _overlay_names(label_map, result)
     images: list[dict[str, Any]] = []
     annotations: list[dict[str, Any]] = []
     sheet: list[NDArray[np.uint8]] = []

@@ -127,6 +127,20 @@ def test_the_summary_names_close_calls_and_how_to_settle_them(annotated):
     assert '--min-confidence 0.6' in line
 
 
+def test_overlays_mark_a_close_call_with_its_confidence():
+    from rf_annotate_core.annotate import _overlay_names
+    from rf_annotate_core.output import LabelMap
+    from rf_annotate_core.pipeline import SceneResult
+
+    epcs = ('30000000000000000000AAAA', '30000000000000000000BBBB', '30000000000000000000CCCC')
+    result = SceneResult(tracks=(), epcs=epcs, match=None,  # type: ignore[arg-type]
+                         epc_of_track={4: epcs[0], 7: epcs[1]},
+                         confidence_of_track={4: 0.55, 7: 0.93}, frame_tracks=(),
+                         matcher='coherent')
+    names = _overlay_names(LabelMap({'30000000000000000000B': 'mug'}), result)
+    assert names == {1: '..00AAAA ?0.55', 2: 'mug ..BBBB', 3: '..00CCCC'}
+
+
 def test_an_existing_output_directory_is_refused_before_any_work(tmp_path):
     out = tmp_path / 'exists'
     out.mkdir()
