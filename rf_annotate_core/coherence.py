@@ -47,9 +47,11 @@ surface): points of the cloud are ranked by the quadratic drop (q - p*)^T I (q -
 the best few evaluated exactly. The score of a pair is the log-likelihood ratio
 LLR_kj = LL_k - LL(p*) <= 0, a model comparison against "the tag is somewhere else", plus
 the facing term of :mod:`rf_annotate_core.facing` (<= 0): a tag whose RSSI says its face
-points into the track at its best place there costs up to that log-likelihood. The
-assignment maximises the sum of LLRs with the Hungarian algorithm over the tracks plus one
-"on no track" option per tag at ``-distractor_llr`` (less for a tag with fewer than
+points into the track at its best place there costs up to that log-likelihood. A tag that a
+fixed channel pins to within ``hidden_face_sigma_m`` inside a track's vertical prism but a
+few cm off its cloud is on a face the camera never saw: that pair scores as if p* were on
+the cloud. The assignment maximises the sum of LLRs with the Hungarian algorithm over the
+tracks plus one "on no track" option per tag at ``-distractor_llr`` (less for a tag with fewer than
 ``distractor_reads`` reads, in proportion): a distractor tag, whose reads fit a
 place no track reaches far better than any track, stays unmatched instead of stealing a
 track. The confidence of a pair is the posterior probability of the chosen assignment
@@ -68,7 +70,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 from scipy.optimize import linear_sum_assignment
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 from scipy.special import i0e
 
 from rf_annotate_core.errors import ConfigError
@@ -134,6 +136,20 @@ class CoherenceConfig:
             hold a track against a tag read hundreds of times that fits it a little worse;
             0 gives every tag the full score.
         min_informative_reads: Fewest reads in counted stretches for a tag to be matched.
+        hidden_face_sigma_m: A tag whose free position p* is known to within this (the
+            largest standard deviation, from the Fisher information and ``temperature``, m),
+            lies inside a track's vertical prism (the convex hull of the cloud's footprint in
+            the world's x-y plane, from its lowest to its highest point, grown by
+            ``hidden_face_margin_m``) and at least ``hidden_face_gap_m`` from its cloud, sits
+            on a face of that object the camera never saw: the pair scores as if p* were on
+            the cloud (phase LLR 0, plus the facing term at p*). Of several such tracks the
+            one with the best LLR. Only a fixed channel pins a position that well; without
+            the rule a long fixed-channel recording charges such a tag, a few cm off the
+            cloud, more than the "on no track" score, or gives it to a neighbour. 0 turns the
+            rule off.
+        hidden_face_margin_m: How far outside that prism p* may lie (m).
+        hidden_face_gap_m: How far from the track's cloud p* must lie for the rule (m): a
+            tag on a face the camera saw is scored on the cloud, as any other.
         temperature: Divides log-likelihood differences in the confidence (>= 1: reads are
             not independent).
         full_tracks: With more tracks than this, each tag first ranks the tracks by the
@@ -175,6 +191,9 @@ class CoherenceConfig:
     distractor_llr: float = 60.0
     distractor_reads: float = 150.0
     min_informative_reads: float = 20.0
+    hidden_face_sigma_m: float = 0.025
+    hidden_face_margin_m: float = 0.01
+    hidden_face_gap_m: float = 0.015
     temperature: float = 4.0
     full_tracks: int = 6
     rank_candidates: int = 8
@@ -199,6 +218,11 @@ class CoherenceConfig:
             raise ConfigError(msg)
         if self.distractor_reads < 0:
             msg = f'CoherenceConfig.distractor_reads must be >= 0, got {self.distractor_reads}'
+            raise ConfigError(msg)
+        if min(self.hidden_face_sigma_m, self.hidden_face_margin_m, self.hidden_face_gap_m) < 0:
+            msg = (f'CoherenceConfig needs hidden_face_sigma_m, hidden_face_margin_m and '
+                   f'hidden_face_gap_m >= 0, got {self.hidden_face_sigma_m}, '
+                   f'{self.hidden_face_margin_m} and {self.hidden_face_gap_m}')
             raise ConfigError(msg)
         if self.stretch_cap < 0 or self.reference_slopes < 2 or self.cap_window_s <= 0:
             msg = (f'CoherenceConfig needs stretch_cap >= 0, reference_slopes >= 2 and '
@@ -837,6 +861,45 @@ def none_scores(n_reads: NDArray[np.floating], config: CoherenceConfig) -> Float
     return -config.distractor_llr * np.minimum(1.0, n / config.distractor_reads)
 
 
+def inside_prism(cloud: NDArray[np.floating], point: NDArray[np.floating],
+                 margin: float) -> bool:
+    """Whether ``point`` lies inside the vertical prism of ``cloud``: the convex hull of its
+    footprint in the x-y plane, from its lowest to its highest point, grown by ``margin``
+    (m). The world frame's z is up (REP 103)."""
+    pts = np.asarray(cloud, np.float64).reshape(-1, 3)
+    q = np.asarray(point, np.float64).reshape(3)
+    if len(pts) < 3 or not pts[:, 2].min() - margin <= q[2] <= pts[:, 2].max() + margin:
+        return False
+    try:
+        hull = ConvexHull(pts[:, :2])
+    except QhullError:  # a footprint without area (collinear points)
+        return False
+    return bool(np.all(hull.equations[:, :2] @ q[:2] + hull.equations[:, 2] <= margin))
+
+
+def hidden_face_track(fit: TagFit, surfaces: list[TrackSurface], llr: FloatArray,
+                      config: CoherenceConfig) -> int | None:
+    """The track whose face the camera never saw holds the tag, if any (see
+    ``CoherenceConfig.hidden_face_sigma_m``).
+
+    Args:
+        fit: The tag's fit.
+        surfaces: The K tracks' clouds.
+        llr: (K,) the tag's scores; of several tracks the best is taken.
+        config: Parameters.
+    """
+    if config.hidden_face_sigma_m <= 0:
+        return None
+    weakest = float(np.linalg.eigvalsh(fit.information)[0])
+    if weakest <= 0 or math.sqrt(config.temperature / weakest) > config.hidden_face_sigma_m:
+        return None
+    hits = [i for i, surf in enumerate(surfaces)
+            if surf.tree is not None and np.isfinite(llr[i])
+            and float(surf.tree.query(fit.position)[0]) >= config.hidden_face_gap_m
+            and inside_prism(surf.points, fit.position, config.hidden_face_margin_m)]
+    return max(hits, key=lambda i: float(llr[i])) if hits else None
+
+
 def pair_confidence(llr: FloatArray, allowed: NDArray[np.bool_],
                     none_score: float | NDArray[np.floating],
                     total: float, pair: tuple[int, int], temperature: float) -> float:
@@ -888,6 +951,13 @@ class CoherentMatcher:
                                               look, self.config.facing)
                 coh[i, j] = coherence_at(ev, fit.track_position[i], fit.kappa, self.config)
             llr[:, j] = fit.llr + facing[:, j]
+            hidden = hidden_face_track(fit, surfaces, llr[:, j], self.config)
+            if hidden is not None:
+                on_face = facing_penalty(ev.facing, fit.position, centroids[hidden], look,
+                                         self.config.facing)
+                if on_face > llr[hidden, j]:
+                    llr[hidden, j], facing[hidden, j] = on_face, on_face
+                    coh[hidden, j] = coherence_at(ev, fit.position, fit.kappa, self.config)
         return CoherenceScores(llr, coh, n_reads, tuple(fits), facing)
 
     def score_matrix(self, inputs: MatchInputs) -> tuple[FloatArray, FloatArray]:
@@ -934,7 +1004,8 @@ class CoherentMatcher:
 __all__ = [
     'REASON_BELOW', 'REASON_NO_TRACK', 'CoherenceConfig', 'CoherenceScores', 'CoherentMatcher',
     'TagEvidence', 'TagFit', 'TrackSurface', 'assign_with_none', 'candidate_points',
-    'cap_level', 'coherence_at', 'estimate_kappa', 'fit_tag', 'log_likelihood', 'none_scores',
+    'cap_level', 'coherence_at', 'estimate_kappa', 'fit_tag', 'hidden_face_track',
+    'inside_prism', 'log_likelihood', 'none_scores',
     'orientation_log_likelihood', 'pair_confidence', 'prepare_tag', 'refine_position',
     'search_grid', 'track_surface',
 ]

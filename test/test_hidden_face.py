@@ -1,0 +1,123 @@
+"""The ``coherent`` matcher's hidden-face rule: a tag pinned inside a track's prism, off its
+cloud, scores as if on the cloud; a tag pinned under it is still a distractor."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+import pytest
+from test_coherence import FPS, T0, antenna_path, hopping_reads
+
+from rf_annotate_core.coherence import (
+    REASON_NO_TRACK,
+    CoherenceConfig,
+    CoherentMatcher,
+    inside_prism,
+)
+from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.matching import MatchConfig, MatchInputs, build_match_inputs
+
+CUBE = np.array([0.0, 0.05, 0.03])
+"""A 6 cm cube on a table, its front face towards the rig (-y)."""
+
+BACK = CUBE + np.array([0.0, 0.03, 0.0])
+"""A tag on the cube's back face, which the camera never sees (3 cm from the seen faces)."""
+
+UNDER = CUBE + np.array([0.0, 0.0, -0.09])
+"""A distractor tag 6 cm under the cube's bottom (under the table top)."""
+
+OFF = CoherenceConfig(hidden_face_sigma_m=0.0)
+
+
+def seen_faces(centre: np.ndarray, side: float = 0.06, n: int = 600) -> np.ndarray:
+    """(n, 3) points on the top and front faces of a cube: what the camera saw of it (m)."""
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-0.5, 0.5, (n, 3)) * side
+    top = rng.random(n) < 0.5
+    p[top, 2] = 0.5 * side
+    p[~top, 1] = -0.5 * side
+    return p + centre
+
+
+@cache
+def cube_with(seed: int, *, fixed_channel: bool = True) -> MatchInputs:
+    """Reads of BACK and UNDER (13 s, noise 0.1 rad) and the cube's seen faces as its track."""
+    rng = np.random.default_rng(seed)
+    stamps = T0 + np.round(np.arange(200) * 1e9 / FPS).astype(np.int64)
+    antenna = antenna_path(200)
+    reads = hopping_reads(rng, np.array([BACK, UNDER]), stamps, antenna,
+                          fixed_channel=fixed_channel)
+    return build_match_inputs(track_ids=[1], track_centroids=CUBE[None],
+                              track_points=[seen_faces(CUBE)], antenna_positions=antenna,
+                              frame_stamps_ns=stamps, reads=reads)
+
+
+def test_the_prism_holds_hidden_faces_and_nothing_under_or_beside_the_object():
+    cloud = seen_faces(CUBE)
+    assert inside_prism(cloud, BACK, 0.01)
+    assert inside_prism(cloud, CUBE + np.array([0.03, 0.0, -0.02]), 0.01)  # a hidden side
+    assert not inside_prism(cloud, UNDER, 0.01)
+    assert not inside_prism(cloud, CUBE + np.array([0.06, 0.0, 0.0]), 0.01)  # 3 cm beside
+    line = np.stack([np.linspace(0, 0.1, 20), np.zeros(20), np.zeros(20)], axis=1)
+    assert not inside_prism(line, np.zeros(3), 0.01)  # no footprint: never inside
+
+
+@pytest.mark.parametrize('seed', [1, 2, 3])
+def test_a_fixed_channel_tag_on_a_hidden_face_is_matched_and_a_tag_under_the_table_is_not(seed):
+    """Measured, seeds 1-5: the back-face tag's LLR on the cube is -68 to -101 (below the
+    "on no track" score of -60) and its position is known to 0.8-1.0 cm; the tag under the
+    table scores -96 to -110, known to 1.9-2.0 cm, and lies outside the prism anyway."""
+    inputs = cube_with(seed)
+    llr = CoherentMatcher(config=OFF).scores(inputs).llr[0]
+    assert llr[0] < -CoherenceConfig().distractor_llr  # the misfit of a face never seen
+    without = CoherentMatcher(config=OFF).match(inputs, MatchConfig())
+    assert without.pairs == ()
+    assert without.reason_of_tag(0) == REASON_NO_TRACK
+    result = CoherentMatcher().match(inputs, MatchConfig())
+    assert [(p.track_index, p.tag_index) for p in result.pairs] == [(0, 0)]
+    assert result.reason_of_tag(1) == REASON_NO_TRACK
+
+
+def test_a_tag_on_a_seen_face_scores_the_same_with_and_without_the_rule():
+    rng = np.random.default_rng(4)
+    stamps = T0 + np.round(np.arange(200) * 1e9 / FPS).astype(np.int64)
+    antenna = antenna_path(200)
+    front = CUBE + np.array([0.01, -0.03, 0.0])
+    reads = hopping_reads(rng, front[None], stamps, antenna, fixed_channel=True)
+    inputs = build_match_inputs(track_ids=[1], track_centroids=CUBE[None],
+                                track_points=[seen_faces(CUBE)], antenna_positions=antenna,
+                                frame_stamps_ns=stamps, reads=reads)
+    on = CoherentMatcher().scores(inputs)
+    off = CoherentMatcher(config=OFF).scores(inputs)
+    assert on.llr[0, 0] == pytest.approx(off.llr[0, 0])
+    assert on.llr[0, 0] > -5.0
+
+
+def test_the_rule_scores_the_hidden_face_pair_at_the_tags_own_place():
+    inputs = cube_with(1)
+    on = CoherentMatcher().scores(inputs)
+    assert on.llr[0, 0] == pytest.approx(on.facing[0, 0])  # phase LLR 0, the facing term
+    assert on.llr[0, 0] > -5.0
+    assert on.llr[0, 1] == pytest.approx(CoherentMatcher(config=OFF).scores(inputs).llr[0, 1])
+
+
+def test_with_hopping_the_position_is_too_loose_for_the_rule_to_act():
+    inputs = cube_with(1, fixed_channel=False)
+    fits = CoherentMatcher().scores(inputs).fits
+    assert fits[0] is not None
+    weakest = np.linalg.eigvalsh(fits[0].information)[0]
+    assert np.sqrt(CoherenceConfig().temperature / weakest) > 0.015
+    on = CoherentMatcher().match(inputs, MatchConfig())
+    off = CoherentMatcher(config=OFF).match(inputs, MatchConfig())
+    assert [(p.track_index, p.tag_index) for p in on.pairs] == [
+        (p.track_index, p.tag_index) for p in off.pairs]
+
+
+def test_invalid_hidden_face_settings_are_refused_with_the_bad_value():
+    with pytest.raises(ConfigError, match='hidden_face_sigma_m'):
+        CoherenceConfig(hidden_face_sigma_m=-0.01)
+    with pytest.raises(ConfigError, match='hidden_face_margin_m'):
+        CoherenceConfig(hidden_face_margin_m=-1.0)
+    with pytest.raises(ConfigError, match='hidden_face_gap_m'):
+        CoherenceConfig(hidden_face_gap_m=-0.5)
