@@ -504,14 +504,18 @@ def _top_speed(inputs: MatchInputs) -> float:
 
 # --- read model ------------------------------------------------------------------------------
 
+def _run_starts(groups: IntArray) -> IntArray:
+    """First read of each run of equal values of a non-decreasing index."""
+    return np.flatnonzero(np.r_[True, groups[1:] != groups[:-1]])
+
+
 def _stretch_mean(values: NDArray[np.complex128], seg: IntArray, n_seg: int,
                   weights: FloatArray) -> NDArray[np.complex128]:
     """Unit mean direction per stretch of (N, P) phasors weighted by (N, P) weights.
 
     Stretches are contiguous runs of reads (``seg`` is non-decreasing).
     """
-    starts = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
-    sums = np.add.reduceat(values * weights, starts, axis=0)
+    sums = np.add.reduceat(values * weights, _run_starts(seg), axis=0)
     mag = np.abs(sums)
     return np.divide(sums, mag, out=np.ones_like(sums), where=mag > 1e-12)
 
@@ -574,11 +578,6 @@ def _log_likelihood_block(ev: TagEvidence, points: FloatArray, kappa: float, eps
     if level is not None:
         per_window = np.logaddexp(per_window, level[:, None])
     return np.asarray(per_window.sum(axis=0), dtype=np.float64)
-
-
-def _run_starts(groups: IntArray) -> IntArray:
-    """First read of each run of equal values of a non-decreasing index."""
-    return np.flatnonzero(np.r_[True, groups[1:] != groups[:-1]])
 
 
 def _window_log_likelihood(ev: TagEvidence, phase: FloatArray, kappa: float, eps: float,
