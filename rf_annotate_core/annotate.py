@@ -47,6 +47,9 @@ class AnnotateOptions:
 CLOSE_CALL = 0.6
 """Confidence below which the summary calls an assignment a close call."""
 
+SETTLING_S = 30.0
+"""Recording length (s) from which hopping reads usually pin a tag's range (docs/matching.md)."""
+
 
 @dataclass(frozen=True)
 class TagSummary:
@@ -74,6 +77,7 @@ class AnnotateSummary:
     unmatched_tracks: tuple[int, ...]
     skipped: dict[str, int]
     timings: dict[str, float]
+    channels: int = 0
 
     @property
     def assignments(self) -> tuple[TagSummary, ...]:
@@ -98,6 +102,12 @@ class AnnotateSummary:
                        f'(confidence < {CLOSE_CALL}): the reads fit another assignment almost '
                        f'as well; --min-confidence {CLOSE_CALL} leaves them unlabelled (see '
                        f'docs/matching.md)')
+            if self.channels > 1 and self.recording_s < SETTLING_S:
+                out.append(f'  the reader hopped over {self.channels} channels: in a '
+                           f"{self.recording_s:.0f} s recording the phase pins a tag's bearing "
+                           f'but hardly its range along the line of sight; a recording of '
+                           f'{SETTLING_S:.0f} s or more, sweeping the antenna up and down as well '
+                           f'as sideways, settles most of them')
         if self.unmatched_tracks:
             out.append(f'  unmatched tracks: {", ".join(map(str, self.unmatched_tracks))}')
         if self.skipped:
@@ -144,7 +154,8 @@ def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None
             thumbs_s += time.perf_counter() - t2
             decode_s -= time.perf_counter() - t1
         decode_s += time.perf_counter() - t_loop
-        annotator.add_reads(rec.static_scene().reads)  # read in the same pass as the frames
+        reads = rec.static_scene().reads
+        annotator.add_reads(reads)  # read in the same pass as the frames
         if not annotator.records:
             msg = f'{bag}: no usable frames'
             raise BagError(msg)
@@ -159,7 +170,8 @@ def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None
             seconds=time.perf_counter() - t_start, tracks=len(result.tracks), tags=tags,
             unmatched_tracks=tuple(t.track_id for t in result.tracks
                                    if t.track_id not in matched_ids),
-            skipped=dict(rec.stats.skipped), timings=timings)
+            skipped=dict(rec.stats.skipped), timings=timings,
+            channels=int(np.unique(reads.frequency_khz).size))
 
 
 def _span_s(annotator: SceneAnnotator) -> float:

@@ -127,6 +127,32 @@ def test_the_summary_names_close_calls_and_how_to_settle_them(annotated):
     assert '--min-confidence 0.6' in line
 
 
+def test_the_summary_advises_a_longer_sweep_for_close_calls_of_a_short_hopping_recording(
+        annotated):
+    import dataclasses
+
+    from rf_annotate_core.annotate import SETTLING_S, AnnotateSummary
+
+    _level, _bag, _out, summary = annotated
+    assert summary.channels >= 1  # counted from the bag's reads
+    first = summary.assignments[0].epc
+    unsure = dataclasses.replace(summary, tags=tuple(
+        dataclasses.replace(t, confidence=0.55) if t.epc == first else t for t in summary.tags))
+
+    def advice(s: AnnotateSummary) -> list[str]:
+        return [ln for ln in s.lines() if 'hopped' in ln]
+
+    short = dataclasses.replace(unsure, channels=50, recording_s=13.0)
+    [line] = advice(short)
+    assert 'over 50 channels' in line
+    assert f'{SETTLING_S:.0f} s or more' in line
+    assert not advice(dataclasses.replace(short, channels=1))  # a fixed channel
+    assert not advice(dataclasses.replace(short, recording_s=SETTLING_S + 1))
+    sure = dataclasses.replace(short, tags=tuple(
+        dataclasses.replace(t, confidence=1.0) for t in summary.tags))
+    assert not advice(sure)  # no close call, nothing to settle
+
+
 def test_overlays_mark_a_close_call_with_its_confidence():
     from rf_annotate_core.annotate import _overlay_names
     from rf_annotate_core.output import LabelMap
