@@ -21,10 +21,11 @@ quantile of the differences instead so that thresholds keep their meaning.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -517,6 +518,81 @@ def get_matcher(name: str) -> Matcher:
     except KeyError:
         msg = f'Unknown matcher {name!r}; choose one of: {", ".join(sorted(MATCHERS))}'
         raise ConfigError(msg) from None
+
+
+def configured_matcher(name: str, options: Mapping[str, Any] | None = None) -> Matcher:
+    """The registered matcher ``name`` with ``options`` set on its ``config`` dataclass.
+
+    Each key names a field of the matcher's config (``temperature`` of ``coherent``); a
+    dotted key reaches into a nested config (``facing.weight``). Numbers are taken for float
+    fields whether written as integers or not.
+
+    Raises:
+        ConfigError: An unknown matcher or option, a value of the wrong kind or range, or
+            options for a matcher that has no config.
+    """
+    matcher = get_matcher(name)
+    if not options:
+        return matcher
+    config = getattr(matcher, 'config', None)
+    if not (dataclasses.is_dataclass(matcher) and dataclasses.is_dataclass(config)
+            and not isinstance(config, type)):
+        msg = f'Matcher {name!r} takes no options (got {", ".join(sorted(options))})'
+        raise ConfigError(msg)
+    return replace(matcher, config=_with_options(config, options, f'matcher {name!r}'))
+
+
+def _with_options(config: Any, options: Mapping[str, Any], where: str) -> Any:
+    """``config`` (a dataclass instance) with the (dotted) ``options`` replaced."""
+    names = sorted(f.name for f in dataclasses.fields(config))
+    direct: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for key, value in options.items():
+        head, dot, rest = str(key).partition('.')
+        if head not in names:
+            msg = f'{where}: unknown option {key!r}; the options are: {", ".join(names)}'
+            raise ConfigError(msg)
+        current = getattr(config, head)
+        is_config = dataclasses.is_dataclass(current) and not isinstance(current, type)
+        if bool(dot) != is_config:
+            msg = (f'{where}: option {key!r} ' + (f'holds options: give {head}.NAME=VALUE'
+                                                   if is_config else 'has no sub-options'))
+            raise ConfigError(msg)
+        if dot:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            direct[head] = _option_value(f'{where}: option {key!r}', value, current)
+    for head, sub in nested.items():
+        direct[head] = _with_options(getattr(config, head), sub, f'{where} {head}')
+    try:
+        return replace(config, **direct)
+    except (TypeError, ValueError) as err:
+        msg = f'{where}: {err}'
+        raise ConfigError(msg) from None
+
+
+def _option_value(what: str, value: Any, current: Any) -> Any:
+    """``value`` as the kind of ``current`` (bool, int, float, str, tuple)."""
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    if isinstance(current, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(current, int):
+        ok = number and float(value).is_integer()
+        value = int(value) if ok else value
+    elif isinstance(current, float):
+        ok = number
+        value = float(value) if ok else value
+    elif isinstance(current, str):
+        ok = isinstance(value, str)
+    elif isinstance(current, tuple):
+        ok = isinstance(value, list | tuple)
+        value = tuple(value) if ok else value
+    else:
+        ok = True
+    if not ok:
+        msg = f'{what} must be a {type(current).__name__} (default {current!r}), got {value!r}'
+        raise ConfigError(msg)
+    return value
 
 
 class TrackLike(Protocol):

@@ -25,8 +25,8 @@ from rf_annotate_core.matching import (
     Matcher,
     MatchResult,
     build_match_inputs,
+    configured_matcher,
     drop_uncertain,
-    get_matcher,
 )
 from rf_annotate_core.profiles import ProfileConfig
 from rf_annotate_core.registration import (
@@ -50,6 +50,11 @@ class PipelineConfig:
         segmenter_options: Keyword options for the segmenter (e.g. ``model`` for onnx).
         matcher: Name in the matcher registry (``coherent``, ``paper``, ``paper-unweighted``,
             ``robust``).
+        matcher_options: Fields of the configured matcher's own config, by name (dotted for
+            nested ones), e.g. ``{"temperature": 2.0, "facing.weight": 0}`` for
+            ``coherent`` (a JSON object as a ROS parameter, ``--matcher-option KEY=VALUE`` on
+            the command line); see :func:`rf_annotate_core.matching.configured_matcher`. They
+            apply to ``matcher`` only, not to another matcher asked for by name.
         registration: Instance registration (paper III-A).
         profiles: Spatial profiles and w(t) (paper III-B).
         match: Similarity matching (paper III-C).
@@ -62,6 +67,7 @@ class PipelineConfig:
     segmenter: str = 'classical'
     segmenter_options: Mapping[str, Any] = field(default_factory=dict)
     matcher: str = 'coherent'
+    matcher_options: Mapping[str, Any] = field(default_factory=dict)
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     profiles: ProfileConfig = field(default_factory=ProfileConfig)
     match: MatchConfig = field(default_factory=MatchConfig)
@@ -73,6 +79,8 @@ class PipelineConfig:
             msg = ('PipelineConfig: reproject_samples must be >= 0 and reproject_max_distance_m '
                    f'> 0, got {self.reproject_samples} and {self.reproject_max_distance_m}')
             raise ConfigError(msg)
+        if self.matcher_options:
+            configured_matcher(self.matcher, self.matcher_options)  # fail early, by name
 
 
 _UNCAPPED = 1 << 40
@@ -188,7 +196,8 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
     """
     if isinstance(matcher, str) or matcher is None:
         name = matcher or config.matcher
-        chosen = get_matcher(name)
+        chosen = configured_matcher(name, config.matcher_options
+                                    if name == config.matcher else None)
     else:
         name, chosen = matcher.name, matcher
     t0 = time.perf_counter()
@@ -214,7 +223,7 @@ class SceneAnnotator:
                  segmenter: Segmenter | None = None) -> None:
         self.config = config or PipelineConfig()
         self._segmenter = segmenter
-        self._matcher = get_matcher(self.config.matcher)
+        self._matcher = configured_matcher(self.config.matcher, self.config.matcher_options)
         self.registrar = InstanceRegistrar(self.config.registration)
         self.records: list[FrameRecord] = []
         self._reads: list[TagReads] = []

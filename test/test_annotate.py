@@ -238,3 +238,27 @@ def test_many_bags_with_jobs_finish_the_good_ones_and_report_the_bad_one(tmp_pat
         assert len(coco['images']) == 24
     assert not (root / 'broken').exists()
     assert sorted(p.name for p in root.iterdir()) == ['one', 'two']
+
+
+def test_a_matcher_option_on_the_command_line_reaches_the_matcher(annotated, tmp_path):
+    """--matcher-option temperature=2 halves T: the same pairs, every stated confidence c
+    below 0.999 has twice the logit (to the 3-decimal rounding of assignments.json)."""
+    level, bag, out, _summary = annotated
+    if level != 'touching':
+        pytest.skip('one recording is enough')
+    sharp = tmp_path / 'sharp'
+    proc = subprocess.run([sys.executable, '-m', 'rf_annotate_core.cli', 'annotate', str(bag),
+                           '--out', str(sharp), '--matcher-option', 'temperature=2',
+                           '--no-overlays', '--no-report', '--no-progress'],
+                          capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    before = {t['epc']: t for t in json.loads((out / 'assignments.json').read_text())['tags']}
+    after = {t['epc']: t for t in json.loads((sharp / 'assignments.json').read_text())['tags']}
+    assert {e: t['track_id'] for e, t in after.items()} == \
+        {e: t['track_id'] for e, t in before.items()}
+    pairs = [(before[e]['confidence'], after[e]['confidence']) for e in before
+             if before[e]['track_id'] is not None and 0.5 < before[e]['confidence'] < 0.99]
+    assert pairs  # the touching recording has pairs at 0.94
+    for c4, c2 in pairs:
+        expected = 1 / (1 + ((1 - c4) / c4) ** 2)
+        assert c2 == pytest.approx(expected, abs=2e-3)

@@ -830,6 +830,12 @@ def test_declare_config_reads_nested_typed_parameters_and_names_bad_ones():
     with pytest.raises(ConfigError, match='sigma must be in'):
         declare_config(_FakeNode({'pipeline.profiles.sigma': 2.0}), PipelineConfig,
                        'pipeline.')
+    tuned = declare_config(_FakeNode({'pipeline.matcher_options': '{"temperature": 2}'}),
+                           PipelineConfig, 'pipeline.')
+    assert tuned.matcher_options == {'temperature': 2}
+    with pytest.raises(ConfigError, match="unknown option 'temprature'"):
+        declare_config(_FakeNode({'pipeline.matcher_options': '{"temprature": 2}'}),
+                       PipelineConfig, 'pipeline.')
 
 
 def test_drop_counter_counts_every_drop_but_warns_once_per_period_and_reason():

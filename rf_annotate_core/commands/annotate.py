@@ -27,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='segmenter option, repeatable (e.g. providers=cuda, output=labels)')
     parser.add_argument('--matcher', default='coherent',
                         help='matcher name: coherent (default), paper, paper-unweighted, robust')
+    parser.add_argument('--matcher-option', action='append', default=[], metavar='KEY=VALUE',
+                        help='config option of the matcher, repeatable (e.g. temperature=2, '
+                             'facing.weight=0 for coherent)')
     parser.add_argument('--min-confidence', type=float, default=0.0, metavar='C',
                         help='leave tags and tracks unmatched where the assignment confidence is '
                              'below C (0-1; default 0 keeps every assignment)')
@@ -51,6 +54,7 @@ def _config(args: argparse.Namespace) -> Any:
         options['model'] = str(args.model)
     return PipelineConfig(segmenter=args.segmenter, segmenter_options=options,
                           matcher=args.matcher,
+                          matcher_options=key_values(args.matcher_option, '--matcher-option'),
                           match=MatchConfig(min_confidence=args.min_confidence))
 
 

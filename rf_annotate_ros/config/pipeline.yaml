@@ -10,6 +10,12 @@
       segmenter_options: '{}'
       # Name in the matcher registry (``coherent``, ``paper``, ``paper-unweighted``, ``robust``).
       matcher: coherent
+      # Fields of the configured matcher's own config, by name (dotted for nested ones), e.g.
+      # ``{"temperature": 2.0, "facing.weight": 0}`` for ``coherent`` (a JSON object as a ROS
+      # parameter, ``--matcher-option KEY=VALUE`` on the command line); see
+      # :func:`rf_annotate_core.matching.configured_matcher`. They apply to ``matcher`` only, not
+      # to another matcher asked for by name.
+      matcher_options: '{}'
       # Instance registration (paper III-A).
       registration:
         # Depth beyond this is not back-projected into P_t (the paper: 1.5 m).
