@@ -138,8 +138,8 @@ class CoherenceConfig:
         min_informative_reads: Fewest reads in counted stretches for a tag to be matched.
         hidden_face_sigma_m: A tag whose free position p* is known to within this (the
             largest standard deviation, from the Fisher information and ``temperature``, m),
-            lies inside a track's vertical prism (the convex hull of the cloud's footprint in
-            the world's x-y plane, from its lowest to its highest point, grown by
+            lies inside a track's vertical prism (the convex hull of the cloud's footprint on
+            the plane normal to ``up_world``, from its lowest to its highest point, grown by
             ``hidden_face_margin_m``) and at least ``hidden_face_gap_m`` from its cloud, sits
             on a face of that object the camera never saw: the pair scores as if p* were on
             the cloud (phase LLR 0, plus the facing term at p*). Of several such tracks the
@@ -150,6 +150,8 @@ class CoherenceConfig:
         hidden_face_margin_m: How far outside that prism p* may lie (m).
         hidden_face_gap_m: How far from the track's cloud p* must lie for the rule (m): a
             tag on a face the camera saw is scored on the cloud, as any other.
+        up_world: The world's up axis, which the prisms stand along (REP 103: z up); set it
+            for a world frame with another up, as ``ClassicalConfig.up_world``.
         temperature: Divides log-likelihood differences in the confidence (>= 1: reads are
             not independent).
         full_tracks: With more tracks than this, each tag first ranks the tracks by the
@@ -194,6 +196,7 @@ class CoherenceConfig:
     hidden_face_sigma_m: float = 0.025
     hidden_face_margin_m: float = 0.01
     hidden_face_gap_m: float = 0.015
+    up_world: tuple[float, float, float] = (0.0, 0.0, 1.0)
     temperature: float = 4.0
     full_tracks: int = 6
     rank_candidates: int = 8
@@ -228,6 +231,11 @@ class CoherenceConfig:
             msg = (f'CoherenceConfig needs stretch_cap >= 0, reference_slopes >= 2 and '
                    f'cap_window_s > 0, got {self.stretch_cap}, {self.reference_slopes} and '
                    f'{self.cap_window_s}')
+            raise ConfigError(msg)
+        up = np.asarray(self.up_world, dtype=np.float64)
+        if up.shape != (3,) or not np.all(np.isfinite(up)) or not np.linalg.norm(up) > 0:
+            msg = ('CoherenceConfig.up_world must be 3 finite numbers, not all 0, got '
+                   f'{self.up_world!r}')
             raise ConfigError(msg)
         if self.full_tracks < 0 or self.rank_candidates < 1:
             msg = (f'CoherenceConfig needs full_tracks >= 0 and rank_candidates >= 1, got '
@@ -860,13 +868,26 @@ def none_scores(n_reads: NDArray[np.floating], config: CoherenceConfig) -> Float
     return -config.distractor_llr * np.minimum(1.0, n / config.distractor_reads)
 
 
+def _up_frame(up: NDArray[np.floating]) -> FloatArray:
+    """(3, 3) rows: two horizontal unit axes and the unit ``up`` (a right-handed frame)."""
+    u = np.asarray(up, np.float64) / np.linalg.norm(up)
+    side = np.cross(u, [1.0, 0.0, 0.0])
+    if np.linalg.norm(side) < 0.5:
+        side = np.cross(u, [0.0, 1.0, 0.0])
+    side /= np.linalg.norm(side)
+    return np.stack([side, np.cross(u, side), u])
+
+
 def inside_prism(cloud: NDArray[np.floating], point: NDArray[np.floating],
-                 margin: float) -> bool:
+                 margin: float, up: NDArray[np.floating] | None = None) -> bool:
     """Whether ``point`` lies inside the vertical prism of ``cloud``: the convex hull of its
-    footprint in the x-y plane, from its lowest to its highest point, grown by ``margin``
-    (m). The world frame's z is up (REP 103)."""
+    footprint on the horizontal plane, from its lowest to its highest point, grown by
+    ``margin`` (m). ``up``: the world's up axis (None: z, REP 103)."""
     pts = np.asarray(cloud, np.float64).reshape(-1, 3)
     q = np.asarray(point, np.float64).reshape(3)
+    if up is not None and not np.allclose(np.asarray(up) / np.linalg.norm(up), [0, 0, 1]):
+        frame = _up_frame(np.asarray(up, np.float64))
+        pts, q = pts @ frame.T, frame @ q
     if len(pts) < 3 or not pts[:, 2].min() - margin <= q[2] <= pts[:, 2].max() + margin:
         return False
     try:
@@ -895,7 +916,8 @@ def hidden_face_track(fit: TagFit, surfaces: list[TrackSurface], llr: FloatArray
     hits = [i for i, surf in enumerate(surfaces)
             if surf.tree is not None and np.isfinite(llr[i])
             and float(surf.tree.query(fit.position)[0]) >= config.hidden_face_gap_m
-            and inside_prism(surf.points, fit.position, config.hidden_face_margin_m)]
+            and inside_prism(surf.points, fit.position, config.hidden_face_margin_m,
+                             np.asarray(config.up_world, np.float64))]
     return max(hits, key=lambda i: float(llr[i])) if hits else None
 
 

@@ -121,3 +121,60 @@ def test_invalid_hidden_face_settings_are_refused_with_the_bad_value():
         CoherenceConfig(hidden_face_margin_m=-1.0)
     with pytest.raises(ConfigError, match='hidden_face_gap_m'):
         CoherenceConfig(hidden_face_gap_m=-0.5)
+
+
+def _standing_cylinder(n: int = 800) -> np.ndarray:
+    """(n, 3) points on the side of a cylinder, radius 3 cm, z from 0 to 15 cm (m)."""
+    rng = np.random.default_rng(5)
+    a = rng.uniform(0, 2 * np.pi, n)
+    return np.stack([0.03 * np.cos(a), 0.03 * np.sin(a), rng.uniform(0, 0.15, n)], axis=1)
+
+
+Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+"""Rotation taking a z-up world to a y-up one (z -> y)."""
+
+
+def test_the_prism_stands_along_the_given_up_axis():
+    """A standing cylinder's prism is the cylinder: a point by its corner of the bounding box
+    (4.2 cm from the axis, 1 cm margin) is outside when z is up, inside a prism taken
+    along x (the box). The same world turned y-up gives the z-up answers with up = y."""
+    cloud = _standing_cylinder()
+    corner, axis, above = (np.array([0.03, 0.03, 0.07]), np.array([0.0, 0.0, 0.07]),
+                           np.array([0.0, 0.0, 0.18]))
+    assert not inside_prism(cloud, corner, 0.01)
+    assert not inside_prism(cloud, corner, 0.01, np.array([0.0, 0.0, 2.0]))  # any length
+    assert inside_prism(cloud, corner, 0.01, np.array([1.0, 0.0, 0.0]))
+    turned = cloud @ Y_UP.T
+    y_up = np.array([0.0, 1.0, 0.0])
+    for point, inside in ((corner, False), (axis, True), (above, False)):
+        assert inside_prism(cloud, point, 0.01) is inside
+        assert inside_prism(turned, Y_UP @ point, 0.01, y_up) is inside
+
+
+def test_the_matcher_takes_its_prisms_along_up_world(monkeypatch):
+    import rf_annotate_core.coherence as coherence
+
+    seen: list[np.ndarray] = []
+    real = coherence.inside_prism
+
+    def spy(cloud, point, margin, up=None):
+        seen.append(np.asarray(up))
+        return real(cloud, point, margin, up)
+
+    monkeypatch.setattr(coherence, 'inside_prism', spy)
+    inputs = cube_with(1)
+    turned = build_match_inputs(
+        track_ids=[1], track_centroids=(Y_UP @ CUBE)[None],
+        track_points=[seen_faces(CUBE) @ Y_UP.T],
+        antenna_positions=np.asarray(inputs.antenna_positions) @ Y_UP.T,
+        frame_stamps_ns=inputs.frame_stamps_ns, reads=inputs.reads)
+    upright = CoherentMatcher().scores(inputs)
+    assert seen
+    assert all(np.allclose(u, [0, 0, 1]) for u in seen)
+    seen.clear()
+    on_y = CoherentMatcher(config=CoherenceConfig(up_world=(0.0, 1.0, 0.0))).scores(turned)
+    assert seen
+    assert all(np.allclose(u, [0, 1, 0]) for u in seen)
+    np.testing.assert_allclose(on_y.llr, upright.llr, atol=0.05)  # the same scene, turned
+    with pytest.raises(ConfigError, match=r'up_world must be 3 finite numbers'):
+        CoherenceConfig(up_world=(0.0, 0.0, 0.0))

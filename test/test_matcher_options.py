@@ -34,6 +34,8 @@ def test_options_set_fields_of_the_matcher_config_and_leave_the_registry_alone()
     assert base.config.temperature == 4.0  # type: ignore[attr-defined]
     assert get_matcher('coherent') is base
     assert configured_matcher('coherent', {}) is base
+    turned = configured_matcher('coherent', {'up_world': [0, 1, 0]})  # JSON gives a list
+    assert turned.config.up_world == (0, 1, 0)  # type: ignore[attr-defined]
     assert configured_matcher('paper') is get_matcher('paper')
 
 
