@@ -259,6 +259,9 @@ def test_a_matcher_option_on_the_command_line_reaches_the_matcher(annotated, tmp
     pairs = [(before[e]['confidence'], after[e]['confidence']) for e in before
              if before[e]['track_id'] is not None and 0.5 < before[e]['confidence'] < 0.99]
     assert pairs  # the touching recording has pairs at 0.94
+    assert json.loads((sharp / 'assignments.json').read_text())['matcher_options'] == {
+        'temperature': 2}
+    assert json.loads((out / 'assignments.json').read_text())['matcher_options'] == {}
     for c4, c2 in pairs:
         expected = 1 / (1 + ((1 - c4) / c4) ** 2)
         assert c2 == pytest.approx(expected, abs=2e-3)
