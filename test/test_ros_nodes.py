@@ -529,6 +529,21 @@ def test_play_publishes_recorded_messages_with_their_timing_and_latches_tf_stati
         'camera_link', CAMERA, ANTENNA}
 
 
+@ros_test
+def test_matcher_node_refuses_a_misspelled_matcher_option_and_names_it(tmp_path):
+    with graph(tmp_path, 'matcher_options', print_logs=False) as g:
+        bad = g.start_node('matcher', {'pipeline.matcher_options': '{"temprature": 2}'})
+        assert bad.wait(60.0) == 2, bad.log()
+        log = bad.log()
+        assert "matcher 'coherent': unknown option 'temprature'; the options are:" in log, log
+        assert 'temperature' in log
+        assert 'Traceback' not in log
+        good = g.start_node('matcher', {'pipeline.matcher_options': '{"temperature": 2}'},
+                            name='matcher_ok')
+        assert good.wait_for_log("matcher 'coherent': labelled masks on", 60.0), good.log()
+        assert good.alive, good.log()
+
+
 def test_play_rejects_topics_that_are_not_in_the_bag(tmp_path):
     from rf_annotate_core.commands.play import PlayOptions, select_connections
     from rf_annotate_core.errors import BagError
