@@ -43,8 +43,10 @@ def surface_samples(obj: SimObject, rng: np.random.Generator, n: int = 1500) -> 
 
 
 def scene_inputs(*, seed: int, clutter: str, hopping: bool, distractors: int,
-                 n_frames: int = 200) -> tuple[MatchInputs, dict[str, int]]:
-    """Match inputs of one simulated scene with ideal tracks, and the true track of each EPC."""
+                 n_frames: int = 200,
+                 boresight: bool = True) -> tuple[MatchInputs, dict[str, int]]:
+    """Match inputs of one simulated scene with ideal tracks, and the true track of each EPC
+    (``boresight``: the inputs carry the antenna's boresight, its +x axis, per frame)."""
     scene = simulate_scene(SceneConfig(clutter=clutter, seed=seed, hopping=hopping,
                                        n_frames=n_frames, n_distractor_tags=distractors,
                                        width=64, height=48))
@@ -54,7 +56,8 @@ def scene_inputs(*, seed: int, clutter: str, hopping: bool, distractors: int,
         track_ids=[o.id for o in objs], track_centroids=[o.t_world_object[:3, 3] for o in objs],
         track_points=[surface_samples(o, rng) for o in objs], reads=scene.reads,
         epcs=scene.reads.epcs, frame_stamps_ns=scene.frame_stamps_ns,
-        antenna_positions=scene.antenna_poses[:, :3, 3])
+        antenna_positions=scene.antenna_poses[:, :3, 3],
+        antenna_axes=scene.antenna_poses[:, :3, 0] if boresight else None)
     return inputs, {o.epc: i for i, o in enumerate(objs) if o.epc is not None}
 
 
@@ -79,12 +82,14 @@ class Tally:
 
 
 def run_condition(names: Sequence[str], seeds: Sequence[int], *, clutter: str, hopping: bool,
-                  distractors: int, n_frames: int = 200) -> dict[str, Tally]:
+                  distractors: int, n_frames: int = 200,
+                  boresight: bool = True) -> dict[str, Tally]:
     """Run every matcher on the same scenes of one condition."""
     tallies = {n: Tally() for n in names}
     for seed in seeds:
         inputs, truth = scene_inputs(seed=seed, clutter=clutter, hopping=hopping,
-                                     distractors=distractors, n_frames=n_frames)
+                                     distractors=distractors, n_frames=n_frames,
+                                     boresight=boresight)
         for name in names:
             t0 = time.perf_counter()
             result = get_matcher(name).match(inputs, MatchConfig())
@@ -131,6 +136,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--distractors', default='0,1')
     parser.add_argument('--frames', type=int, default=200,
                         help='frames per recording at 15 fps (200: 13.3 s)')
+    parser.add_argument('--no-boresight', action='store_true',
+                        help="leave the antenna's boresight out of the inputs (the RSSI beam "
+                             'model then assumes it aims at the tracks)')
     args = parser.parse_args(argv)
     names = args.matchers.split(',')
     if args.frames < 30:
@@ -144,7 +152,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for hop in (h == '1' for h in args.hopping.split(',')):
             for n_d in (int(d) for d in args.distractors.split(',')):
                 tallies = run_condition(names, seeds, clutter=clutter, hopping=hop,
-                                        distractors=n_d, n_frames=args.frames)
+                                        distractors=n_d, n_frames=args.frames,
+                                        boresight=not args.no_boresight)
                 for name, tally in tallies.items():
                     pooled[name] += tally.confidences
                     print(f'| {clutter} | {"hopping" if hop else "fixed"} | {n_d} | {name} | '

@@ -437,6 +437,19 @@ def _antenna_at(inputs: MatchInputs, stamps_ns: IntArray) -> FloatArray:
     return np.stack([np.interp(t, ts, ant[:, a]) for a in range(3)], axis=1)
 
 
+def _boresight_at(inputs: MatchInputs, stamps_ns: IntArray) -> FloatArray | None:
+    """(N, 3) unit antenna boresight at read stamps, linear between frames (None: unknown)."""
+    if inputs.antenna_axes is None:
+        return None
+    frames = np.asarray(inputs.frame_stamps_ns, dtype=np.int64)
+    t = (stamps_ns - frames[0]).astype(np.float64)
+    ts = (frames - frames[0]).astype(np.float64)
+    axes = np.asarray(inputs.antenna_axes, dtype=np.float64)
+    out = np.stack([np.interp(t, ts, axes[:, a]) for a in range(3)], axis=1)
+    return np.asarray(out / np.maximum(np.linalg.norm(out, axis=1), 1e-12)[:, None],
+                      dtype=np.float64)
+
+
 def prepare_tag(inputs: MatchInputs, tag_index: int, config: CoherenceConfig) -> TagEvidence:
     """Select one tag's reads, place the antenna at each, and cut them into stretches."""
     reads = inputs.reads
@@ -465,7 +478,8 @@ def prepare_tag(inputs: MatchInputs, tag_index: int, config: CoherenceConfig) ->
     middle = np.bincount(window, t, n_win) / n_per
     k_top = np.zeros(n_win)
     np.maximum.at(k_top, window, turns[keep])
-    facing = (facing_evidence(ant_all, sel.rssi, seg, t_all, config.facing)
+    facing = (facing_evidence(ant_all, sel.rssi, seg, t_all, config.facing,
+                              _boresight_at(inputs, sel.stamp_ns))
               if config.facing.weight > 0 else None)
     return TagEvidence(ant, np.asarray(angle[keep], np.float64),
                        np.asarray(turns[keep], np.float64), segment, n_seg,

@@ -17,8 +17,9 @@ holds the tag's own sensitivity and the reader's calibration. Reads are averaged
 neighbouring reads agree with each other; a bin's residual is scored with a Huber loss of
 scale ``sigma_db`` after the weighted mean is removed.
 
-The antenna's boresight is taken to point at the middle of the tracks: the rig looks at the
-scene (the inputs carry the antenna's position, not its orientation).
+The antenna's boresight comes from the antenna's pose where the inputs carry it
+(``MatchInputs.antenna_axes``); otherwise it is taken to point at the middle of the tracks
+(the rig looks at the scene).
 
 A tag on track k sits on the object's outer surface, so its normal points away from the
 object's centre: n . (p - c_k) >= 0 at its place p. The facing term of a pair is the best
@@ -90,11 +91,14 @@ class FacingEvidence:
         antenna: (B, 3) mean antenna position of each bin (m).
         rssi: (B,) mean RSSI of each bin (dBm).
         weight: (B,) how much each bin counts, n / (n + bin_half_reads).
+        boresight: (B, 3) unit mean boresight of the antenna in each bin, or None (the
+            antenna then aims at the ``look`` point given to the likelihood).
     """
 
     antenna: FloatArray
     rssi: FloatArray
     weight: FloatArray
+    boresight: FloatArray | None = None
 
     @property
     def n_bins(self) -> int:
@@ -104,7 +108,8 @@ class FacingEvidence:
 
 def facing_evidence(antenna: NDArray[np.floating], rssi: NDArray[np.floating],
                     stretch: NDArray[np.integer], time_s: NDArray[np.floating],
-                    config: FacingConfig) -> FacingEvidence | None:
+                    config: FacingConfig,
+                    boresight: NDArray[np.floating] | None = None) -> FacingEvidence | None:
     """Bin one tag's reads (None: too few reads, or an RSSI that does not vary).
 
     Args:
@@ -113,6 +118,7 @@ def facing_evidence(antenna: NDArray[np.floating], rssi: NDArray[np.floating],
         stretch: (N,) stretch (one channel, no long gap) of each read.
         time_s: (N,) time of each read (s).
         config: Parameters.
+        boresight: (N, 3) unit boresight of the antenna at each read, if known.
     """
     ok = np.isfinite(rssi)
     if int(ok.sum()) < 2:
@@ -127,7 +133,13 @@ def facing_evidence(antenna: NDArray[np.floating], rssi: NDArray[np.floating],
         return None
     ant = np.asarray(antenna, np.float64)[ok]
     mean_ant = np.stack([np.bincount(b, ant[:, a]) for a in range(3)], axis=1) / count[:, None]
-    return FacingEvidence(mean_ant, mean_rssi, count / (count + config.bin_half_reads))
+    bore: FloatArray | None = None
+    if boresight is not None:
+        axes = np.asarray(boresight, np.float64)[ok]
+        summed = np.stack([np.bincount(b, axes[:, a]) for a in range(3)], axis=1)
+        bore = np.asarray(summed / np.maximum(np.linalg.norm(summed, axis=1), 1e-12)[:, None],
+                          dtype=np.float64)
+    return FacingEvidence(mean_ant, mean_rssi, count / (count + config.bin_half_reads), bore)
 
 
 @lru_cache(maxsize=8)
@@ -156,15 +168,19 @@ def normal_log_likelihood(ev: FacingEvidence, point: NDArray[np.floating],
     Args:
         ev: The tag's binned RSSI.
         point: (3,) the tag's place (m).
-        look: (3,) the point the antenna's boresight aims at (m).
+        look: (3,) the point the antenna's boresight aims at (m), where ``ev`` does not
+            carry the boresight.
         normals: (D, 3) unit normals tried.
         config: Parameters.
     """
     to_ant = ev.antenna - np.asarray(point, np.float64).reshape(1, 3)
     d = np.maximum(np.linalg.norm(to_ant, axis=1), _MIN_DISTANCE_M)
     u = to_ant / d[:, None]
-    bore = np.asarray(look, np.float64).reshape(1, 3) - ev.antenna
-    bore = bore / np.maximum(np.linalg.norm(bore, axis=1), 1e-9)[:, None]
+    if ev.boresight is not None:
+        bore = ev.boresight
+    else:
+        bore = np.asarray(look, np.float64).reshape(1, 3) - ev.antenna
+        bore = bore / np.maximum(np.linalg.norm(bore, axis=1), 1e-9)[:, None]
     b = np.clip(np.einsum('bi,bi->b', -u, bore), 1e-6, 1.0)
     beam = np.maximum(10.0 * config.beam_exponent * np.log10(b), _BEAM_FLOOR_DB)
     facing = u @ np.asarray(normals, np.float64).T

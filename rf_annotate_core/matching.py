@@ -115,6 +115,8 @@ class MatchInputs:
         reads: The raw tag reads.
         epcs: The M EPCs, in row order of ``delta_s_y``.
         track_ids: The K track ids, in row order of ``delta_s_x``.
+        antenna_axes: (T, 3) unit boresight of the antenna in the world frame per frame, or
+            None where unknown (a matcher then assumes the antenna aims at the tracks).
     """
 
     delta_s_x: FloatArray
@@ -127,6 +129,7 @@ class MatchInputs:
     reads: TagReads
     epcs: tuple[str, ...]
     track_ids: tuple[int, ...]
+    antenna_axes: FloatArray | None = None
 
     def __post_init__(self) -> None:
         k, m = len(self.track_ids), len(self.epcs)
@@ -136,6 +139,8 @@ class MatchInputs:
                   'weights': (np.shape(self.weights), (n,)),
                   'track_centroids': (np.shape(self.track_centroids), (k, 3)),
                   'antenna_positions': (np.shape(self.antenna_positions), (n + 1, 3))}
+        if self.antenna_axes is not None:
+            shapes['antenna_axes'] = (np.shape(self.antenna_axes), (n + 1, 3))
         for name, (got, want) in shapes.items():
             if tuple(got) != want:
                 msg = f'MatchInputs.{name} has shape {tuple(got)}, expected {want}'
@@ -621,6 +626,7 @@ def build_match_inputs(*, antenna_positions: ArrayLike, frame_stamps_ns: ArrayLi
                        track_points: Sequence[ArrayLike] | None = None,
                        epcs: Sequence[str] | None = None,
                        frame_centroids: ArrayLike | None = None,
+                       antenna_axes: ArrayLike | None = None,
                        config: ProfileConfig | None = None) -> MatchInputs:
     """Compute the profiles and w(t) and bundle them with the raw inputs.
 
@@ -638,7 +644,12 @@ def build_match_inputs(*, antenna_positions: ArrayLike, frame_stamps_ns: ArrayLi
         epcs: Tags to match; all EPCs of ``reads`` by default (sorted).
         frame_centroids: Optional (K, T, 3) per-frame centroids (NaN where unseen) used for
             s_x instead of the static centroids.
+        antenna_axes: Optional (T, 3) antenna boresight in the world frame per frame (any
+            length; made unit).
         config: Profile parameters (sigma, unwrapping).
+
+    Raises:
+        ConfigError: A boresight of zero length or not finite.
     """
     config = config or ProfileConfig()
     ids, centroids, clouds = _track_arrays(tracks, track_ids, track_centroids, track_points)
@@ -653,7 +664,22 @@ def build_match_inputs(*, antenna_positions: ArrayLike, frame_stamps_ns: ArrayLi
         frame_stamps_ns=np.asarray(frame_stamps_ns, dtype=np.int64),
         track_centroids=centroids,
         track_points=clouds, antenna_positions=antenna, reads=reads, epcs=tags,
-        track_ids=ids)
+        track_ids=ids, antenna_axes=None if antenna_axes is None else _unit_rows(antenna_axes))
+
+
+def _unit_rows(axes: ArrayLike) -> FloatArray:
+    """(T, 3) ``axes`` made unit; ConfigError for a zero or non-finite row."""
+    a = np.asarray(axes, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        msg = f'antenna_axes must have shape (T, 3), got {a.shape}'
+        raise ConfigError(msg)
+    norm = np.linalg.norm(a, axis=1)
+    bad = ~(np.isfinite(norm) & (norm > 1e-9))
+    if bad.any():
+        msg = (f'antenna_axes: {int(bad.sum())} boresight(s) of zero length or not finite, '
+               f'first at frame {int(np.flatnonzero(bad)[0])}')
+        raise ConfigError(msg)
+    return a / norm[:, None]
 
 
 def _track_arrays(tracks: Sequence[TrackLike] | None, track_ids: Sequence[int] | None,

@@ -62,6 +62,10 @@ class PipelineConfig:
             it is labelled with (paper III-D) (m).
         reproject_samples: Points of each frame instance kept for the reprojection (a seeded
             sample; 0 keeps all), so memory grows by a few kB per frame, not by the clouds.
+        antenna_boresight: The antenna's boresight in its own frame (the tag reads'
+            ``header.frame_id``): +x by REP 103. The matcher's RSSI beam model turns it with
+            each frame's antenna pose. (0, 0, 0) says it is unknown: the beam is then taken
+            to aim at the middle of the tracks.
     """
 
     segmenter: str = 'classical'
@@ -73,11 +77,17 @@ class PipelineConfig:
     match: MatchConfig = field(default_factory=MatchConfig)
     reproject_max_distance_m: float = 0.03
     reproject_samples: int = 256
+    antenna_boresight: tuple[float, float, float] = (1.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if self.reproject_samples < 0 or not self.reproject_max_distance_m > 0:
             msg = ('PipelineConfig: reproject_samples must be >= 0 and reproject_max_distance_m '
                    f'> 0, got {self.reproject_samples} and {self.reproject_max_distance_m}')
+            raise ConfigError(msg)
+        bore = np.asarray(self.antenna_boresight, dtype=np.float64)
+        if bore.shape != (3,) or not np.all(np.isfinite(bore)):
+            msg = ('PipelineConfig.antenna_boresight must be 3 finite numbers, got '
+                   f'{self.antenna_boresight!r}')
             raise ConfigError(msg)
         if self.matcher_options:
             configured_matcher(self.matcher, self.matcher_options)  # fail early, by name
@@ -178,7 +188,8 @@ class SceneResult:
 def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads,
                 frame_stamps_ns: NDArray[np.int64], antenna_positions: FloatArray, *,
                 matcher: str | Matcher | None = None,
-                timings: dict[str, float] | None = None) -> SceneResult:
+                timings: dict[str, float] | None = None,
+                antenna_axes: FloatArray | None = None) -> SceneResult:
     """Spatial profiles (III-B) and the matching (III-C) of one scene, without the per-frame
     reprojection (``frame_tracks`` is empty).
 
@@ -193,6 +204,8 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
         antenna_positions: (F, 3) antenna position at each frame (m).
         matcher: A matcher, or its name, instead of ``config.matcher``.
         timings: Seconds to add the time of the profiles and of the matching to.
+        antenna_axes: (F, 3) antenna boresight in the world at each frame, if known (see
+            :meth:`SceneAnnotator.antenna_axes`).
     """
     if isinstance(matcher, str) or matcher is None:
         name = matcher or config.matcher
@@ -205,7 +218,8 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
     epcs = tuple(reads.epcs)
     inputs = build_match_inputs(tracks=list(tracks), reads=reads, epcs=list(epcs),
                                 frame_stamps_ns=frame_stamps_ns,
-                                antenna_positions=antenna_positions, config=config.profiles)
+                                antenna_positions=antenna_positions, config=config.profiles,
+                                antenna_axes=antenna_axes)
     t1 = time.perf_counter()
     match = drop_uncertain(chosen.match(inputs, config.match), config.match.min_confidence)
     epc_of_track = {tracks[a.track_index].track_id: epcs[a.tag_index] for a in match.pairs}
@@ -290,6 +304,15 @@ class SceneAnnotator:
         antenna = np.array([r.t_world_antenna[:3, 3] for r in self.records]).reshape(-1, 3)
         return stamps, antenna
 
+    def antenna_axes(self) -> FloatArray | None:
+        """(F, 3) antenna boresight in the world frame at each frame so far, from the
+        antenna poses and ``config.antenna_boresight`` (None where that is (0, 0, 0))."""
+        bore = np.asarray(self.config.antenna_boresight, dtype=np.float64)
+        if not np.linalg.norm(bore) > 0:
+            return None
+        rot = np.array([r.t_world_antenna[:3, :3] for r in self.records]).reshape(-1, 3, 3)
+        return np.asarray(rot @ (bore / np.linalg.norm(bore)), dtype=np.float64)
+
     def solve(self, matcher: str | None = None,
               tracks: Sequence[Track] | None = None, *, reproject: bool = True) -> SceneResult:
         """Tracks, matching and per-frame track maps from everything added so far.
@@ -308,7 +331,7 @@ class SceneAnnotator:
         stamps, antenna = self.frame_geometry()
         result = match_scene(self.config, tracks, self.reads, stamps, antenna,
                              matcher=self._matcher if matcher is None else matcher,
-                             timings=self.timings)
+                             timings=self.timings, antenna_axes=self.antenna_axes())
         if not reproject:
             return result
         t1 = time.perf_counter()

@@ -11,6 +11,7 @@ without frames: the final assignments then equal ``rf-annotate annotate`` on the
 
 from __future__ import annotations
 
+import functools
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -277,7 +278,8 @@ class MatcherNode(Node):
         if not due or self.worker.busy:
             return  # one at a time; the next frame (or the timer) asks again
         stamps, antenna = self.annotator.frame_geometry()
-        self.worker.submit(len(self.frames), match_scene, self.pipeline, self.latest_tracks,
+        solve = functools.partial(match_scene, antenna_axes=self.annotator.antenna_axes())
+        self.worker.submit(len(self.frames), solve, self.pipeline, self.latest_tracks,
                            self.annotator.reads, stamps, antenna)
 
     def _adopt_live_solve(self) -> None:

@@ -155,3 +155,102 @@ def test_sphere_directions_are_unit_and_even():
 def test_invalid_facing_configuration_is_refused_with_the_bad_value(kwargs, match):
     with pytest.raises(ConfigError, match=match):
         FacingConfig(**kwargs)
+
+
+def _exact_rssi(antenna, point, normal, boresight, cfg):
+    """RSSI (dBm) of the facing model itself, without noise, for a tag at ``point``."""
+    to_ant = antenna - point
+    d = np.linalg.norm(to_ant, axis=1)
+    u = to_ant / d[:, None]
+    b = np.clip(np.einsum('bi,bi->b', -u, boresight), 1e-6, 1.0)
+    beam = np.maximum(10.0 * cfg.beam_exponent * np.log10(b), -20.0)
+    x = u @ normal
+    tag = 10.0 * np.log10(cfg.back_gain + (1.0 - cfg.back_gain) * ((1.0 + x) / 2) ** 2)
+    return -30.0 - 40.0 * np.log10(d) + 2.0 * beam + 2.0 * tag
+
+
+def test_the_beam_model_turns_with_the_antenna_boresight_where_the_inputs_carry_it():
+    """A robot drives past with its antenna facing one way (+y), not turning to the scene:
+    with the boresight the model explains the RSSI exactly (LL 0 at the true normal);
+    taking the antenna to aim at the scene reads the beam's rise and fall as the tag's own
+    pattern, and the true normal no longer fits (measured: LL -25.2 there, and -24.4 at the
+    best of 300 normals)."""
+    from rf_annotate_core.facing import FacingEvidence
+
+    cfg = FacingConfig()
+    n = 40
+    antenna = np.column_stack([np.linspace(-0.6, 0.6, n), np.full(n, -0.6),
+                               np.full(n, 0.35)])
+    point, normal = np.array([0.0, 0.0, 0.03]), np.array([0.0, -1.0, 0.0])
+    bore = np.tile([0.0, 1.0, 0.0], (n, 1))
+    rssi = _exact_rssi(antenna, point, normal, bore, cfg)
+    weight = np.ones(n)
+    at_true = np.stack([normal])
+    carried = normal_log_likelihood(FacingEvidence(antenna, rssi, weight, bore), point, LOOK,
+                                    at_true, cfg)[0]
+    assumed = normal_log_likelihood(FacingEvidence(antenna, rssi, weight), point, LOOK,
+                                    at_true, cfg)[0]
+    assert carried == pytest.approx(0.0, abs=1e-9)
+    assert assumed < -20.0
+    aim = LOOK - antenna
+    aim /= np.linalg.norm(aim, axis=1)[:, None]
+    straight = FacingEvidence(antenna, _exact_rssi(antenna, point, normal, aim, cfg), weight)
+    assert normal_log_likelihood(straight, point, LOOK, at_true, cfg)[0] == pytest.approx(
+        0.0, abs=1e-9)  # an antenna that does aim at the scene: the assumption is exact
+
+
+def test_match_inputs_carry_unit_boresights_that_reach_the_rssi_bins():
+    stamps, centres, poses_at = antenna_poses(200)
+    reads, _ = simulate_reads(BACK_TO_BACK, int(stamps[0]), int(stamps[-1]), poses_at,
+                              hopping=True, rng=np.random.default_rng(1))
+    axes = poses_at(stamps)[:, :3, 0]
+    inputs = build_match_inputs(track_ids=[1, 2], track_centroids=CUBES,
+                                track_points=[cube_cloud(c, seed=i) for i, c in enumerate(CUBES)],
+                                antenna_positions=centres, frame_stamps_ns=stamps, reads=reads,
+                                antenna_axes=3.0 * axes)
+    assert inputs.antenna_axes is not None
+    np.testing.assert_allclose(inputs.antenna_axes, axes, atol=1e-12)
+    ev = prepare_tag(inputs, 0, CoherenceConfig()).facing
+    assert ev is not None
+    assert ev.boresight is not None
+    assert ev.boresight.shape == (ev.n_bins, 3)
+    np.testing.assert_allclose(np.linalg.norm(ev.boresight, axis=1), 1.0, atol=1e-9)
+    aim = LOOK - ev.antenna  # this rig does aim at LOOK: the bins' boresight says so
+    aim /= np.linalg.norm(aim, axis=1)[:, None]
+    assert np.min(np.einsum('bi,bi->b', aim, ev.boresight)) > 0.999
+    assert prepare_tag(back_to_back(1), 0, CoherenceConfig()).facing.boresight is None
+    zero = axes.copy()
+    zero[7] = 0.0
+    with pytest.raises(ConfigError, match=r'1 boresight.* of zero length or not finite, '
+                                          r'first at frame 7'):
+        build_match_inputs(track_ids=[1], track_centroids=CUBES[:1], antenna_positions=centres,
+                           frame_stamps_ns=stamps, reads=reads, antenna_axes=zero)
+    with pytest.raises(ConfigError, match=r'antenna_axes has shape \(199, 3\), expected'):
+        build_match_inputs(track_ids=[1], track_centroids=CUBES[:1], antenna_positions=centres,
+                           frame_stamps_ns=stamps, reads=reads, antenna_axes=axes[1:])
+
+
+def test_the_pipeline_turns_the_configured_boresight_with_each_antenna_pose():
+    from rf_annotate_core.geometry import transform_from
+    from rf_annotate_core.pipeline import FrameRecord, PipelineConfig, SceneAnnotator
+
+    rng = np.random.default_rng(3)
+    quats = rng.normal(size=(4, 4))
+    poses = [transform_from(rng.normal(size=3), q / np.linalg.norm(q)) for q in quats]
+
+    def annotator(config: PipelineConfig) -> SceneAnnotator:
+        a = SceneAnnotator(config)
+        for i, pose in enumerate(poses):
+            a.add_record(FrameRecord.of_labels(np.zeros((2, 2)), index=i, stamp_ns=T0 + i,
+                                               instances=(), t_world_camera=np.eye(4),
+                                               t_world_antenna=pose))
+        return a
+
+    np.testing.assert_allclose(annotator(PipelineConfig()).antenna_axes(),
+                               [p[:3, 0] for p in poses], atol=1e-12)  # +x, REP 103
+    np.testing.assert_allclose(
+        annotator(PipelineConfig(antenna_boresight=(0.0, 0.0, 2.0))).antenna_axes(),
+        [p[:3, 2] for p in poses], atol=1e-12)
+    assert annotator(PipelineConfig(antenna_boresight=(0.0, 0.0, 0.0))).antenna_axes() is None
+    with pytest.raises(ConfigError, match='antenna_boresight must be 3 finite numbers'):
+        PipelineConfig(antenna_boresight=(1.0, 0.0))  # type: ignore[arg-type]

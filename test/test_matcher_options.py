@@ -118,3 +118,17 @@ def test_the_command_line_names_a_bad_matcher_option_before_any_work(tmp_path):
     proc = _annotate(out, '--matcher-option', 'temperature')
     assert proc.returncode != 0
     assert "--matcher-option 'temperature': expected KEY=VALUE" in proc.stderr
+
+
+def test_the_command_line_sets_the_antenna_boresight():
+    import argparse
+
+    from rf_annotate_core.commands import annotate
+
+    parser = argparse.ArgumentParser()
+    annotate.add_arguments(parser)
+    default = annotate._config(parser.parse_args(['bag', '--out', 'o']))
+    assert default.antenna_boresight == (1.0, 0.0, 0.0)
+    turned = annotate._config(parser.parse_args(['bag', '--out', 'o',
+                                                 '--antenna-boresight', '0', '0', '1']))
+    assert turned.antenna_boresight == (0.0, 0.0, 1.0)

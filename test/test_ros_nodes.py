@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import functools
 import json
 import math
 import re
@@ -766,7 +767,8 @@ def test_a_solve_and_the_final_tracks_made_in_a_worker_process_equal_the_in_proc
     stamps, antenna = annotator.frame_geometry()
     worker = BackgroundWorker('test solve', 'process')
     try:
-        assert worker.submit('solve', match_scene, annotator.config, result.tracks,
+        solve = functools.partial(match_scene, antenna_axes=annotator.antenna_axes())
+        assert worker.submit('solve', solve, annotator.config, result.tracks,
                              annotator.reads, stamps, antenna)
         solved = worker.take(wait=True)[1]
         assert worker.submit('tracks', final_tracks, registrar.established(), registrar.config)

@@ -30,6 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--matcher-option', action='append', default=[], metavar='KEY=VALUE',
                         help='config option of the matcher, repeatable (e.g. temperature=2, '
                              'facing.weight=0 for coherent)')
+    parser.add_argument('--antenna-boresight', type=float, nargs=3, default=(1.0, 0.0, 0.0),
+                        metavar=('X', 'Y', 'Z'),
+                        help="the antenna's boresight in its own frame (default +x, REP 103; "
+                             '0 0 0: unknown, taken to aim at the scene)')
     parser.add_argument('--min-confidence', type=float, default=0.0, metavar='C',
                         help='leave tags and tracks unmatched where the assignment confidence is '
                              'below C (0-1; default 0 keeps every assignment)')
@@ -55,6 +59,7 @@ def _config(args: argparse.Namespace) -> Any:
     return PipelineConfig(segmenter=args.segmenter, segmenter_options=options,
                           matcher=args.matcher,
                           matcher_options=key_values(args.matcher_option, '--matcher-option'),
+                          antenna_boresight=tuple(args.antenna_boresight),
                           match=MatchConfig(min_confidence=args.min_confidence))
 
 

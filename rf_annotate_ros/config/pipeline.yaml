@@ -153,3 +153,7 @@
       # Points of each frame instance kept for the reprojection (a seeded sample; 0 keeps all), so
       # memory grows by a few kB per frame, not by the clouds.
       reproject_samples: 256
+      # The antenna's boresight in its own frame (the tag reads' ``header.frame_id``): +x by REP
+      # 103. The matcher's RSSI beam model turns it with each frame's antenna pose. (0, 0, 0) says
+      # it is unknown: the beam is then taken to aim at the middle of the tracks.
+      antenna_boresight: [1.0, 0.0, 0.0]
