@@ -426,26 +426,29 @@ def _segments(stamps_ns: IntArray, freq: IntArray, config: CoherenceConfig) -> I
     return seg
 
 
-def _antenna_at(inputs: MatchInputs, stamps_ns: IntArray) -> FloatArray:
-    """(N, 3) antenna centre at read stamps: cubic spline through the frames (m)."""
+def _at_reads(inputs: MatchInputs, per_frame: NDArray[np.floating], stamps_ns: IntArray, *,
+              cubic: bool) -> FloatArray:
+    """(N, 3) of (T, 3) per-frame vectors at read stamps: a cubic spline through the frames
+    (``cubic``, with 4 or more strictly increasing stamps), else linear between them."""
     frames = np.asarray(inputs.frame_stamps_ns, dtype=np.int64)
     ts = (frames - frames[0]).astype(np.float64) * 1e-9
     t = (stamps_ns - frames[0]).astype(np.float64) * 1e-9
-    ant = np.asarray(inputs.antenna_positions, dtype=np.float64)
-    if ts.size >= 4 and bool(np.all(np.diff(ts) > 0)):
-        return np.asarray(CubicSpline(ts, ant, axis=0)(t), dtype=np.float64)
-    return np.stack([np.interp(t, ts, ant[:, a]) for a in range(3)], axis=1)
+    values = np.asarray(per_frame, dtype=np.float64)
+    if cubic and ts.size >= 4 and bool(np.all(np.diff(ts) > 0)):
+        return np.asarray(CubicSpline(ts, values, axis=0)(t), dtype=np.float64)
+    return np.stack([np.interp(t, ts, values[:, a]) for a in range(3)], axis=1)
+
+
+def _antenna_at(inputs: MatchInputs, stamps_ns: IntArray) -> FloatArray:
+    """(N, 3) antenna centre at read stamps: cubic spline through the frames (m)."""
+    return _at_reads(inputs, inputs.antenna_positions, stamps_ns, cubic=True)
 
 
 def _boresight_at(inputs: MatchInputs, stamps_ns: IntArray) -> FloatArray | None:
     """(N, 3) unit antenna boresight at read stamps, linear between frames (None: unknown)."""
     if inputs.antenna_axes is None:
         return None
-    frames = np.asarray(inputs.frame_stamps_ns, dtype=np.int64)
-    t = (stamps_ns - frames[0]).astype(np.float64)
-    ts = (frames - frames[0]).astype(np.float64)
-    axes = np.asarray(inputs.antenna_axes, dtype=np.float64)
-    out = np.stack([np.interp(t, ts, axes[:, a]) for a in range(3)], axis=1)
+    out = _at_reads(inputs, inputs.antenna_axes, stamps_ns, cubic=False)
     return np.asarray(out / np.maximum(np.linalg.norm(out, axis=1), 1e-12)[:, None],
                       dtype=np.float64)
 
