@@ -40,6 +40,7 @@ from rf_annotate_core.profiles import (
     instance_profiles,
     tag_differential_profiles,
 )
+from rf_annotate_core.settings import like_default
 from rf_annotate_core.types import FloatArray, IntArray, TagReads
 
 INELIGIBLE = -1.0
@@ -577,27 +578,12 @@ def _with_options(config: Any, options: Mapping[str, Any], where: str) -> Any:
 
 
 def _option_value(what: str, value: Any, current: Any) -> Any:
-    """``value`` as the kind of ``current`` (bool, int, float, str, tuple)."""
-    number = isinstance(value, int | float) and not isinstance(value, bool)
-    if isinstance(current, bool):
-        ok = isinstance(value, bool)
-    elif isinstance(current, int):
-        ok = number and float(value).is_integer()
-        value = int(value) if ok else value
-    elif isinstance(current, float):
-        ok = number
-        value = float(value) if ok else value
-    elif isinstance(current, str):
-        ok = isinstance(value, str)
-    elif isinstance(current, tuple):
-        ok = isinstance(value, list | tuple)
-        value = tuple(value) if ok else value
-    else:
-        ok = True
-    if not ok:
+    """``value`` as the kind of ``current`` (:func:`rf_annotate_core.settings.like_default`)."""
+    try:
+        return like_default(value, current)
+    except TypeError:
         msg = f'{what} must be a {type(current).__name__} (default {current!r}), got {value!r}'
-        raise ConfigError(msg)
-    return value
+        raise ConfigError(msg) from None
 
 
 class TrackLike(Protocol):

@@ -18,10 +18,11 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
 from rf_annotate_core.errors import ConfigError, RFAnnotateError, WorkerError
+from rf_annotate_core.settings import like_default
 
 C = TypeVar('C')
 
@@ -69,23 +70,12 @@ def _declare(node: Any, name: str, default: Any, description: str) -> Any:
 
 def _coerce(name: str, value: Any, default: Any) -> Any:
     """Value of parameter ``name`` in the type of its default, or ConfigError."""
-    is_number = isinstance(value, int | float) and not isinstance(value, bool)
-    if isinstance(default, bool) and isinstance(value, bool):
-        return value
-    if isinstance(default, int) and not isinstance(default, bool) and is_number \
-            and float(value).is_integer():
-        return int(value)
-    if isinstance(default, float) and is_number:
-        return float(value)
-    if isinstance(default, str) and isinstance(value, str):
-        return value
-    if isinstance(default, tuple | list) and isinstance(value, Sequence) \
-            and not isinstance(value, str):
-        items = [_coerce(name, v, default[0]) for v in value] if default else list(value)
-        return type(default)(items)
-    msg = (f'Parameter {name!r} = {value!r} has the wrong type; give a '
-           f'{type(default).__name__} like its default {default!r}')
-    raise ConfigError(msg)
+    try:
+        return like_default(value, default)
+    except TypeError:
+        msg = (f'Parameter {name!r} = {value!r} has the wrong type; give a '
+               f'{type(default).__name__} like its default {default!r}')
+        raise ConfigError(msg) from None
 
 
 def declare_config(node: Any, cls: type[C], prefix: str = '') -> C:
