@@ -314,8 +314,7 @@ def _assignments_json(bag: Path, annotator: SceneAnnotator, result: SceneResult,
     return {
         'bag': str(bag.resolve()),
         'matcher': result.matcher,
-        'matcher_options': (dict(annotator.config.matcher_options)
-                            if result.matcher == annotator.config.matcher else {}),
+        'matcher_options': dict(result.matcher_options),
         'segmenter': annotator.config.segmenter,
         'frames': len(annotator.records),
         'tags': [{'epc': t.epc, 'label': result.label_of_epc(t.epc) if t.track_id else None,

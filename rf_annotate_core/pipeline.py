@@ -165,6 +165,8 @@ class SceneResult:
         confidence_of_track: Track id -> assignment confidence in [0, 1].
         frame_tracks: Per frame record, instance label -> track id (0 = none).
         matcher: Name of the matcher used.
+        matcher_options: The options it ran with (``PipelineConfig.matcher_options`` for the
+            configured matcher, none for another asked for by name).
     """
 
     tracks: tuple[Track, ...]
@@ -174,6 +176,7 @@ class SceneResult:
     confidence_of_track: dict[int, float]
     frame_tracks: tuple[dict[int, int], ...]
     matcher: str
+    matcher_options: Mapping[str, Any] = field(default_factory=dict)
 
     def label_of_epc(self, epc: str) -> int:
         """Stable 16-bit label of a tag: its 1-based position in the sorted EPC list."""
@@ -207,12 +210,13 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
         antenna_axes: (F, 3) antenna boresight in the world at each frame, if known (see
             :meth:`SceneAnnotator.antenna_axes`).
     """
+    given: Matcher | None = None
     if isinstance(matcher, str) or matcher is None:
         name = matcher or config.matcher
-        chosen = configured_matcher(name, config.matcher_options
-                                    if name == config.matcher else None)
-    else:
-        name, chosen = matcher.name, matcher
+    else:  # taken as is: the annotator's own matcher is already configured
+        name, given = matcher.name, matcher
+    options = dict(config.matcher_options) if name == config.matcher else {}
+    chosen = given if given is not None else configured_matcher(name, options)
     t0 = time.perf_counter()
     tracks = tuple(tracks)
     epcs = tuple(reads.epcs)
@@ -227,7 +231,7 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
     if timings is not None:
         timings['profiles'] = timings.get('profiles', 0.0) + t1 - t0
         timings['matching'] = timings.get('matching', 0.0) + time.perf_counter() - t1
-    return SceneResult(tracks, epcs, match, epc_of_track, conf, (), name)
+    return SceneResult(tracks, epcs, match, epc_of_track, conf, (), name, options)
 
 
 class SceneAnnotator:
