@@ -131,15 +131,18 @@ def facing_evidence(antenna: NDArray[np.floating], rssi: NDArray[np.floating],
     mean_rssi = np.bincount(b, np.asarray(rssi, np.float64)[ok]) / count
     if float(np.ptp(mean_rssi)) < config.min_spread_db:
         return None
-    ant = np.asarray(antenna, np.float64)[ok]
-    mean_ant = np.stack([np.bincount(b, ant[:, a]) for a in range(3)], axis=1) / count[:, None]
+    mean_ant = _bin_sums(b, np.asarray(antenna, np.float64)[ok]) / count[:, None]
     bore: FloatArray | None = None
     if boresight is not None:
-        axes = np.asarray(boresight, np.float64)[ok]
-        summed = np.stack([np.bincount(b, axes[:, a]) for a in range(3)], axis=1)
+        summed = _bin_sums(b, np.asarray(boresight, np.float64)[ok])
         bore = np.asarray(summed / np.maximum(np.linalg.norm(summed, axis=1), 1e-12)[:, None],
                           dtype=np.float64)
     return FacingEvidence(mean_ant, mean_rssi, count / (count + config.bin_half_reads), bore)
+
+
+def _bin_sums(bins: NDArray[np.int64], vectors: FloatArray) -> FloatArray:
+    """(B, 3) sums of the (N, 3) ``vectors`` per bin."""
+    return np.stack([np.bincount(bins, vectors[:, a]) for a in range(3)], axis=1)
 
 
 @lru_cache(maxsize=8)
