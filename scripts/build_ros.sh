@@ -11,12 +11,13 @@
 # kept in install/), or with --force.
 #
 # Usage: scripts/build_ros.sh [--with-msgs] [--force]
-# Environment: RF_ANNOTATE_VENV (default .venv in the repository), COLCON_JOBS (default 2).
+# Environment: RF_ANNOTATE_VENV (default .venv in the repository), RF_ANNOTATE_INSTALL (default
+# install/ in the repository), COLCON_JOBS (default 2).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 venv=${RF_ANNOTATE_VENV:-$root/.venv}
-install="$root/install"
-build="$root/build/colcon"
+install=${RF_ANNOTATE_INSTALL:-$root/install}
+build="$root/build/colcon-$(basename "$install")"
 with_msgs=0
 force=0
 for arg in "$@"; do
@@ -90,6 +91,9 @@ fi
 
 log "colcon build: ${paths[*]}"
 cd "$root"
+# A build starts clean: symlinks left by an interrupted or older build make ament's symlink
+# install fail with "File exists".
+rm -rf "$install" "$build"
 colcon --log-base "$root/build/colcon_log" build --paths "${paths[@]}" \
   --build-base "$build" --install-base "$install" --symlink-install \
   --parallel-workers "${COLCON_JOBS:-2}" --event-handlers console_direct- \

@@ -31,8 +31,8 @@ from typing import Any
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-VENV = REPO / '.venv'
-INSTALL = REPO / 'install'
+VENV = Path(os.environ.get('RF_ANNOTATE_VENV') or REPO / '.venv')
+INSTALL = Path(os.environ.get('RF_ANNOTATE_INSTALL') or REPO / 'install')
 PACKAGE = 'rf_annotate_ros'
 PROFILE = REPO / 'rf_annotate_ros' / 'config' / 'fastdds_localhost.xml'
 PYVER = f'python{sys.version_info.major}.{sys.version_info.minor}'
