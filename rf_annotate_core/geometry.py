@@ -38,7 +38,8 @@ def quaternion_of(t: FloatArray) -> FloatArray:
     """Unit quaternion (x, y, z, w) of the rotation part of a 4x4 transform.
 
     The method of scipy's ``Rotation.from_matrix`` (from the largest of the diagonal and the
-    trace, then normalised), which gives the same bits, in a tenth of its time.
+    trace, then normalised, the largest component kept positive), which gives the same
+    quaternion within rounding, in a tenth of its time.
     """
     m = np.asarray(t, dtype=np.float64)[:3, :3].tolist()
     trace = m[0][0] + m[1][1] + m[2][2]

@@ -59,7 +59,7 @@ def test_zero_quaternion_is_rejected():
         transform_from([0, 0, 0], [0, 0, 0, 0])
 
 
-def test_quaternion_of_a_transform_is_scipys_to_the_bit():
+def test_quaternion_of_a_transform_is_scipys_within_rounding():
     from scipy.spatial.transform import Rotation
 
     from rf_annotate_core.geometry import quaternion_of
@@ -72,10 +72,23 @@ def test_quaternion_of_a_transform_is_scipys_to_the_bit():
         t = np.eye(4)
         t[:3, :3], t[:3, 3] = m, [0.3, -2.0, 5.0]
         q = quaternion_of(t)
-        np.testing.assert_array_equal(q, Rotation.from_matrix(m).as_quat())
+        # A few ulps of another library's arithmetic may differ between its releases; a wrong
+        # sign (q and -q are one rotation) or branch (NaN at a half turn) is off by far more.
+        np.testing.assert_allclose(q, Rotation.from_matrix(m).as_quat(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(q), 1.0, rtol=0, atol=1e-14)
         np.testing.assert_allclose(transform_from([0, 0, 0], q)[:3, :3], m, atol=1e-14)
         branches.add(int(np.argmax([*np.diag(m), np.trace(m)])))
     assert branches == {0, 1, 2, 3}
+
+
+def test_quaternion_of_a_transform_keeps_the_sign_of_its_largest_component():
+    from rf_annotate_core.geometry import quaternion_of
+
+    # the half turn about x is (1, 0, 0, 0), never (-1, 0, 0, 0); a quarter turn about z has w > 0
+    np.testing.assert_allclose(quaternion_of(np.diag([1.0, -1, -1, 1])), [1, 0, 0, 0], atol=1e-15)
+    c = np.sqrt(0.5)
+    quarter = np.array([[0.0, -1, 0, 0], [1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    np.testing.assert_allclose(quaternion_of(quarter), [0, 0, c, c], atol=1e-15)
 
 
 def test_transform_from_a_quaternion_of_any_norm_is_scipys_rotation_of_the_unit_one():
