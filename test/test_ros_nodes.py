@@ -545,6 +545,47 @@ def test_matcher_node_refuses_a_misspelled_matcher_option_and_names_it(tmp_path)
         assert good.alive, good.log()
 
 
+def _parameters(g, node: str, names: list[str], timeout_s: float = 30.0) -> list:
+    """Values of ``names`` as the running ``node`` holds them (its get_parameters service)."""
+    import threading
+
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.parameter import parameter_value_to_python
+
+    client = g.node.create_client(GetParameters, f'/{node}/get_parameters')
+    try:
+        assert client.wait_for_service(timeout_sec=timeout_s), f'/{node}/get_parameters'
+        done = threading.Event()
+        future = client.call_async(GetParameters.Request(names=names))
+        future.add_done_callback(lambda _f: done.set())
+        assert done.wait(timeout_s), f'/{node}/get_parameters did not answer'
+        return [parameter_value_to_python(v) for v in future.result().values]
+    finally:
+        g.node.destroy_client(client)
+
+
+@ros_test
+def test_command_line_parameters_win_over_the_shipped_parameter_files(tmp_path):
+    from ros_harness import executable
+
+    files = ['--params-file', str(CONFIG / 'pipeline.yaml'),
+             '--params-file', str(CONFIG / 'matcher.yaml')]
+    names = ['republish_final', 'pipeline.matcher', 'labelled_mask_topic']
+    with graph(tmp_path, 'params_precedence') as g:
+        argv = [str(executable('matcher')), '--ros-args', *files,
+                '-p', 'republish_final:=true', '-p', 'pipeline.matcher:=paper']
+        given = g.start_command('matcher', argv)
+        assert given.wait_for_log('labelled masks on', 60.0), given.log()
+        assert _parameters(g, 'matcher', names) == [True, 'paper', '/rf_annotate/labelled_mask']
+        g.stop(given)
+        # the files alone give their own values (the test above can tell the two apart)
+        plain = g.start_command('matcher_files', [str(executable('matcher')), '--ros-args',
+                                                  *files])
+        assert plain.wait_for_log('labelled masks on', 60.0), plain.log()
+        assert _parameters(g, 'matcher', names) == [False, 'coherent',
+                                                    '/rf_annotate/labelled_mask']
+
+
 def test_play_rejects_topics_that_are_not_in_the_bag(tmp_path):
     from rf_annotate_core.commands.play import PlayOptions, select_connections
     from rf_annotate_core.errors import BagError
@@ -673,8 +714,8 @@ def test_parameter_files_hold_every_parameter_with_its_default(node):
     classes = {'rfid_reader': 'ReaderConfig', 'camera_pose_bridge': 'BridgeConfig',
                'instance_registrar': 'RegistrarConfig', 'matcher': 'MatcherConfig'}
     doc = yaml.safe_load((CONFIG / f'{node}.yaml').read_text())
-    key = '/**' if node == 'pipeline' else node
-    params = _flat(doc[key]['ros__parameters'])
+    assert list(doc) == ['/**'], 'a node-named section would outrank -p on the command line'
+    params = _flat(doc['/**']['ros__parameters'])
     if node == 'pipeline':
         want = _defaults(PipelineConfig, 'pipeline.')
     else:

@@ -1,6 +1,6 @@
 # Parameters of camera_pose_bridge, with their defaults.
 # Topic names follow the input contract (docs/design.md).
-camera_pose_bridge:
+/**:
   ros__parameters:
     # Colour image (rgb8 or bgr8).
     color_topic: /camera/camera/color/image_raw

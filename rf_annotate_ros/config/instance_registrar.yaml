@@ -1,6 +1,6 @@
 # Parameters of instance_registrar, with their defaults.
 # The pipeline parameters it shares with matcher are in pipeline.yaml.
-instance_registrar:
+/**:
   ros__parameters:
     # Input RGBDFrame topic.
     frame_topic: /rf_annotate/frame

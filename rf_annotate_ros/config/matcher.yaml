@@ -1,6 +1,6 @@
 # Parameters of matcher, with their defaults.
 # The pipeline parameters it shares with instance_registrar are in pipeline.yaml.
-matcher:
+/**:
   ros__parameters:
     # Input TagReadArray topic.
     tag_reads_topic: /rfid/tag_reads

@@ -1,6 +1,6 @@
 # Parameters of rfid_reader, with their defaults.
 # source m6e reads a ThingMagic Mercury6e on port; source replay needs bag.
-rfid_reader:
+/**:
   ros__parameters:
     # 'm6e' (serial reader) or 'replay' (tag reads of a recording).
     source: m6e
