@@ -79,12 +79,12 @@ from rf_annotate_core.matching import (
     REASON_BELOW,
     REASON_LOST,
     REASON_NO_OVERLAP,
-    REASON_NO_READS,
     Assignment,
     MatchConfig,
     MatchInputs,
     MatchResult,
     Unmatched,
+    no_evidence_reason,
     register_matcher,
 )
 from rf_annotate_core.registration import voxel_downsample
@@ -1025,7 +1025,8 @@ class CoherentMatcher:
             if j in matched_tags:
                 continue
             if not allowed[:, j].any():
-                tag_reason[j] = REASON_NO_READS if s.n_reads[j] == 0 else REASON_NO_OVERLAP
+                tag_reason[j] = (no_evidence_reason(inputs, j) if s.n_reads[j] == 0
+                                 else REASON_NO_OVERLAP)
             elif llr[:, j].max() < none[j]:
                 tag_reason[j] = REASON_NO_TRACK
             else:

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
@@ -59,6 +59,9 @@ REASON_NO_OVERLAP = 'too little overlap with any candidate'
 REASON_BELOW = 'reward below min_reward'
 REASON_LOST = 'not assigned (a better assignment took every candidate)'
 REASON_UNCERTAIN = 'assignment confidence below min_confidence'
+REASON_READS_OUTSIDE = "read only outside the frames' time span"
+REASON_STILL = ('the antenna did not move while the tag was read, so its reads carry no '
+                'range change')
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,10 @@ class MatchConfig:
             assignment, and their tag and track stay unmatched: fewer labelled objects, fewer
             wrong labels. 0 keeps every assignment. The confidence of ``coherent`` follows the
             observed correctness (docs/matching.md), so 0.6 drops most coin flips.
+        min_antenna_travel_m: Least extent of the antenna's path over a tag's reads (the
+            diagonal of its bounding box, m): below it the reads tell no track from another,
+            and the tag is left unmatched (:data:`REASON_STILL`) instead of taking a track
+            by chance.
     """
 
     min_reward: float = 0.5
@@ -85,6 +92,7 @@ class MatchConfig:
     min_overlap: float = 5.0
     robust_quantile: float = 0.95
     min_confidence: float = 0.0
+    min_antenna_travel_m: float = 0.01
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_reward <= 1.0:
@@ -98,6 +106,10 @@ class MatchConfig:
             raise ConfigError(msg)
         if not 0.0 <= self.min_confidence <= 1.0:
             msg = f'MatchConfig.min_confidence must be in [0, 1], got {self.min_confidence}'
+            raise ConfigError(msg)
+        if not self.min_antenna_travel_m >= 0.0:
+            msg = ('MatchConfig.min_antenna_travel_m must be >= 0 m, got '
+                   f'{self.min_antenna_travel_m}')
             raise ConfigError(msg)
 
 
@@ -239,6 +251,73 @@ def drop_uncertain(result: MatchResult, min_confidence: float) -> MatchResult:
     return replace(result, pairs=tuple(p for p in result.pairs if p.confidence >= min_confidence),
                    unmatched_tracks=tuple(sorted(tracks, key=lambda u: u.index)),
                    unmatched_tags=tuple(sorted(tags, key=lambda u: u.index)))
+
+
+def uninformative_tags(inputs: MatchInputs, min_travel_m: float) -> dict[int, str]:
+    """Tags whose reads cannot tell one track from another, with the reason.
+
+    A tag read only outside the frames' time span has no antenna position to go with its
+    reads (:data:`REASON_READS_OUTSIDE`); one read while the antenna's path spans less than
+    ``min_travel_m`` (a still recording) has reads whose phase follows no range change
+    (:data:`REASON_STILL`). Tags with no reads at all are left to the matchers.
+
+    Returns:
+        Tag index -> reason, for the uninformative tags only.
+    """
+    stamps = np.asarray(inputs.frame_stamps_ns, dtype=np.int64)
+    reads = inputs.reads
+    out: dict[int, str] = {}
+    if stamps.size == 0 or len(reads) == 0:
+        return out
+    inside = (reads.stamp_ns >= stamps[0]) & (reads.stamp_ns <= stamps[-1])
+    antenna = np.asarray(inputs.antenna_positions, dtype=np.float64)
+    for j, epc in enumerate(inputs.epcs):
+        mine = reads.epc == epc
+        if not mine.any():
+            continue
+        at = reads.stamp_ns[mine & inside]
+        if at.size == 0:
+            out[j] = REASON_READS_OUTSIDE
+        elif _travel(antenna, stamps, at) < min_travel_m:
+            out[j] = REASON_STILL
+    return out
+
+
+def _travel(antenna: FloatArray, frame_stamps_ns: IntArray, at_ns: IntArray) -> float:
+    """Diagonal of the bounding box of the antenna's positions at ``at_ns`` (m)."""
+    t = (frame_stamps_ns - frame_stamps_ns[0]).astype(np.float64)
+    q = (at_ns - frame_stamps_ns[0]).astype(np.float64)
+    pos = np.stack([np.interp(q, t, antenna[:, d]) for d in range(3)], axis=1)
+    return float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0)))
+
+
+def set_aside(inputs: MatchInputs, tags: Iterable[int]) -> MatchInputs:
+    """``inputs`` with the evidence of ``tags`` removed (no reads, no profile), so that every
+    matcher leaves them unmatched and they take no track from another tag."""
+    rows = sorted(set(tags))
+    if not rows:
+        return inputs
+    delta_s_y = np.array(inputs.delta_s_y, dtype=np.float64, copy=True)
+    delta_s_y[rows] = np.nan
+    gone = np.isin(inputs.reads.epc, [inputs.epcs[j] for j in rows])
+    return replace(inputs, delta_s_y=delta_s_y, reads=inputs.reads.select(~gone))
+
+
+def explain_tags(result: MatchResult, reasons: Mapping[int, str]) -> MatchResult:
+    """``result`` with the given reasons for those unmatched tags."""
+    if not reasons:
+        return result
+    tags = tuple(Unmatched(u.index, reasons.get(u.index, u.reason))
+                 for u in result.unmatched_tags)
+    return replace(result, unmatched_tags=tags)
+
+
+def match_informative(matcher: Matcher, inputs: MatchInputs, config: MatchConfig,
+                      ) -> MatchResult:
+    """Run ``matcher`` on the tags whose reads can tell tracks apart; the others are
+    unmatched with the reason (:func:`uninformative_tags`)."""
+    why = uninformative_tags(inputs, config.min_antenna_travel_m)
+    return explain_tags(matcher.match(set_aside(inputs, why), config), why)
 
 
 @dataclass(frozen=True)
@@ -411,10 +490,17 @@ def _empty_result(inputs: MatchInputs, weights: FloatArray, name: str) -> MatchR
         delta_s_x=inputs.delta_s_x, delta_s_y=inputs.delta_s_y, matcher=name, reason=reason)
 
 
+def no_evidence_reason(inputs: MatchInputs, tag_index: int) -> str:
+    """Why a tag that left a matcher no evidence is unmatched: it had reads that made no
+    usable phase runs, or no reads at all."""
+    has_reads = bool(np.any(inputs.reads.epc == inputs.epcs[tag_index])) if len(inputs.reads) \
+        else False
+    return REASON_NO_PROFILE if has_reads else REASON_NO_READS
+
+
 def _tag_reason(inputs: MatchInputs, eligible: NDArray[np.bool_], j: int) -> str:
     if not np.isfinite(inputs.delta_s_y[j]).any():
-        has_reads = bool(np.any(inputs.reads.epc == inputs.epcs[j])) if len(inputs.reads) else False
-        return REASON_NO_PROFILE if has_reads else REASON_NO_READS
+        return no_evidence_reason(inputs, j)
     return REASON_NO_OVERLAP if not eligible[:, j].any() else REASON_LOST
 
 

@@ -27,6 +27,7 @@ from rf_annotate_core.matching import (
     build_match_inputs,
     configured_matcher,
     drop_uncertain,
+    match_informative,
 )
 from rf_annotate_core.profiles import ProfileConfig
 from rf_annotate_core.registration import (
@@ -225,7 +226,8 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
                                 antenna_positions=antenna_positions, config=config.profiles,
                                 antenna_axes=antenna_axes)
     t1 = time.perf_counter()
-    match = drop_uncertain(chosen.match(inputs, config.match), config.match.min_confidence)
+    match = drop_uncertain(match_informative(chosen, inputs, config.match),
+                           config.match.min_confidence)
     epc_of_track = {tracks[a.track_index].track_id: epcs[a.tag_index] for a in match.pairs}
     conf = {tracks[a.track_index].track_id: float(a.confidence) for a in match.pairs}
     if timings is not None:

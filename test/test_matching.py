@@ -15,9 +15,12 @@ from rf_annotate_core.matching import (
     REASON_BELOW,
     REASON_LOST,
     REASON_NO_OVERLAP,
+    REASON_NO_PROFILE,
     REASON_NO_READS,
     REASON_NO_TAGS,
     REASON_NO_TRACKS,
+    REASON_READS_OUTSIDE,
+    REASON_STILL,
     REASON_UNCERTAIN,
     Assignment,
     MatchConfig,
@@ -30,10 +33,12 @@ from rf_annotate_core.matching import (
     build_match_inputs,
     drop_uncertain,
     get_matcher,
+    match_informative,
     reward,
     reward_matrices,
     reward_scale,
     solve_assignment,
+    uninformative_tags,
 )
 from rf_annotate_core.types import TagReads, wavelength
 
@@ -235,6 +240,85 @@ def test_tag_without_reads_is_unmatched_with_its_reason():
     assert result.reason_of_tag(3) == REASON_NO_READS
     assert result.tag_of_track(3) is None
     assert result.reason_of_track(3) == REASON_LOST
+
+
+def _scene_with(seed, *, antenna=None, edit_reads=None, n_tracks=4, n_frames=150):
+    """``synthetic_scene`` with another antenna path and/or reads edited before profiling."""
+    rng = np.random.default_rng(seed)
+    stamps = T0 + np.arange(n_frames, dtype=np.int64) * FRAME_NS
+    path = antenna_path(n_frames) if antenna is None else antenna
+    centroids = rng.uniform([-0.25, -0.15, 0.0], [0.25, 0.15, 0.1], size=(n_tracks, 3))
+    tags = centroids + rng.normal(0.0, 0.01, size=centroids.shape)
+    reads = hopping_reads(rng, tags, stamps, path)
+    if edit_reads is not None:
+        reads = edit_reads(reads, stamps)
+    return build_match_inputs(track_ids=list(range(1, n_tracks + 1)), track_centroids=centroids,
+                              antenna_positions=path, frame_stamps_ns=stamps, reads=reads)
+
+
+@pytest.mark.parametrize('name', ['paper', 'coherent'])
+def test_every_tag_of_a_still_recording_is_unmatched_because_the_antenna_did_not_move(name):
+    still = np.tile(antenna_path(150)[:1], (150, 1))
+    inputs = _scene_with(0, antenna=still)
+    assert len(inputs.reads) > 1000
+    result = match_informative(get_matcher(name), inputs, MatchConfig())
+    assert result.pairs == ()
+    assert [result.reason_of_tag(j) for j in range(4)] == [REASON_STILL] * 4
+
+
+def test_a_tag_read_only_while_the_antenna_stood_still_is_set_aside_and_the_rest_match():
+    path = antenna_path(150)
+    path[100:] = path[100]  # the rig stops for the last third
+
+    def tag_2_late(reads, stamps):
+        keep = (reads.epc != reads.epcs[2]) | (reads.stamp_ns > stamps[101])
+        return reads.select(keep)
+
+    inputs = _scene_with(1, antenna=path, edit_reads=tag_2_late)
+    assert uninformative_tags(inputs, 0.01) == {2: REASON_STILL}
+    result = match_informative(get_matcher('coherent'), inputs, MatchConfig())
+    assert result.reason_of_tag(2) == REASON_STILL
+    assert {(p.track_index, p.tag_index) for p in result.pairs} == {(0, 0), (1, 1), (3, 3)}
+    # the rule is the threshold's: with none, nothing is set aside
+    assert uninformative_tags(inputs, 0.0) == {}
+
+
+def test_a_tag_read_only_outside_the_frames_time_span_is_named_so():
+    def tag_1_early(reads, stamps):
+        mine = reads.epc == reads.epcs[1]
+        moved = reads.stamp_ns.copy()
+        moved[mine] = stamps[0] - 10_000_000 - (reads.stamp_ns[mine] - stamps[0]) // 100
+        return TagReads(moved, reads.epc, reads.antenna, reads.rssi, reads.phase,
+                        reads.phase_period, reads.frequency_khz)
+
+    inputs = _scene_with(2, edit_reads=tag_1_early)
+    assert uninformative_tags(inputs, 0.01) == {1: REASON_READS_OUTSIDE}
+    result = match_informative(get_matcher('coherent'), inputs, MatchConfig())
+    assert result.reason_of_tag(1) == REASON_READS_OUTSIDE
+    assert result.track_of_tag(0) == 0
+
+
+def test_a_moving_antenna_sets_no_tag_aside_and_changes_nothing():
+    inputs = synthetic_scene(3)
+    assert uninformative_tags(inputs, MatchConfig().min_antenna_travel_m) == {}
+    plain = get_matcher('paper').match(inputs, MatchConfig())
+    via = match_informative(get_matcher('paper'), inputs, MatchConfig())
+    assert via.pairs == plain.pairs
+    assert via.unmatched_tags == plain.unmatched_tags
+
+
+def test_coherent_names_reads_too_sparse_for_any_stretch_as_no_phase_runs_not_no_reads():
+    def tag_3_sparse(reads, stamps):
+        mine = np.flatnonzero(reads.epc == reads.epcs[3])
+        drop = np.zeros(len(reads), bool)
+        drop[mine] = True
+        drop[mine[::40]] = False  # one read in 40: never min_reads on one channel dwell
+        return reads.select(~drop)
+
+    inputs = _scene_with(4, edit_reads=tag_3_sparse)
+    assert np.sum(inputs.reads.epc == inputs.epcs[3]) > 5
+    result = get_matcher('coherent').match(inputs, MatchConfig())
+    assert result.reason_of_tag(3) == REASON_NO_PROFILE
 
 
 def test_tag_with_too_few_instants_of_data_is_unmatched_for_lack_of_overlap():

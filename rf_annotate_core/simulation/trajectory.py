@@ -118,6 +118,7 @@ class PathConfig:
         sweep_deg: Range of the sideways sweep amplitude (+- degrees of azimuth).
         sweep_period_s: Range of the sweep period (s).
         elevation_deg: Range of the mean elevation above the table (degrees).
+        elevation_wave_deg: Range of the amplitude of the slow up-and-down wave (degrees).
         tremor_m: RMS hand tremor per axis (m), 1.5-7 Hz.
         look_jitter_m: RMS wander of the look-at point per axis (m), 0.1-0.8 Hz.
         roll_deg: RMS roll about the optical axis (degrees).
@@ -127,6 +128,7 @@ class PathConfig:
     sweep_deg: tuple[float, float] = (30.0, 45.0)
     sweep_period_s: tuple[float, float] = (9.0, 14.0)
     elevation_deg: tuple[float, float] = (35.0, 55.0)
+    elevation_wave_deg: tuple[float, float] = (3.0, 8.0)
     tremor_m: float = 0.0012
     look_jitter_m: float = 0.012
     roll_deg: float = 2.0
@@ -228,7 +230,8 @@ def make_path(*, start_ns: int, centre: FloatArray, t_world_room: FloatArray,
         azimuth=Waves(np.array([sweep]), np.array([1.0 / period]),
                       np.array([rng.uniform(-0.5, 0.5)])),
         radius_mean=r_mean, radius=one(r_amp, (5.0, 8.0)),
-        elevation_mean=float(el_mean), elevation=one(np.radians(rng.uniform(3, 8)), (6.0, 11.0)),
+        elevation_mean=float(el_mean),
+        elevation=one(np.radians(rng.uniform(*config.elevation_wave_deg)), (6.0, 11.0)),
         tremor=(Waves.random(rng, 4, config.tremor_m, (1.5, 7.0)),
                 Waves.random(rng, 4, config.tremor_m, (1.5, 7.0)),
                 Waves.random(rng, 4, config.tremor_m, (1.5, 7.0))),

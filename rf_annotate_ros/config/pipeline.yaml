@@ -147,6 +147,10 @@
         # assignment. The confidence of ``coherent`` follows the observed correctness
         # (docs/matching.md), so 0.6 drops most coin flips.
         min_confidence: 0.0
+        # Least extent of the antenna's path over a tag's reads (the diagonal of its bounding box,
+        # m): below it the reads tell no track from another, and the tag is left unmatched
+        # (:data:`REASON_STILL`) instead of taking a track by chance.
+        min_antenna_travel_m: 0.01
       # Largest Chamfer distance from a frame instance to the track it is labelled with (paper
       # III-D) (m).
       reproject_max_distance_m: 0.03
