@@ -17,6 +17,7 @@ from rf_annotate_core.bagio import Recording, SyncConfig, TopicConfig
 from rf_annotate_core.errors import BagError
 from rf_annotate_core.output import LabelMap, OutputDirectory
 from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator, SceneResult
+from rf_annotate_core.salvage import Salvage
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +34,8 @@ class AnnotateOptions:
         overlay_stride: Write an overlay for every n-th frame.
         report: Write ``report.png`` (profiles, w(t), reward matrix).
         progress: Show a progress bar on stderr.
+        strict: Refuse a recording that was not closed (no ``metadata.yaml``, an MCAP file
+            cut short) instead of reading it up to its last complete chunk.
     """
 
     topics: TopicConfig = field(default_factory=TopicConfig)
@@ -42,6 +45,7 @@ class AnnotateOptions:
     overlay_stride: int = 5
     report: bool = True
     progress: bool = True
+    strict: bool = False
 
 
 CLOSE_CALL = 0.6
@@ -78,6 +82,7 @@ class AnnotateSummary:
     skipped: dict[str, int]
     timings: dict[str, float]
     channels: int = 0
+    salvage: str = ''
 
     @property
     def assignments(self) -> tuple[TagSummary, ...]:
@@ -110,6 +115,9 @@ class AnnotateSummary:
                            f'as sideways, settles most of them')
         if self.unmatched_tracks:
             out.append(f'  unmatched tracks: {", ".join(map(str, self.unmatched_tracks))}')
+        if self.salvage:
+            out.append(f'  {self.salvage}; the labels cover what was read (--strict refuses '
+                       'such a recording)')
         if self.skipped:
             skipped = sorted(self.skipped.items())
             out.append('  skipped: ' + ', '.join(f'{k} x{v}' for k, v in skipped))
@@ -136,7 +144,7 @@ def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None
     bag, out = Path(bag), Path(out)
     out_mod.check_output_dir(out)
     t_start = time.perf_counter()
-    with Recording(bag, options.topics, options.sync) as rec:
+    with Recording(bag, options.topics, options.sync, strict=options.strict) as rec:
         t0 = time.perf_counter()
         annotator = SceneAnnotator(config)
         n_color = sum(c.msgcount for c in rec._connections(options.topics.color,
@@ -161,7 +169,7 @@ def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None
             raise BagError(msg)
         result = annotator.solve()
         t_write = time.perf_counter()
-        tags = write_output(out, bag, annotator, result, options, thumbs)
+        tags = write_output(out, bag, annotator, result, options, thumbs, salvage=rec.salvage)
         timings = {'bag decode': decode_s, **annotator.timings,
                    'output writing': time.perf_counter() - t_write + thumbs_s}
         matched_ids = set(result.epc_of_track)
@@ -171,7 +179,8 @@ def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None
             unmatched_tracks=tuple(t.track_id for t in result.tracks
                                    if t.track_id not in matched_ids),
             skipped=dict(rec.stats.skipped), timings=timings,
-            channels=int(np.unique(reads.frequency_khz).size))
+            channels=int(np.unique(reads.frequency_khz).size),
+            salvage=rec.salvage.describe() if rec.salvage else '')
 
 
 def _span_s(annotator: SceneAnnotator) -> float:
@@ -195,8 +204,8 @@ SHEET_PICTURES = 12
 
 
 def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneResult,
-                 options: AnnotateOptions, thumbs: dict[int, bytes] | None = None,
-                 ) -> tuple[TagSummary, ...]:
+                 options: AnnotateOptions, thumbs: dict[int, bytes] | None = None, *,
+                 salvage: Salvage | None = None) -> tuple[TagSummary, ...]:
     """Write the output directory of one solved scene (whole or not at all).
 
     Args:
@@ -206,6 +215,7 @@ def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneR
         result: Its solved scene.
         options: Label map, overlays, report.
         thumbs: JPEG colour frames by frame index, for the overlays.
+        salvage: What was read of a recording that was not closed (None: a closed one).
     """
     thumbs = thumbs or {}
     read_epcs = annotator.reads.epc
@@ -254,7 +264,8 @@ def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneR
                            for n, i in category_id.items()],
             'annotations': annotations})
         tags = _tag_summaries(result, label_map, reads_per_epc)
-        od.write_json('assignments.json', _assignments_json(bag, annotator, result, tags))
+        od.write_json('assignments.json', _assignments_json(bag, annotator, result, tags,
+                                                            salvage))
         if options.report:
             _write_report(od.path('report.png'), annotator, result)
     return tags
@@ -308,11 +319,12 @@ def _index_reason(item: Any) -> tuple[int, str]:
 
 
 def _assignments_json(bag: Path, annotator: SceneAnnotator, result: SceneResult,
-                      tags: tuple[TagSummary, ...]) -> dict[str, Any]:
+                      tags: tuple[TagSummary, ...], salvage: Salvage | None) -> dict[str, Any]:
     pairs = {(a.track_index, a.tag_index): a for a in result.match.pairs}
     reward_of = {result.epcs[j]: a for (_i, j), a in pairs.items()}
     return {
         'bag': str(bag.resolve()),
+        'recording': salvage.as_json() if salvage else {'complete': True},
         'matcher': result.matcher,
         'matcher_options': dict(result.matcher_options),
         'segmenter': annotator.config.segmenter,

@@ -21,6 +21,7 @@ import numpy as np
 from rf_annotate_core import conversions as cv
 from rf_annotate_core.errors import BagError, MessageError, MissingTopicError, TransformError
 from rf_annotate_core.frames import FrameSynchronizer, PoseBuffer, TransformTree
+from rf_annotate_core.salvage import Salvage, open_salvage
 from rf_annotate_core.types import FloatArray, RGBDFrame, TagReads
 from rf_annotate_core.typestore import TAG_READ_ARRAY, typestore
 
@@ -95,12 +96,18 @@ class Recording:
     """A recording opened for reading; use as a context manager."""
 
     def __init__(self, path: str | Path, topics: TopicConfig | None = None,
-                 sync: SyncConfig | None = None) -> None:
+                 sync: SyncConfig | None = None, *, strict: bool = False) -> None:
+        """Open ``path`` (a rosbag2 directory, or one ``.mcap`` / ``.db3`` file).
+
+        A recording that was not closed (no ``metadata.yaml``, an MCAP file cut short) is
+        read up to its last complete chunk, and :attr:`salvage` says what was read;
+        ``strict`` refuses it instead.
+        """
         self.path = Path(path)
         self.topics = topics or TopicConfig()
         self.sync = sync or SyncConfig()
         self.stats = ReadStats()
-        self._reader = _open_reader(self.path)
+        self._reader, self.salvage = _open_reader(self.path, strict)
         self._static: StaticScene | None = None
 
     def __enter__(self) -> Recording:
@@ -296,19 +303,43 @@ class Recording:
             raise TransformError(msg) from None
 
 
-def _open_reader(path: Path) -> Any:
+def _open_reader(path: Path, strict: bool) -> tuple[Any, Salvage | None]:
+    """rosbags' AnyReader, or a salvage reader for a recording that was not closed."""
     from rosbags.highlevel import AnyReader
 
     if not path.exists():
         msg = f'{path}: no such file or directory'
         raise BagError(msg)
-    try:
-        reader = AnyReader([path], default_typestore=typestore())
-        reader.open()
-    except Exception as err:
-        msg = f'{path}: not a readable rosbag2 recording ({type(err).__name__}: {err})'
-        raise BagError(msg) from None
-    return reader
+    closed = path.is_dir() and (path / 'metadata.yaml').is_file()
+    if closed:
+        try:
+            reader = AnyReader([path], default_typestore=typestore())
+            reader.open()
+        except Exception as err:
+            problem = f'{type(err).__name__}: {err}'
+            if strict or not _has_storage(path):
+                msg = f'{path}: not a readable rosbag2 recording ({problem})'
+                raise BagError(msg) from None
+            log.warning('%s: rosbags cannot read it (%s); reading its storage files as they are',
+                        path, problem)
+            return _salvage(path, f'unreadable as written ({problem})')
+        return reader, None
+    problem = 'no metadata.yaml' if path.is_dir() else 'a storage file without metadata.yaml'
+    if strict:
+        msg = (f'{path}: {problem}: the recording was not closed (drop --strict to read it up '
+               'to its last complete chunk)')
+        raise BagError(msg)
+    return _salvage(path, problem)
+
+
+def _has_storage(path: Path) -> bool:
+    return any(p.suffix in ('.mcap', '.db3') for p in path.iterdir())
+
+
+def _salvage(path: Path, problem: str) -> tuple[Any, Salvage]:
+    reader = open_salvage(path, problem)
+    log.warning('%s: %s', path, reader.salvage.describe())
+    return reader, reader.salvage
 
 
 _POSE_LEAD_NS = 100_000_000

@@ -153,6 +153,29 @@ def test_the_summary_advises_a_longer_sweep_for_close_calls_of_a_short_hopping_r
     assert not advice(sure)  # no close call, nothing to settle
 
 
+def test_a_still_recording_names_the_still_antenna_as_every_tags_reason(tmp_path):
+    from rf_annotate_core.matching import REASON_STILL
+    from rf_annotate_core.simulation import PathConfig
+    from rf_annotate_core.simulation.recording import write_recording
+    from rf_annotate_core.simulation.sequence import SceneConfig
+
+    still = PathConfig(radius_m=(0.7, 0.7), sweep_deg=(0.0, 0.0), elevation_wave_deg=(0.0, 0.0),
+                       tremor_m=0.0, look_jitter_m=0.0, roll_deg=0.0)
+    bag = tmp_path / 'still'
+    write_recording(SceneConfig(clutter='free', n_objects=3, n_frames=40, width=160, height=120,
+                                seed=5, path=still), bag, progress=False)
+    summary = annotate_bag(bag, tmp_path / 'out', options=AnnotateOptions(progress=False,
+                                                                          overlays=False))
+    assert summary.assignments == ()
+    assert len(summary.tags) == 3
+    assert all(t.reads > 20 for t in summary.tags)
+    lines = [ln for ln in summary.lines() if 'unmatched (' in ln]
+    assert len(lines) == 3
+    assert all(REASON_STILL in ln for ln in lines), lines
+    doc = json.loads((tmp_path / 'out' / 'assignments.json').read_text())
+    assert [t['reason'] for t in doc['unmatched_tags']] == [REASON_STILL] * 3
+
+
 def test_overlays_mark_a_close_call_with_its_confidence():
     from rf_annotate_core.annotate import _overlay_names
     from rf_annotate_core.output import LabelMap
@@ -185,6 +208,38 @@ def test_a_failure_mid_run_leaves_no_output_behind(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError, match='disk full'):
         annotate_bag(BAGS / 'free', tmp_path / 'out', options=AnnotateOptions(progress=False))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_shipped_recording_cut_in_half_by_a_crash_is_annotated_up_to_the_cut(tmp_path):
+    bag = tmp_path / 'free'
+    bag.mkdir()
+    shutil.copytree(BAGS / 'free' / 'ground_truth', bag / 'ground_truth')
+    whole = (BAGS / 'free' / 'free.mcap').read_bytes()
+    (bag / 'free.mcap').write_bytes(whole[:len(whole) // 2])  # no footer, no metadata.yaml
+    run = subprocess.run([sys.executable, '-m', 'rf_annotate_core.cli', 'annotate', str(bag),
+                          '--out', str(tmp_path / 'out'), '--no-progress', '--no-overlays'],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    assert 'recording cut short (no metadata.yaml; mcap file cut short)' in run.stdout
+    doc = json.loads((tmp_path / 'out' / 'assignments.json').read_text())
+    rec = doc['recording']
+    assert rec['complete'] is False
+    assert rec['bytes_total'] == len(whole) // 2
+    assert 0.8 * rec['bytes_total'] < rec['bytes_read'] < rec['bytes_total']
+    assert 40 <= doc['frames'] < 60  # 120 frames in the whole file; half its bytes, less a chunk
+    assert all(t['track_id'] is not None for t in doc['tags'])
+    strict = subprocess.run([sys.executable, '-m', 'rf_annotate_core.cli', 'annotate', str(bag),
+                             '--out', str(tmp_path / 'strict'), '--strict'],
+                            capture_output=True, text=True, timeout=600)
+    assert strict.returncode == 2
+    assert 'the recording was not closed' in strict.stderr
+    assert not (tmp_path / 'strict').exists()
+
+
+def test_a_closed_recording_says_it_is_complete(annotated):
+    _level, _bag, out, summary = annotated
+    assert json.loads((out / 'assignments.json').read_text())['recording'] == {'complete': True}
+    assert not any('cut short' in ln for ln in summary.lines())
 
 
 @pytest.mark.parametrize(('args', 'message'), [

@@ -41,6 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--overlay-stride', type=int, default=5, help='overlay every n-th frame')
     parser.add_argument('--no-report', action='store_true', help='skip report.png')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--strict', action='store_true',
+                        help='refuse a recording that was not closed (no metadata.yaml, an mcap '
+                             'file cut short) instead of reading it up to its last complete '
+                             'chunk')
     topics = parser.add_argument_group('topics (input contract)')
     for name in ('color', 'depth', 'camera_info', 'pose', 'tf_static', 'tag_reads'):
         topics.add_argument(f'--{name.replace("_", "-")}-topic', dest=f'topic_{name}')
@@ -100,7 +104,8 @@ def _options(args: argparse.Namespace) -> Any:
         topics=topics, sync=SyncConfig(tolerance_ns=int(args.sync_tolerance_ms * 1e6)),
         label_map=LabelMap.load(args.labels) if args.labels else None,
         overlays=not args.no_overlays, overlay_stride=args.overlay_stride,
-        report=not args.no_report, progress=not args.no_progress and args.jobs == 1)
+        report=not args.no_report, progress=not args.no_progress and args.jobs == 1,
+        strict=args.strict)
 
 
 def _one(bag: str, out: Path, config: Any, options: Any) -> tuple[bool, list[str]]:
