@@ -3,8 +3,9 @@
 Builds a synthetic embedding image like UCN's network output (64 channels at the input
 resolution): a background and ``--objects`` elliptic objects, each with its own unit prototype,
 per-pixel noise of about 0.01 in 0.5 * (1 - cos), and embeddings blended across a 3-pixel band
-at every object boundary. It then times :func:`rf_annotate_core.meanshift.cluster_embeddings`
-at the default :class:`~rf_annotate_core.meanshift.MeanShiftConfig` (kappa 20, 100 seeds,
+at every object boundary. It then times
+:func:`rf_annotate_core.segmentation.meanshift.cluster_embeddings` at the default
+:class:`~rf_annotate_core.segmentation.meanshift.MeanShiftConfig` (kappa 20, 100 seeds,
 10 iterations, epsilon 0.04) and checks that the objects come out as instances. For comparison
 it also times assigning every pixel (``assign_row_step=1``) in the same run and counts the
 pixels whose label differs.
@@ -25,7 +26,7 @@ if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
-    from rf_annotate_core.meanshift import MeanShiftConfig
+    from rf_annotate_core.segmentation.meanshift import MeanShiftConfig
 
 TARGET_MS = 30.0
 
@@ -87,7 +88,7 @@ def main() -> None:
     cli.add_argument('--height', type=int, default=480)
     args = cli.parse_args()
     _limit_threads(args.threads)
-    from rf_annotate_core.meanshift import MeanShiftConfig
+    from rf_annotate_core.segmentation.meanshift import MeanShiftConfig
 
     config = MeanShiftConfig()
     print(f'{args.width}x{args.height}, {args.channels} channels, {args.threads} thread(s); '
@@ -105,7 +106,7 @@ def _run_case(args: argparse.Namespace, objects: int, config: MeanShiftConfig) -
 
     import numpy as np
 
-    from rf_annotate_core.meanshift import cluster_embeddings
+    from rf_annotate_core.segmentation.meanshift import cluster_embeddings
 
     emb, ids = build_embeddings(args.height, args.width, args.channels, objects)
     every_row = dataclasses.replace(config, assign_row_step=1)

@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from rf_annotate_core.errors import ConfigError
-from rf_annotate_core.meanshift import MeanShiftConfig, cluster_embeddings
+from rf_annotate_core.segmentation.meanshift import MeanShiftConfig, cluster_embeddings
 
 
 def _regions(h: int = 40, w: int = 60) -> NDArray[np.int64]:

@@ -21,9 +21,9 @@ from conftest import BAGS
 from numpy.typing import NDArray
 from onnx import TensorProto, helper, numpy_helper
 
-from rf_annotate_core import onnx_segmenter as onx
 from rf_annotate_core.errors import ConfigError, ModelError
 from rf_annotate_core.segmentation import make_segmenter
+from rf_annotate_core.segmentation import onnx as onx
 from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
 
 H, W = 48, 64

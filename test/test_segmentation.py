@@ -176,7 +176,7 @@ def test_make_segmenter_rejects_an_unknown_option_naming_it() -> None:
 
 
 def test_register_segmenter_decorator_adds_a_factory(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr('rf_annotate_core.segmentation.SEGMENTERS', dict(SEGMENTERS))
+    monkeypatch.setattr('rf_annotate_core.segmentation.base.SEGMENTERS', dict(SEGMENTERS))
 
     @register_segmenter('constant')
     class Constant:

@@ -24,7 +24,7 @@ Outputs (``output='auto'`` tells them apart by name, then by rank and type):
 
 - ``embeddings`` (1, C, h, w) float, per-pixel unit vectors (names ``embeddings``,
   ``embedding``, ``features``, ``feature``, ``emb``): clustered as UCN does with the cosine mean
-  shift of :mod:`rf_annotate_core.meanshift`; the largest cluster is the background;
+  shift of :mod:`rf_annotate_core.segmentation.meanshift`; the largest cluster is the background;
 - ``labels`` (1, h, w) or (1, 1, h, w) of integers, 0 = background (names ``labels``,
   ``label``, ``label_map``, ``segmentation``, ``instances``, ``instance_labels``);
 - ``masks`` (1, K, h, w) with ``scores`` (1, K), or (K, 1, h, w) / (K, h, w) with (K,) as
@@ -57,8 +57,8 @@ from numpy.typing import NDArray
 
 from rf_annotate_core.errors import ConfigError, ModelError
 from rf_annotate_core.geometry import xyz_image
-from rf_annotate_core.meanshift import MeanShiftConfig, cluster_embeddings
-from rf_annotate_core.segmentation import LabelImage, register_segmenter
+from rf_annotate_core.segmentation.base import LabelImage, register_segmenter
+from rf_annotate_core.segmentation.meanshift import MeanShiftConfig, cluster_embeddings
 from rf_annotate_core.types import RGBDFrame
 
 log = logging.getLogger(__name__)
@@ -295,7 +295,8 @@ def make_onnx_segmenter(**options: Any) -> OnnxSegmenter:
     """Build the ONNX segmenter from keyword options (what ``make_segmenter('onnx')`` calls).
 
     Accepts the fields of :class:`OnnxConfig` and, flat, those of
-    :class:`~rf_annotate_core.meanshift.MeanShiftConfig` (``kappa``, ``num_seeds``, ...);
+    :class:`~rf_annotate_core.segmentation.meanshift.MeanShiftConfig` (``kappa``,
+    ``num_seeds``, ...);
     ``inputs`` may be a mapping or a string ``'color=image,xyz=depth'``.
 
     Raises:

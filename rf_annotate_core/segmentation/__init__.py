@@ -1,0 +1,41 @@
+"""Instance segmentation of RGB-D frames (paper III-A's first step), every segmenter in one place.
+
+- :mod:`~rf_annotate_core.segmentation.base`: the :class:`Segmenter` protocol and the registry
+  (:func:`make_segmenter`, :func:`register_segmenter`);
+- :mod:`~rf_annotate_core.segmentation.classical`: ``classical``, geometry and colour edges;
+- :mod:`~rf_annotate_core.segmentation.onnx`: ``onnx``, a learned model run by onnxruntime
+  (imported on first use), with :mod:`~rf_annotate_core.segmentation.meanshift` for embeddings;
+- shared stages: :mod:`~rf_annotate_core.segmentation.plane` (the support plane),
+  :mod:`~rf_annotate_core.segmentation.cues` (normals, edges, clean-up) and
+  :mod:`~rf_annotate_core.segmentation.resolution` (segmenting at a fraction of the size).
+"""
+
+from rf_annotate_core.segmentation.base import (
+    PLUGIN_MODULES,
+    SEGMENTERS,
+    LabelImage,
+    Segmenter,
+    SegmenterFactory,
+    make_segmenter,
+    register_segmenter,
+)
+from rf_annotate_core.segmentation.classical import ClassicalConfig, ClassicalSegmenter
+from rf_annotate_core.segmentation.plane import Plane, backproject_pixels, fit_support_plane
+from rf_annotate_core.segmentation.resolution import decimate_frame, upsample_labels
+
+__all__ = [
+    'PLUGIN_MODULES',
+    'SEGMENTERS',
+    'ClassicalConfig',
+    'ClassicalSegmenter',
+    'LabelImage',
+    'Plane',
+    'Segmenter',
+    'SegmenterFactory',
+    'backproject_pixels',
+    'decimate_frame',
+    'fit_support_plane',
+    'make_segmenter',
+    'register_segmenter',
+    'upsample_labels',
+]

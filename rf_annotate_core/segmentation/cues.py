@@ -1,0 +1,282 @@
+"""Image cues shared by the geometric segmenters: normals, depth jumps, creases, colour
+edges, and the clean-up of connected components (drop, regrow, renumber)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from rf_annotate_core.segmentation.base import LabelImage
+from rf_annotate_core.segmentation.plane import Plane
+from rf_annotate_core.types import CameraIntrinsics
+
+
+class EdgeParams(Protocol):
+    """The settings the edge and regrowth cues read (a segmenter's config)."""
+
+    @property
+    def depth_edge_m(self) -> float: ...
+    @property
+    def depth_edge_per_m2(self) -> float: ...
+    @property
+    def chroma_edge(self) -> float: ...
+    @property
+    def chroma_noise(self) -> float: ...
+    @property
+    def intensity_edge(self) -> float: ...
+    @property
+    def flat_angle_deg(self) -> float: ...
+    @property
+    def crease_step_px(self) -> int: ...
+    @property
+    def regrow_radius_px(self) -> int: ...
+    @property
+    def regrow_colour_tolerance(self) -> int: ...
+    @property
+    def regrow_depth_m(self) -> float: ...
+
+
+@dataclass(frozen=True)
+class Rays:
+    """Per-column x/z and per-row y/z of the pixel rays: X = ru * Z, Y = rv * Z."""
+
+    ru: NDArray[np.float32]
+    rv: NDArray[np.float32]
+    fx: float
+    fy: float
+
+    @classmethod
+    def of(cls, intrinsics: CameraIntrinsics, shape: tuple[int, ...]) -> Rays:
+        h, w = shape[:2]
+        ru = ((np.arange(w) - intrinsics.cx) / intrinsics.fx).astype(np.float32)[None, :]
+        rv = ((np.arange(h) - intrinsics.cy) / intrinsics.fy).astype(np.float32)[:, None]
+        return cls(ru, rv, intrinsics.fx, intrinsics.fy)
+
+    def crop(self, box: tuple[slice, slice]) -> Rays:
+        return Rays(self.ru[:, box[1]], self.rv[box[0], :], self.fx, self.fy)
+
+    def points(self, z: NDArray[np.float32]) -> NDArray[np.float32]:
+        """(3, h, w) camera-frame points of a depth image."""
+        return np.stack([self.ru * z, self.rv * z, z])
+
+    def height(self, z: NDArray[np.float32], plane: Plane) -> NDArray[np.float32]:
+        n = plane.normal.astype(np.float32)
+        return z * (n[0] * self.ru + n[1] * self.rv + n[2]) + np.float32(plane.offset)
+
+
+def bounding_box(mask: NDArray[np.bool_], pad: int) -> tuple[slice, slice] | None:
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    h, w = mask.shape
+    return (slice(max(0, rows[0] - pad), min(h, rows[-1] + pad + 1)),
+            slice(max(0, cols[0] - pad), min(w, cols[-1] + pad + 1)))
+
+
+def smoothed_depth(z: NDArray[np.float32], mask: NDArray[np.bool_], window: int,
+                    ) -> NDArray[np.float32]:
+    """Box-filtered depth over ``mask`` only (normalised convolution), so noise averages out."""
+    m = mask.astype(np.float32)
+    weight = ndimage.uniform_filter(m, size=window, mode='nearest')
+    total = ndimage.uniform_filter(z * m, size=window, mode='nearest')
+    return np.where(weight > 0, total / np.maximum(weight, np.float32(1e-6)), z)
+
+
+def surface_normals(z: NDArray[np.float32], rays: Rays, step: int) -> NDArray[np.float32]:
+    """(3, h, w) unit normals of a depth image, facing the camera.
+
+    For P = z (x', y', 1) with x' = (u - cx) / fx, y' = (v - cy) / fy, the cross product of
+    dP/du and dP/dv is parallel to (a, b, -(x' a + y' b + z)) with a = fx dz/du and
+    b = fy dz/dv; the depth gradient comes from central differences over ``step`` pixels.
+    """
+    a = np.zeros_like(z)
+    b = np.zeros_like(z)
+    a[:, step:-step] = (z[:, 2 * step:] - z[:, :-2 * step]) * np.float32(rays.fx / (2 * step))
+    b[step:-step] = (z[2 * step:] - z[:-2 * step]) * np.float32(rays.fy / (2 * step))
+    c = -(rays.ru * a + rays.rv * b + z)
+    inv = np.float32(1.0) / np.maximum(np.sqrt(a * a + b * b + c * c), np.float32(1e-12))
+    return np.stack([a * inv, b * inv, c * inv])
+
+
+def pairs(a: NDArray[Any], step: int, axis: int) -> tuple[NDArray[Any], NDArray[Any]]:
+    """Views of ``a`` at p and at p + step along image ``axis`` (-2 rows, -1 columns)."""
+    if axis == -2:
+        return a[..., :-step, :], a[..., step:, :]
+    return a[..., :-step], a[..., step:]
+
+
+def depth_edges(z: NDArray[np.float32], mask: NDArray[np.bool_], cfg: EdgeParams,
+                 ) -> NDArray[np.bool_]:
+    """Both pixels of neighbouring pairs whose depth jumps.
+
+    The step between p and p + 1 is compared with the mean step of the pairs either side, so a
+    steep but smooth surface (a face seen at a grazing angle, where each pixel steps far in
+    depth) is not cut, while an occluding contour is.
+    """
+    cut = np.zeros(z.shape, dtype=bool)
+    for axis in (-2, -1):
+        zp, zq = pairs(z, 1, axis)
+        mp, mq = pairs(mask, 1, axis)
+        both = mp & mq
+        step = np.where(both, zq - zp, np.float32(0.0))
+        slope_sum = np.zeros_like(step)
+        slope_n = np.zeros_like(step)
+        before_s, after_s = pairs(step, 1, axis)
+        before_b, after_b = pairs(both.astype(np.float32), 1, axis)
+        sb, sa = pairs(slope_sum, 1, axis)
+        nb, na = pairs(slope_n, 1, axis)
+        sa += before_s
+        na += before_b
+        sb += after_s
+        nb += after_b
+        slope = slope_sum / np.maximum(slope_n, np.float32(1.0))
+        zm = np.maximum(zp, zq)
+        limit = cfg.depth_edge_m + cfg.depth_edge_per_m2 * zm * zm
+        jump = both & (np.abs(step - slope) > limit)
+        cp, cq = pairs(cut, 1, axis)
+        cp |= jump
+        cq |= jump
+    return cut
+
+
+def dot(a: NDArray[np.float32], b: NDArray[np.float32]) -> NDArray[np.float32]:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def crease_edges(pts: NDArray[np.float32], normals: NDArray[np.float32],
+                  mask: NDArray[np.bool_], step: int, threshold: float) -> NDArray[np.bool_]:
+    """Pixels p whose normal converges with that of p + step (a concave seam lies between)."""
+    cut = np.zeros(mask.shape, dtype=bool)
+    for axis in (-2, -1):
+        xp, xq = pairs(pts, step, axis)
+        np_, nq = pairs(normals, step, axis)
+        mp, mq = pairs(mask, step, axis)
+        dx = xq - xp
+        length = np.sqrt(dot(dx, dx))
+        concave = dot(nq - np_, dx) < -threshold * length
+        cp, _ = pairs(cut, step, axis)
+        cp |= mp & mq & concave
+    return cut
+
+
+def colour_edges(color: NDArray[np.uint8], normals: NDArray[np.float32],
+                  mask: NDArray[np.bool_], cfg: EdgeParams) -> NDArray[np.bool_]:
+    """Pixels p where chromaticity, or brightness on a smooth surface, differs between the
+    pixels either side of p.
+
+    Chromaticity rgb / (r + g + b) does not change with shading under white light, so only a
+    change of albedo moves it; the threshold grows as the pixels darken, where sensor noise
+    moves it more. Comparing p - 1 with p + 1 sees the whole jump of an edge blurred over two
+    pixels.
+    """
+    rgb = np.moveaxis(color, -1, 0).astype(np.float32)
+    total = rgb[0] + rgb[1] + rgb[2] + np.float32(3.0)
+    chroma = rgb / total
+    log_i = np.log(total + np.float32(30.0))
+    noise = np.float32(cfg.chroma_noise) / total
+    cut = np.zeros(mask.shape, dtype=bool)
+    cos_same = np.float32(np.cos(np.deg2rad(cfg.flat_angle_deg)))
+    for axis in (-2, -1):
+        cp_, cq_ = pairs(chroma, 2, axis)
+        np_, nq_ = pairs(noise, 2, axis)
+        lp, lq = pairs(log_i, 2, axis)
+        mp, mq = pairs(mask, 2, axis)
+        diff = np.abs(cp_ - cq_)
+        dchroma = np.maximum(np.maximum(diff[0], diff[1]), diff[2])
+        edge = dchroma > np.maximum(np_, nq_) + np.float32(cfg.chroma_edge)
+        flat = middle(flat_across(normals, cfg.crease_step_px, axis, cos_same), axis)
+        edge |= flat & (np.abs(lp - lq) > cfg.intensity_edge)
+        centre = middle(cut, axis)
+        centre |= mp & mq & edge
+    return cut
+
+
+def middle(a: NDArray[Any], axis: int) -> NDArray[Any]:
+    """View of ``a`` at p + 1 for the pairs (p, p + 2) along image ``axis``."""
+    if axis == -2:
+        return a[..., 1:-1, :]
+    return a[..., 1:-1]
+
+
+def flat_across(normals: NDArray[np.float32], step: int, axis: int, cos_limit: np.float32,
+                 ) -> NDArray[np.bool_]:
+    """Pixels p whose normals at p - step - 1 and p + step + 1 agree within ``cos_limit``.
+
+    Normals are taken from smoothed depth, so right at a crease both neighbours see the same
+    blurred normal; comparing normals further out tells a brightness change on one smooth
+    surface (an albedo edge) from shading that changes across a crease.
+    """
+    out = np.zeros(normals.shape[1:], dtype=bool)
+    a, b = pairs(normals, 2 * step + 2, axis)
+    agree = dot(a, b) > cos_limit
+    if axis == -2:
+        out[step + 1:step + 1 + agree.shape[0]] = agree
+    else:
+        out[:, step + 1:step + 1 + agree.shape[1]] = agree
+    return out
+
+
+def drop_small(labels: LabelImage, min_area: int) -> LabelImage:
+    if labels.max() == 0:
+        return labels
+    area = np.bincount(labels.ravel())
+    keep = area >= min_area
+    keep[0] = False
+    return np.where(keep[labels], labels, 0).astype(np.int32)
+
+
+def drop_large(labels: LabelImage, z: NDArray[np.float32], rays: Rays, max_extent: float,
+                max_samples: int = 2000) -> LabelImage:
+    """Remove components whose 3-D bounding box diagonal exceeds ``max_extent`` (m), judged
+    on up to about ``max_samples`` of their pixels (back-projected alone, not the image)."""
+    out = labels
+    for k, box in enumerate(ndimage.find_objects(labels), start=1):
+        if box is None:
+            continue
+        inside = np.flatnonzero(labels[box] == k)
+        inside = inside[::max(1, inside.size // max_samples)]
+        rows, cols = np.divmod(inside, box[1].stop - box[1].start)
+        rows += box[0].start
+        cols += box[1].start
+        zk = z[rows, cols]
+        p = np.stack([rays.ru[0, cols] * zk, rays.rv[rows, 0] * zk, zk])
+        if float(np.linalg.norm(p.max(axis=1) - p.min(axis=1))) > max_extent:
+            if out is labels:
+                out = labels.copy()
+            out[box][labels[box] == k] = 0
+    return out
+
+
+def regrow(seeds: LabelImage, grow: NDArray[np.bool_], z: NDArray[np.float32],
+            valid: NDArray[np.bool_], color: NDArray[np.uint8], cfg: EdgeParams,
+            ) -> LabelImage:
+    """Give ``grow`` pixels the label of the nearest seed pixel they resemble."""
+    if seeds.max() == 0:
+        return seeds
+    dist, (iy, ix) = ndimage.distance_transform_cdt(seeds == 0, metric='chessboard',
+                                                    return_indices=True)
+    # flat indices throughout: 2-D nonzero and (row, column) gathers cost about 4x as much
+    at = np.flatnonzero(grow & (dist <= cfg.regrow_radius_px))
+    src = iy.reshape(-1)[at] * seeds.shape[1] + ix.reshape(-1)[at]
+    rgb = color.reshape(-1, color.shape[-1])
+    diff = np.abs(rgb[at].astype(np.int16) - rgb[src].astype(np.int16)).max(axis=-1)
+    ok = diff <= cfg.regrow_colour_tolerance
+    zf = z.reshape(-1)
+    ok &= ~valid.reshape(-1)[at] | (np.abs(zf[at] - zf[src]) <= cfg.regrow_depth_m)
+    out = seeds.copy()
+    out.reshape(-1)[at[ok]] = seeds.reshape(-1)[src[ok]]
+    return out
+
+
+def relabel(labels: LabelImage) -> LabelImage:
+    """Renumber the labels present as 1..N in order of their first appearance id."""
+    present = np.bincount(labels.ravel()) > 0
+    present[0] = False
+    lut = np.cumsum(present, dtype=np.int32) * present
+    return lut[labels].astype(np.int32)
+

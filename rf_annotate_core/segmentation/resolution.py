@@ -1,0 +1,83 @@
+"""Segmenting at a fraction of a frame's resolution and scaling the labels back up."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rf_annotate_core.segmentation.base import LabelImage
+from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
+
+
+def decimate_frame(frame: RGBDFrame, step: int) -> RGBDFrame:
+    """The frame sampled at every ``step``-th pixel (block centres), intrinsics to match.
+
+    Pixel (i, j) of the result is pixel (step * i + o, step * j + o) of ``frame`` with
+    o = step // 2, so depth is never averaged across an object's edge.
+    """
+    o = step // 2
+    k = frame.intrinsics
+    depth = np.ascontiguousarray(np.asarray(frame.depth)[o::step, o::step])
+    color = np.ascontiguousarray(np.asarray(frame.color)[o::step, o::step])
+    intr = CameraIntrinsics(k.fx / step, k.fy / step, (k.cx - o) / step, (k.cy - o) / step,
+                            depth.shape[1], depth.shape[0])
+    return dataclasses.replace(frame, color=color, depth=depth, intrinsics=intr)
+
+
+def upsample_labels(labels: LabelImage, frame: RGBDFrame, small: RGBDFrame,
+                    step: int) -> LabelImage:
+    """(H, W) labels of ``frame`` from those of ``small``, its :func:`decimate_frame` by
+    ``step`` (joint upsampling).
+
+    Each pixel takes the label of one of the (up to) four samples around it; where those
+    disagree (a band along every edge) it takes the sample closest in depth and colour, so
+    edges follow the full-resolution image rather than the sample grid. The four samples of
+    a pixel depend only on its cell of the sample grid, so whether they disagree is decided
+    once per cell and only the band's pixels are looked at in full resolution.
+    """
+    lab = np.asarray(labels)
+    h, w = np.asarray(frame.depth).shape
+    o = step // 2
+    hs, ws = lab.shape
+    r0 = np.clip((np.arange(h) - o) // step, 0, hs - 1)
+    c0 = np.clip((np.arange(w) - o) // step, 0, ws - 1)
+    next_row = np.minimum(np.arange(hs) + 1, hs - 1)
+    next_col = np.minimum(np.arange(ws) + 1, ws - 1)
+    out = np.ascontiguousarray(np.take(np.take(lab, r0, axis=0), c0, axis=1))
+    # flat indices (one nonzero over a 1-D view: a 2-D nonzero costs about 8x as much)
+    flat = np.flatnonzero(np.take(np.take(_mixed_cells(lab), r0, axis=0), c0, axis=1))
+    if flat.size == 0:
+        return out
+    vv, uu = np.divmod(flat, w)
+    r, c = r0[vv], c0[uu]
+    rows = np.stack([r, r, next_row[r], next_row[r]]) * ws
+    corners = rows + np.stack([c, next_col[c], c, next_col[c]])  # (4, n) flat sample ids
+    z = np.asarray(frame.depth, dtype=np.float32).reshape(-1)[flat]
+    zs = np.asarray(small.depth, dtype=np.float32).reshape(-1)[corners]
+    seen, seen_s = z > 0, zs > 0
+    dz = np.where(seen & seen_s, np.abs(z - zs),
+                  np.where(seen == seen_s, np.float32(0.0), np.float32(_UPSAMPLE_MISSING_DEPTH_M)))
+    rgb = np.asarray(frame.color).reshape(-1, 3)[flat].astype(np.float32)
+    dc = np.abs(rgb - np.asarray(small.color).reshape(-1, 3)[corners]).sum(axis=2)
+    cost = dz / np.float32(_UPSAMPLE_DEPTH_UNIT_M) + dc / np.float32(_UPSAMPLE_COLOUR_UNIT)
+    best = np.argmin(cost, axis=0)  # the first of equal costs, as before
+    out.reshape(-1)[flat] = lab.reshape(-1)[corners[best, np.arange(flat.size)]]
+    return out
+
+
+def _mixed_cells(lab: LabelImage) -> NDArray[np.bool_]:
+    """Cells of the sample grid whose four corners (the sample, right, below, diagonal;
+    clamped at the last row and column) do not all carry the same label."""
+    right = np.empty_like(lab)
+    right[:, :-1] = lab[:, 1:]
+    right[:, -1] = lab[:, -1]
+    mixed = right != lab
+    mixed[:-1] |= lab[1:] != lab[:-1]
+    mixed[:-1] |= right[1:] != lab[:-1]
+    return mixed
+
+_UPSAMPLE_DEPTH_UNIT_M = 0.01
+_UPSAMPLE_COLOUR_UNIT = 60.0
+_UPSAMPLE_MISSING_DEPTH_M = 0.05
