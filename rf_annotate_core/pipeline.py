@@ -38,7 +38,7 @@ from rf_annotate_core.registration import (
     cap_points,
 )
 from rf_annotate_core.reprojection import Reprojector, paint_labels
-from rf_annotate_core.segmentation import Segmenter, make_segmenter
+from rf_annotate_core.segmentation import DEFAULT_SEGMENTER, Segmenter, make_segmenter
 from rf_annotate_core.types import FloatArray, RGBDFrame, TagReads
 
 
@@ -69,7 +69,7 @@ class PipelineConfig:
             to aim at the middle of the tracks.
     """
 
-    segmenter: str = 'classical'
+    segmenter: str = DEFAULT_SEGMENTER
     segmenter_options: Mapping[str, Any] = field(default_factory=dict)
     matcher: str = 'coherent'
     matcher_options: Mapping[str, Any] = field(default_factory=dict)

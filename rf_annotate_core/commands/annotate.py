@@ -21,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help='one output directory per bag under this folder (many bags)')
     parser.add_argument('--jobs', type=int, default=1, help='bags annotated at once (processes)')
     parser.add_argument('--labels', type=Path, help='label map: JSON/YAML {EPC or prefix: class}')
-    parser.add_argument('--segmenter', default='classical', help='segmenter name (classical, onnx)')
+    parser.add_argument('--segmenter', default=None,
+                        help='segmenter name (default: the pipeline default; classical, onnx)')
     parser.add_argument('--model', type=Path, help='ONNX model for --segmenter onnx')
     parser.add_argument('--segmenter-option', action='append', default=[], metavar='KEY=VALUE',
                         help='segmenter option, repeatable (e.g. providers=cuda, output=labels)')
@@ -60,7 +61,10 @@ def _config(args: argparse.Namespace) -> Any:
     options = key_values(args.segmenter_option, '--segmenter-option')
     if args.model is not None:
         options['model'] = str(args.model)
-    return PipelineConfig(segmenter=args.segmenter, segmenter_options=options,
+    from rf_annotate_core.segmentation import DEFAULT_SEGMENTER
+
+    return PipelineConfig(segmenter=args.segmenter or DEFAULT_SEGMENTER,
+                          segmenter_options=options,
                           matcher=args.matcher,
                           matcher_options=key_values(args.matcher_option, '--matcher-option'),
                           antenna_boresight=tuple(args.antenna_boresight),

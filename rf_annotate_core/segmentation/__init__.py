@@ -11,6 +11,7 @@
 """
 
 from rf_annotate_core.segmentation.base import (
+    DEFAULT_SEGMENTER,
     PLUGIN_MODULES,
     SEGMENTERS,
     LabelImage,
@@ -24,6 +25,7 @@ from rf_annotate_core.segmentation.plane import Plane, backproject_pixels, fit_s
 from rf_annotate_core.segmentation.resolution import decimate_frame, upsample_labels
 
 __all__ = [
+    'DEFAULT_SEGMENTER',
     'PLUGIN_MODULES',
     'SEGMENTERS',
     'ClassicalConfig',

@@ -40,6 +40,9 @@ class Segmenter(Protocol):
         ...
 
 
+DEFAULT_SEGMENTER = 'classical'
+"""The segmenter used when none is named (the CLI, the pipeline, the ROS graph)."""
+
 SegmenterFactory = Callable[..., Segmenter]
 SEGMENTERS: dict[str, SegmenterFactory] = {}
 """Segmenter factories by name; each takes keyword options and returns a :class:`Segmenter`."""
