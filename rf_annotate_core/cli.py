@@ -1,7 +1,9 @@
 """The ``rf-annotate`` command: one sub-command per module in :mod:`rf_annotate_core.commands`.
 
 Each command module defines ``HELP`` (one line), ``add_arguments(parser)`` and
-``run(args) -> int``; heavy imports happen inside ``run`` so ``--help`` stays fast.
+``run(args) -> int``; heavy imports happen inside ``run`` so ``--help`` stays fast. A command
+whose positional list may go on after options (``segment C1 D1 --intrinsics K C2 D2``) names
+that list with ``parser.set_defaults(_intermixed='dest')``.
 Library errors are caught here and printed as one ``ERROR:`` line with exit status 2.
 """
 
@@ -15,7 +17,7 @@ from collections.abc import Sequence
 
 from rf_annotate_core.errors import RFAnnotateError
 
-COMMANDS = ('simulate', 'annotate', 'evaluate', 'reader', 'play')
+COMMANDS = ('simulate', 'annotate', 'segment', 'evaluate', 'reader', 'play')
 EXIT_USAGE = 2
 
 
@@ -46,9 +48,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    """Parse ``argv``; positionals left over after options join the command's
+    ``_intermixed`` list (as strings, not through the argument's ``type``), anything else
+    left over is refused as ``parse_args`` would."""
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        dest = getattr(args, '_intermixed', None)
+        if dest is None or any(e.startswith('-') for e in extra):
+            parser.error(f'unrecognized arguments: {" ".join(extra)}')
+        getattr(args, dest).extend(extra)
+    return args
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the process exit status."""
-    args = build_parser().parse_args(argv)
+    args = _parse(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format='%(levelname)s %(name)s: %(message)s')
     try:

@@ -272,12 +272,19 @@ def check_output_dir(out: Path) -> None:
 class OutputDirectory:
     """A directory built in a temporary sibling and renamed into place on success."""
 
-    def __init__(self, out: str | Path) -> None:
+    def __init__(self, out: str | Path,
+                 subdirs: Sequence[str] = (MASKS, TRACK_MASKS, OVERLAYS)) -> None:
+        """Check ``out`` and create the temporary sibling.
+
+        Args:
+            out: The directory to create (must not exist).
+            subdirs: Folders created inside it (default: those of ``rf-annotate annotate``).
+        """
         self.out = Path(out)
         check_output_dir(self.out)
         self.out.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = Path(tempfile.mkdtemp(prefix=f'.{self.out.name}.partial-', dir=self.out.parent))
-        for sub in (MASKS, TRACK_MASKS, OVERLAYS):
+        for sub in subdirs:
             (self.tmp / sub).mkdir()
 
     def __enter__(self) -> OutputDirectory:

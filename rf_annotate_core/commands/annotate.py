@@ -46,12 +46,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='refuse a recording that was not closed (no metadata.yaml, an mcap '
                              'file cut short) instead of reading it up to its last complete '
                              'chunk')
+    add_topic_arguments(parser)
+
+
+def add_topic_arguments(parser: argparse.ArgumentParser) -> None:
+    """The input topic options (``--color-topic`` ... ``--tracker-frame``) and
+    ``--sync-tolerance-ms``; :func:`topic_config` reads them back."""
     topics = parser.add_argument_group('topics (input contract)')
     for name in ('color', 'depth', 'camera_info', 'pose', 'tf_static', 'tag_reads'):
         topics.add_argument(f'--{name.replace("_", "-")}-topic', dest=f'topic_{name}')
     topics.add_argument('--tracker-frame', help='frame of a PoseStamped pose topic')
     parser.add_argument('--sync-tolerance-ms', type=float, default=20.0,
                         help='largest colour/depth/camera_info stamp difference (ms)')
+
+
+def topic_config(args: argparse.Namespace) -> Any:
+    """The :class:`~rf_annotate_core.bagio.TopicConfig` of :func:`add_topic_arguments`'s
+    options (defaults where not given)."""
+    from rf_annotate_core.bagio import TopicConfig
+
+    return TopicConfig(**{k[len('topic_'):]: v for k, v in vars(args).items()
+                          if k.startswith('topic_') and v},
+                       **({'tracker_frame': args.tracker_frame} if args.tracker_frame else {}))
 
 
 def _config(args: argparse.Namespace) -> Any:
@@ -95,12 +111,10 @@ def key_values(items: list[str], flag: str) -> dict[str, Any]:
 
 def _options(args: argparse.Namespace) -> Any:
     from rf_annotate_core.annotate import AnnotateOptions
-    from rf_annotate_core.bagio import SyncConfig, TopicConfig
+    from rf_annotate_core.bagio import SyncConfig
     from rf_annotate_core.output import LabelMap
 
-    topics = TopicConfig(**{k[len('topic_'):]: v for k, v in vars(args).items()
-                            if k.startswith('topic_') and v},
-                         **({'tracker_frame': args.tracker_frame} if args.tracker_frame else {}))
+    topics = topic_config(args)
     if args.sync_tolerance_ms < 0 or args.overlay_stride < 1:
         msg = '--sync-tolerance-ms must be >= 0 and --overlay-stride >= 1'
         raise ConfigError(msg)

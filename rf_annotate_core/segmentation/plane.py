@@ -147,3 +147,35 @@ def _least_squares_plane(pts: NDArray[np.float64], hint: NDArray[np.float64],
         normal, offset = -normal, -offset
     return normal, offset
 
+
+@dataclass(frozen=True)
+class PlaneFit:
+    """Plain RANSAC settings (the :class:`PlaneParams` of a segmenter's config, defaults)."""
+
+    seed: int = 0
+    plane_max_points: int = 2000
+    plane_iterations: int = 200
+    plane_distance_m: float = 0.01
+    up_world: tuple[float, float, float] | None = None
+    max_plane_tilt_deg: float = 30.0
+
+
+def dominant_up(depth: NDArray[np.floating], intrinsics: CameraIntrinsics,
+                depth_cutoff_m: float = 1.5) -> NDArray[np.float64] | None:
+    """The normal of the largest plane in a depth image, pointing to the camera's side: the
+    world's up in the camera frame for a frame without a pose that looks at a table.
+
+    Args:
+        depth: (H, W) depth (m), 0 where unknown.
+        intrinsics: Camera intrinsics of the depth image.
+        depth_cutoff_m: Depth beyond this is ignored (m).
+
+    Returns:
+        (3,) unit normal in the camera's optical frame, or None with fewer than 3 points.
+    """
+    z = np.asarray(depth, dtype=np.float32)
+    valid = np.isfinite(z) & (z > 0) & (z <= depth_cutoff_m)
+    plane = fit_support_plane(np.where(valid, z, np.float32(0.0)), valid, intrinsics,
+                              np.eye(4), PlaneFit())
+    return None if plane is None else np.asarray(plane.normal, dtype=np.float64)
+
