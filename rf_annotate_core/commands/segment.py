@@ -436,7 +436,7 @@ def load_pair(pair: FramePair, intrinsics: CameraIntrinsics, index: int, depth_s
         from rf_annotate_core.segmentation.plane import dominant_up
 
         up = dominant_up(depth, intrinsics)
-        t_world_camera = camera_pose(FALLBACK_UP if up is None else up)
+        t_world_camera = camera_pose(FALLBACK_UP if up is None else tuple(up.tolist()))
     frame = RGBDFrame(index, 0, color, depth, intrinsics, t_world_camera, t_world_camera)
     source = {'color': str(pair.color), 'depth': str(pair.depth)}
     return SourcedFrame(pair.name, frame, source)
