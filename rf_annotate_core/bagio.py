@@ -96,14 +96,18 @@ class Recording:
     """A recording opened for reading; use as a context manager."""
 
     def __init__(self, path: str | Path, topics: TopicConfig | None = None,
-                 sync: SyncConfig | None = None, *, strict: bool = False) -> None:
+                 sync: SyncConfig | None = None, *, strict: bool = False,
+                 tag_reads: bool = True) -> None:
         """Open ``path`` (a rosbag2 directory, or one ``.mcap`` / ``.db3`` file).
 
         A recording that was not closed (no ``metadata.yaml``, an MCAP file cut short) is
         read up to its last complete chunk, and :attr:`salvage` says what was read;
-        ``strict`` refuses it instead.
+        ``strict`` refuses it instead. ``tag_reads=False`` reads the camera and poses alone
+        (a recording made without a reader, to look at the frames): no tag reads are
+        needed, and the antenna pose of each frame is the camera's.
         """
         self.path = Path(path)
+        self.with_reads = tag_reads
         self.topics = topics or TopicConfig()
         self.sync = sync or SyncConfig()
         self.stats = ReadStats()
@@ -163,7 +167,8 @@ class Recording:
         self._connections(t.camera_info, ('sensor_msgs/msg/CameraInfo',))
         self._connections(t.pose, POSE_TYPES)
         self._connections(t.tf_static, ('tf2_msgs/msg/TFMessage',))
-        self._connections(t.tag_reads, (TAG_READ_ARRAY,))
+        if self.with_reads:
+            self._connections(t.tag_reads, (TAG_READ_ARRAY,))
 
     def static_scene(self) -> StaticScene:
         """Poses, /tf_static and every tag read (cached; read with the frames when
@@ -296,8 +301,10 @@ class Recording:
 
     def _extrinsics(self, static: StaticScene, cam_frame: str) -> tuple[FloatArray, FloatArray]:
         try:
-            return (static.tree.lookup(static.tracker_frame, cam_frame),
-                    static.tree.lookup(static.tracker_frame, static.antenna_frame))
+            camera = static.tree.lookup(static.tracker_frame, cam_frame)
+            if not static.antenna_frame:
+                return camera, camera
+            return camera, static.tree.lookup(static.tracker_frame, static.antenna_frame)
         except TransformError as err:
             msg = f'{self.path}: {err}'
             raise TransformError(msg) from None
@@ -358,7 +365,8 @@ class _StaticReader:
         self.rec = rec
         self.connections = (rec._connections(t.tf_static, ('tf2_msgs/msg/TFMessage',))
                             + rec._connections(t.pose, POSE_TYPES)
-                            + rec._connections(t.tag_reads, (TAG_READ_ARRAY,)))
+                            + (rec._connections(t.tag_reads, (TAG_READ_ARRAY,))
+                               if rec.with_reads else []))
         self.kinds = {t.tf_static: 'tf', t.pose: 'pose', t.tag_reads: 'tags'}
         self.tree = TransformTree()
         self.poses = PoseBuffer(max_gap_ns=rec.sync.max_pose_gap_ns)
@@ -384,7 +392,8 @@ class _StaticReader:
         """Whether a frame at ``stamp_ns`` can be made now, as the whole recording would."""
         latest = self.poses.latest_ns
         return (latest is not None and latest >= stamp_ns + _POSE_LEAD_NS and self.tf_seen
-                and bool(self.tracker) and bool(self.antenna) and len(self.poses) >= 2)
+                and bool(self.tracker) and (bool(self.antenna) or not self.rec.with_reads)
+                and len(self.poses) >= 2)
 
     def view(self) -> StaticScene:
         """The scene so far (without the tag reads), for making frames."""
@@ -399,7 +408,9 @@ class _StaticReader:
         if not self.tracker:
             msg = f'{rec.path}: {t.pose} carries no child frame; set the tracker frame'
             raise BagError(msg)
-        reads = TagReads.concatenate(self.parts)
+        reads = TagReads.concatenate(self.parts) if self.parts else TagReads.empty()
+        if not rec.with_reads:
+            return StaticScene(self.poses, self.tree, reads, self.tracker, '')
         if len(reads) == 0:
             msg = f'{rec.path}: no usable tag reads on {t.tag_reads}'
             raise BagError(msg)

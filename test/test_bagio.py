@@ -153,3 +153,16 @@ def test_unusable_poses_are_a_clear_error_in_one_pass(tmp_path):
     with Recording(write_bag(tmp_path / 'bag', edit=edit)) as rec, \
             pytest.raises(BagError, match='0 usable poses'):
         list(rec.frames())
+
+
+def test_a_recording_without_tag_reads_gives_frames_when_reads_are_not_needed(tmp_path):
+    bag = write_bag(tmp_path / 'bag', skip_topics=(TOPICS.tag_reads,))
+    with Recording(bag) as rec, pytest.raises(MissingTopicError, match='/rfid/tag_reads'):
+        list(rec.frames())
+    with Recording(bag, tag_reads=False) as rec:
+        frames = list(rec.frames())
+        assert len(rec.static_scene().reads) == 0
+    assert len(frames) == 6
+    for f in frames:  # no antenna frame: the antenna pose is the camera's
+        np.testing.assert_array_equal(f.t_world_antenna, f.t_world_camera)
+

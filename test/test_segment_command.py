@@ -193,7 +193,7 @@ def test_an_rgba_colour_image_is_converted_with_a_note(tmp_path, capsys):
     assert_two_boxes(read_png16(tmp_path / 'out' / 'labels' / '000000.png'), ids)
 
 
-def _pitched_bag(path: Path) -> Path:
+def _pitched_bag(path: Path, skip_topics: tuple[str, ...] = ()) -> Path:
     """write_bag's recording with the scene's images and a camera pitched down by the table's
     tilt, so the recording's poses make the table level in the world."""
     f = cv.rosbags_factory(typestore())
@@ -216,7 +216,7 @@ def _pitched_bag(path: Path) -> Path:
             return cv.tf_message(edges, stamp, f)
         return msg
 
-    return write_bag(path, frames=6, edit=edit)
+    return write_bag(path, frames=6, edit=edit, skip_topics=skip_topics)
 
 
 def test_a_recording_is_segmented_with_its_own_poses(tmp_path, capsys):
@@ -234,6 +234,14 @@ def test_a_recording_is_segmented_with_its_own_poses(tmp_path, capsys):
     assert seg['bag'] == str(bag)
     assert [fr['frame'] for fr in seg['frames']] == [0, 2]
     assert all(fr['stamp_ns'] > 0 for fr in seg['frames'])
+
+
+def test_a_recording_made_without_a_reader_is_segmented(tmp_path, capsys):
+    bag = _pitched_bag(tmp_path / 'camera_only', skip_topics=(TOPICS.tag_reads,))
+    out = tmp_path / 'out'
+    assert main(['segment', '--bag', str(bag), '--max-frames', '1', '--out', str(out),
+                 *SEG]) == 0
+    assert capsys.readouterr().out.startswith('000000: 2 instances')
 
 
 def test_frames_carry_the_up_given_or_the_recordings_pose(tmp_path, capsys, monkeypatch):

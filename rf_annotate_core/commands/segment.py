@@ -690,6 +690,6 @@ def _bag_source(args: argparse.Namespace, stack: Any) -> tuple[Iterator[SourcedF
     if args.up is not None:
         _note("note: --up is ignored with --bag: the recording's poses give the world's up")
     sync = SyncConfig(tolerance_ns=int(args.sync_tolerance_ms * 1e6))
-    rec = stack.enter_context(Recording(args.bag, topic_config(args), sync))
+    rec = stack.enter_context(Recording(args.bag, topic_config(args), sync, tag_reads=False))
     return bag_frames(rec, args.every, args.max_frames), bag_frame_count(rec, args.every,
                                                                           args.max_frames)
