@@ -22,10 +22,15 @@ may use) with ``OMP/OPENBLAS/MKL_NUM_THREADS=1``, at the default :class:`Pipelin
 Targets: real-time factor <= 0.25 on one core with the classical segmenter; peak memory at 800
 frames <= 1.5 x that at 200 frames; matching negligible at the largest object count.
 
-Usage (the defaults take a while: about 0.35 s per simulated 640x480 frame, once)::
+Scenes have the simulator's textured look (printed packaging, bowls, mugs and bottles, a
+furnished room, depth faults; cached as ``...-textured``) unless ``--plain`` asks for the
+flat-coloured cuboids and cylinders the figures in ``docs/speed.md`` were measured on.
+
+Usage (the defaults take a while: about 0.35 s per simulated 640x480 frame, once, 0.6 s
+textured)::
 
     .venv/bin/python benchmarks/bench_speed.py [--cache DIR] [--width 640 --height 480]
-        [--frames 200] [--objects 5] [--clutter touching] [--seed 11]
+        [--frames 200] [--objects 5] [--clutter touching] [--seed 11] [--plain]
         [--scaling axes|grid|none] [--scale-frames 100,200,400,800] [--scale-objects 3,5,10,20]
         [--reference|--no-reference] [--reference-frames N] [--cpu N] [--json FILE]
 """
@@ -69,18 +74,21 @@ class Scene:
     height: int
     clutter: str
     seed: int
+    plain: bool = False
 
     @property
     def name(self) -> str:
-        """Cache directory name: every parameter of the recording."""
+        """Cache directory name: every parameter of the recording (textured scenes end in
+        ``-textured``, so that bags cached before the textured look are plain ones)."""
         return (f'{self.clutter}-seed{self.seed}-{self.objects}obj-{self.frames}f-'
-                f'{self.width}x{self.height}')
+                f'{self.width}x{self.height}{"" if self.plain else "-textured"}')
 
     def simulate_args(self, out: Path) -> list[str]:
         """Arguments of ``rf-annotate simulate`` writing this scene to ``out``."""
         return ['simulate', '--out', str(out), '--clutter', self.clutter, '--seed',
                 str(self.seed), '--objects', str(self.objects), '--frames', str(self.frames),
-                '--width', str(self.width), '--height', str(self.height), '--no-progress']
+                '--width', str(self.width), '--height', str(self.height), '--no-progress',
+                *(['--plain'] if self.plain else [])]
 
 
 @dataclass(frozen=True)
@@ -438,7 +446,7 @@ def scaling_scenes(base: Scene, mode: str, frames: Sequence[int],
                    objects: Sequence[int]) -> list[Scene]:
     """Scenes of the scaling table, without repeats, frames axis first."""
     def at(f: int, k: int) -> Scene:
-        return Scene(f, k, base.width, base.height, base.clutter, base.seed)
+        return Scene(f, k, base.width, base.height, base.clutter, base.seed, base.plain)
 
     if mode == 'none':
         pairs: list[tuple[int, int]] = []
@@ -532,6 +540,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--objects', type=int, default=5, help='tagged objects of the base scene')
     p.add_argument('--clutter', default='touching', help='free, touching or stacked')
     p.add_argument('--seed', type=int, default=11, help='simulation seed')
+    p.add_argument('--plain', action='store_true',
+                   help='plain scenes (flat-coloured cuboids and cylinders; the speed figures '
+                        'in docs/speed.md) instead of textured ones')
     p.add_argument('--scaling', choices=('axes', 'grid', 'none'), default='axes',
                    help='scaling table: frames and objects axes, every combination, or none')
     p.add_argument('--scale-frames', type=_ints, default=[100, 200, 400, 800],
@@ -609,7 +620,8 @@ def _scaling(args: argparse.Namespace, base: Scene, base_run: Run, scenes: Seque
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the benchmark and print its tables."""
     args = parse_args(argv)
-    base = Scene(args.frames, args.objects, args.width, args.height, args.clutter, args.seed)
+    base = Scene(args.frames, args.objects, args.width, args.height, args.clutter, args.seed,
+                 args.plain)
     use_ref = bool(args.reference) and reference_available()
     if args.reference and not use_ref:
         print('reference path not available (no pipeline.reference_config()); skipped',
@@ -617,7 +629,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     compare = base
     if use_ref and args.reference_frames and args.reference_frames != args.frames:
         compare = Scene(args.reference_frames, args.objects, args.width, args.height,
-                        args.clutter, args.seed)
+                        args.clutter, args.seed, args.plain)
     scaling = scaling_scenes(base, args.scaling, args.scale_frames, args.scale_objects)
     bags = _simulate_all([base, *([compare] if use_ref else []), *scaling], args.cache)
     base_bag = bags[base]

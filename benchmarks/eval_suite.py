@@ -6,8 +6,11 @@ distractor tag in every other scene and an untagged object in some. Each scene i
 registered once, then matched with every ``--matchers`` entry (the w(t) ablation is
 ``paper-unweighted``), written in the output format and scored with ``rf-annotate evaluate``'s
 code. Recordings are cached under ``ROOT/bags``; outputs go to ``ROOT/out/<matcher>/<scene>``.
+Scenes have the simulator's textured look (printed packaging, bowls, mugs and bottles, a
+furnished room, depth faults; their names end in ``-textured``) unless ``--plain`` asks for
+the flat-coloured cuboids and cylinders the published numbers were measured on.
 
-    .venv/bin/python benchmarks/eval_suite.py --root /tmp/suite --per-level 5
+    .venv/bin/python benchmarks/eval_suite.py --root /tmp/suite --per-level 5 [--plain]
 """
 
 from __future__ import annotations
@@ -25,8 +28,9 @@ LEVELS = ('free', 'touching', 'stacked')
 
 
 def scene_specs(per_level: int, seed_base: int, frames: int, width: int, height: int,
-                ) -> list[tuple[str, dict[str, Any]]]:
-    """(name, SceneConfig keyword arguments) of every scene of the suite."""
+                *, plain: bool = False) -> list[tuple[str, dict[str, Any]]]:
+    """(name, SceneConfig keyword arguments) of every scene of the suite (``plain``: the
+    plain look; textured scenes' names end in ``-textured``)."""
     specs = []
     for li, level in enumerate(LEVELS):
         for i in range(per_level):
@@ -34,8 +38,9 @@ def scene_specs(per_level: int, seed_base: int, frames: int, width: int, height:
             kw = {'clutter': level, 'seed': seed_base + 100 * li + i, 'n_frames': frames,
                   'width': width, 'height': height, 'hopping': hopping,
                   'n_objects': 3 + (i % 3), 'n_distractor_tags': i % 2,
-                  'n_untagged': 1 if i % 3 == 2 else 0}
-            name = f'{level}-{i}-{"hop" if hopping else "fixed"}'
+                  'n_untagged': 1 if i % 3 == 2 else 0,
+                  'appearance': 'plain' if plain else 'textured'}
+            name = f'{level}-{i}-{"hop" if hopping else "fixed"}{"" if plain else "-textured"}'
             specs.append((name, kw))
     return specs
 
@@ -81,6 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--height', type=int, default=240)
     p.add_argument('--matchers', default='paper,paper-unweighted,coherent')
     p.add_argument('--jobs', type=int, default=2)
+    p.add_argument('--plain', action='store_true',
+                   help='plain scenes (flat-coloured cuboids and cylinders) instead of textured')
     p.add_argument('--segmenter-option', action='append', default=[], metavar='KEY=VALUE',
                    help='segmenter option, repeatable (e.g. max_rows=240)')
     args = p.parse_args(argv)
@@ -94,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     from rf_annotate_core import evaluation as ev
 
     matchers = args.matchers.split(',')
-    specs = scene_specs(args.per_level, args.seed_base, args.frames, args.width, args.height)
+    specs = scene_specs(args.per_level, args.seed_base, args.frames, args.width, args.height,
+                        plain=args.plain)
     bags = [args.root / 'bags' / name for name, _ in specs]
     (args.root / 'bags').mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

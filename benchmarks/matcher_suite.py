@@ -7,8 +7,13 @@ tags, each matcher is run on the same scenes and the script prints matching prec
 took a track, and the time per scene; then a reliability table of the stated confidence
 against observed correctness.
 
+No image is rendered, but the look still shapes the scenes: textured ones (the default)
+hold bowls, mugs and bottles (sampled on their meshes); ``--plain`` ones, on which the
+published numbers were measured, only cuboids and cylinders.
+
 Usage:
     python benchmarks/matcher_suite.py --seeds 8 --matchers paper,paper-unweighted,coherent
+        [--plain]
 """
 
 from __future__ import annotations
@@ -23,12 +28,16 @@ import numpy as np
 
 from rf_annotate_core.matching import MatchConfig, MatchInputs, build_match_inputs, get_matcher
 from rf_annotate_core.simulation import SceneConfig, SimObject, simulate_scene
+from rf_annotate_core.simulation.shapes import NEW_KINDS, sample_surface, shape_mesh
 from rf_annotate_core.types import FloatArray
 
 
 def surface_samples(obj: SimObject, rng: np.random.Generator, n: int = 1500) -> FloatArray:
-    """(n, 3) points uniformly on the object's faces (cuboid) or side (cylinder), world (m)."""
-    if obj.kind == 'cuboid':
+    """(n, 3) points uniformly on the object's faces (cuboid), side (cylinder) or whole mesh
+    (bowl, mug, bottle), world (m)."""
+    if obj.kind in NEW_KINDS:
+        p = sample_surface(shape_mesh(obj.kind, obj.size), n, rng)
+    elif obj.kind == 'cuboid':
         size = np.asarray(obj.size, dtype=np.float64)
         p = rng.uniform(-0.5, 0.5, (n, 3)) * size
         axis = rng.integers(0, 3, n)
@@ -43,13 +52,15 @@ def surface_samples(obj: SimObject, rng: np.random.Generator, n: int = 1500) -> 
 
 
 def scene_inputs(*, seed: int, clutter: str, hopping: bool, distractors: int,
-                 n_frames: int = 200,
-                 boresight: bool = True) -> tuple[MatchInputs, dict[str, int]]:
+                 n_frames: int = 200, boresight: bool = True,
+                 plain: bool = False) -> tuple[MatchInputs, dict[str, int]]:
     """Match inputs of one simulated scene with ideal tracks, and the true track of each EPC
-    (``boresight``: the inputs carry the antenna's boresight, its +x axis, per frame)."""
+    (``boresight``: the inputs carry the antenna's boresight, its +x axis, per frame;
+    ``plain``: a plain scene)."""
     scene = simulate_scene(SceneConfig(clutter=clutter, seed=seed, hopping=hopping,
                                        n_frames=n_frames, n_distractor_tags=distractors,
-                                       width=64, height=48))
+                                       width=64, height=48,
+                                       appearance='plain' if plain else 'textured'))
     rng = np.random.default_rng(seed)
     objs = list(scene.layout.objects)
     inputs = build_match_inputs(
@@ -82,14 +93,14 @@ class Tally:
 
 
 def run_condition(names: Sequence[str], seeds: Sequence[int], *, clutter: str, hopping: bool,
-                  distractors: int, n_frames: int = 200,
-                  boresight: bool = True) -> dict[str, Tally]:
+                  distractors: int, n_frames: int = 200, boresight: bool = True,
+                  plain: bool = False) -> dict[str, Tally]:
     """Run every matcher on the same scenes of one condition."""
     tallies = {n: Tally() for n in names}
     for seed in seeds:
         inputs, truth = scene_inputs(seed=seed, clutter=clutter, hopping=hopping,
                                      distractors=distractors, n_frames=n_frames,
-                                     boresight=boresight)
+                                     boresight=boresight, plain=plain)
         for name in names:
             t0 = time.perf_counter()
             result = get_matcher(name).match(inputs, MatchConfig())
@@ -139,6 +150,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--no-boresight', action='store_true',
                         help="leave the antenna's boresight out of the inputs (the RSSI beam "
                              'model then assumes it aims at the tracks)')
+    parser.add_argument('--plain', action='store_true',
+                        help='plain scenes (cuboids and cylinders) instead of textured ones')
     args = parser.parse_args(argv)
     names = args.matchers.split(',')
     if args.frames < 30:
@@ -153,7 +166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             for n_d in (int(d) for d in args.distractors.split(',')):
                 tallies = run_condition(names, seeds, clutter=clutter, hopping=hop,
                                         distractors=n_d, n_frames=args.frames,
-                                        boresight=not args.no_boresight)
+                                        boresight=not args.no_boresight, plain=args.plain)
                 for name, tally in tallies.items():
                     pooled[name] += tally.confidences
                     print(f'| {clutter} | {"hopping" if hop else "fixed"} | {n_d} | {name} | '

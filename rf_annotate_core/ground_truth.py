@@ -35,8 +35,9 @@ class GroundTruthObject:
 
     Attributes:
         id: Object id >= 1 (its value in the masks).
-        kind: ``cuboid`` or ``cylinder``.
-        size: Cuboid (x, y, z) extents or cylinder (radius, height) (m).
+        kind: ``cuboid``, ``cylinder``, ``bowl``, ``mug`` or ``bottle``.
+        size: Cuboid (x, y, z) extents, or (radius, height) of the round kinds (m; the
+            mesh of each follows from them, ``simulation/shapes.py``).
         t_world_object: (4, 4) pose of the object's centre frame (z up) in the world frame.
         color: Albedo (r, g, b), 0-255.
         epc: EPC of its tag, None for an untagged object.
@@ -243,7 +244,7 @@ def _optional(value: Any, what: str, where: Path) -> FloatArray | None:
 
 def _parse_object(d: Mapping[str, Any], where: Path) -> GroundTruthObject:
     kind = str(d['kind'])
-    n_size = {'cuboid': 3, 'cylinder': 2}.get(kind)
+    n_size = {'cuboid': 3, 'cylinder': 2, 'bowl': 2, 'mug': 2, 'bottle': 2}.get(kind)
     if n_size is None or len(d['size']) != n_size:
         msg = f'{where}: object {d.get("id")} has kind {kind!r} and size {d["size"]}'
         raise GroundTruthError(msg)

@@ -388,11 +388,11 @@ def test_interrupted_writing_leaves_no_directory_behind(tmp_path, monkeypatch, e
 
     calls = []
 
-    def failing(self, t_world_camera, rng):
+    def failing(self, t_world_camera, rng, *args):
         calls.append(1)
         if len(calls) == 2:
             raise error('stop')
-        return original(self, t_world_camera, rng)
+        return original(self, t_world_camera, rng, *args)
 
     original = render.Renderer.render
     monkeypatch.setattr(render.Renderer, 'render', failing)
@@ -457,7 +457,9 @@ def test_shipped_bags_follow_the_contract_and_re_simulate_from_their_parameters(
     scene = simulate_scene(SceneConfig(
         clutter=cfg['clutter'], n_objects=cfg['n_objects'], n_untagged=cfg['n_untagged'],
         n_distractor_tags=cfg['n_distractor_tags'], n_frames=cfg['n_frames'], fps=cfg['fps'],
-        width=cfg['width'], height=cfg['height'], hopping=cfg['hopping'], seed=cfg['seed']))
+        width=cfg['width'], height=cfg['height'], hopping=cfg['hopping'], seed=cfg['seed'],
+        appearance=cfg.get('appearance', 'plain')))
+    assert 'appearance' not in cfg  # made with the plain simulator, which writes no such key
     assert [t.epc for t in scene.layout.tags] == gt.all_epcs
     assert np.array_equal(scene.frame_stamps_ns, gt.frame_stamps_ns)
     with AnyReader([bag], default_typestore=typestore()) as reader:

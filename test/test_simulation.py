@@ -28,6 +28,12 @@ from rf_annotate_core.simulation.recording import TOPIC_TAG_READS
 from rf_annotate_core.simulation.render import depth_sigma
 from rf_annotate_core.simulation.rfid import hop_schedule, simulate_reads
 from rf_annotate_core.simulation.scene import TagSpec, _Placed, polygon_gap
+from rf_annotate_core.simulation.shapes import (
+    BOWL_FLOOR_M,
+    NEW_KINDS,
+    bowl_inner_floor,
+    shape_mesh,
+)
 from rf_annotate_core.simulation.trajectory import NS_PER_S, make_path, with_pan
 from rf_annotate_core.types import CameraIntrinsics, wavelength
 
@@ -151,18 +157,33 @@ def test_touching_scenes_put_some_cuboids_side_by_side():
     assert aligned >= 2
 
 
+def _in_bowl(top, placed):
+    """The bowl whose flat inner floor ``top`` stands on, footprint inside the floor."""
+    for p in placed:
+        if p.kind == 'bowl' and abs(p.z_bottom + BOWL_FLOOR_M - top.z_bottom) < 1e-6:
+            reach = np.linalg.norm(top.footprint() - [p.x, p.y], axis=1).max()
+            if reach <= bowl_inner_floor(p.size[0]) + 1e-9:
+                return p
+    return None
+
+
 @pytest.mark.parametrize('n_objects', [5, 20])
 @pytest.mark.parametrize('seed', [0, 1, 2])
-def test_stacked_scenes_rest_objects_on_others_not_aligned(seed, n_objects):
-    scene = simulate_scene(_small(clutter='stacked', n_objects=n_objects, seed=seed))
+@pytest.mark.parametrize('appearance', ['plain', 'textured'])
+def test_stacked_scenes_rest_objects_on_others_not_aligned(seed, n_objects, appearance):
+    scene = simulate_scene(_small(clutter='stacked', n_objects=n_objects, seed=seed,
+                                  appearance=appearance))
     placed = _footprints(scene)
     table = min(p.z_bottom for p in placed)
     tops = [p for p in placed if p.z_bottom > table + 1e-6]
     assert tops
     for top in tops:
+        if _in_bowl(top, placed) is not None:
+            continue
         supports = [p for p in placed if abs(p.z_top - top.z_bottom) < 1e-6
                     and polygon_gap(p.footprint(), top.footprint()) < 0]
         assert supports
+        assert supports[0].kind in ('cuboid', 'cylinder')
         s = supports[0]
         offset = np.hypot(top.x - s.x, top.y - s.y)
         dyaw = np.mod(top.yaw - s.yaw, np.pi / 2)
@@ -170,7 +191,8 @@ def test_stacked_scenes_rest_objects_on_others_not_aligned(seed, n_objects):
 
 
 def test_each_tagged_object_has_one_tag_on_its_side_surface():
-    scene = simulate_scene(_small(clutter='free', n_objects=4, n_untagged=2, seed=3))
+    scene = simulate_scene(_small(clutter='free', n_objects=4, n_untagged=2, seed=3,
+                                  appearance='plain'))
     tagged = [o for o in scene.layout.objects if o.epc is not None]
     assert len(tagged) == 4
     assert sum(o.epc is None for o in scene.layout.objects) == 2
@@ -254,9 +276,13 @@ def test_scenes_of_up_to_12_objects_do_not_pan():
     assert scene.motion.path.pan is None
 
 
-def test_free_20_object_scenes_pack_objects_in_a_band_with_gaps_of_4_to_5_cm_short_in_front():
+@pytest.mark.parametrize(('appearance', 'elongation'), [('plain', 1.5), ('textured', 1.4)])
+def test_free_20_object_scenes_pack_objects_in_a_band_with_gaps_of_4_to_5_cm_short_in_front(
+        appearance, elongation):
+    # Tall bottles and short bowls spread a textured band's tiers further back and front.
     for seed in range(3):
-        scene = simulate_scene(_small(clutter='free', n_objects=20, seed=seed))
+        scene = simulate_scene(_small(clutter='free', n_objects=20, seed=seed,
+                                      appearance=appearance))
         placed = _footprints(scene)
         fps = [p.footprint() for p in placed]
         nearest = [min(polygon_gap(a, b) for j, b in enumerate(fps) if j != i)
@@ -264,7 +290,7 @@ def test_free_20_object_scenes_pack_objects_in_a_band_with_gaps_of_4_to_5_cm_sho
         assert min(nearest) >= 0.04 - 1e-6
         assert max(nearest) <= 0.05 + 1e-6
         xy = np.array([_in_room(scene, o.t_world_object)[:2, 3] for o in scene.layout.objects])
-        assert np.ptp(xy[:, 1]) > 1.5 * np.ptp(xy[:, 0])
+        assert np.ptp(xy[:, 1]) > elongation * np.ptp(xy[:, 0])
         heights = np.array([p.height for p in placed])
         short = heights < np.median(heights)
         assert xy[short, 0].mean() < xy[~short, 0].mean() - 0.05
@@ -487,8 +513,12 @@ def test_ground_truth_masks_agree_with_the_projected_geometry():
                 frame.depth_true[vi, ui] - cam_pt[0, 2]) < 0.003:
             assert frame.ids[vi, ui] == o.id
             checked += 1
-        half = (np.array(o.size) / 2 if o.kind == 'cuboid'
-                else np.array([o.size[0], o.size[0], o.size[1] / 2]))
+        if o.kind in NEW_KINDS:
+            vertices = shape_mesh(o.kind, o.size).vertices
+            half = np.abs(vertices).max(axis=0)
+        else:
+            half = (np.array(o.size) / 2 if o.kind == 'cuboid'
+                    else np.array([o.size[0], o.size[0], o.size[1] / 2]))
         corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1)
                             for sz in (-1, 1)]) * half
         uv, _ = project(apply(invert(cam), apply(o.t_world_object, corners)), intr)

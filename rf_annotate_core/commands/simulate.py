@@ -25,6 +25,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--height', type=int, default=480, help='image height (px)')
     parser.add_argument('--fixed-channel', action='store_true',
                         help='no frequency hopping: the reader stays on 915.25 MHz')
+    parser.add_argument('--plain', action='store_true',
+                        help='plain look: flat-coloured cuboids and cylinders on a plain table, '
+                             'exactly as the first simulator drew them (default: printed '
+                             'packaging, bowls, mugs and bottles, a furnished room, depth '
+                             'faults on dark and glossy surfaces)')
     parser.add_argument('--storage', default='mcap', help='mcap (zstd chunks) or sqlite3')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
@@ -43,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     config = SceneConfig(clutter=args.clutter, n_objects=args.objects, n_untagged=args.untagged,
                          n_distractor_tags=args.distractors, n_frames=args.frames, fps=args.fps,
                          width=args.width, height=args.height, hopping=not args.fixed_channel,
-                         seed=args.seed)
+                         seed=args.seed, appearance='plain' if args.plain else 'textured')
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:

@@ -36,6 +36,7 @@ from rf_annotate_core.ground_truth import GroundTruth, GroundTruthObject, Ground
 from rf_annotate_core.ground_truth import write_ground_truth as _write_ground_truth
 from rf_annotate_core.simulation.render import RenderedFrame, Renderer
 from rf_annotate_core.simulation.sequence import (
+    STREAM_FAULTS,
     STREAM_RENDER,
     STREAM_TRANSPORT,
     Scene,
@@ -49,6 +50,7 @@ from rf_annotate_core.simulation.trajectory import (
     TRACKER_FRAME,
     WORLD_FRAME,
 )
+from rf_annotate_core.types import FloatArray
 from rf_annotate_core.typestore import TAG_READ_ARRAY, typestore
 
 log = logging.getLogger(__name__)
@@ -230,13 +232,19 @@ def render_frames(scene: Scene) -> Iterator[RenderedFrame]:
     renderer = _renderer(scene)
     poses = scene.camera_poses
     for i in range(poses.shape[0]):
-        yield renderer.render(poses[i], stream(scene.config.seed, STREAM_RENDER, i))
+        yield _render(renderer, scene.config, poses[i], i)
+
+
+def _render(renderer: Renderer, cfg: SceneConfig, pose: FloatArray, i: int) -> RenderedFrame:
+    """Frame ``i`` with its sensor-noise stream (and, textured, its depth-fault stream)."""
+    faults = stream(cfg.seed, STREAM_FAULTS, i) if cfg.textured else None
+    return renderer.render(pose, stream(cfg.seed, STREAM_RENDER, i), faults)
 
 
 def _renderer(scene: Scene) -> Renderer:
     cfg = scene.config
     return Renderer(scene.layout.objects, scene.layout.slabs, scene.intrinsics,
-                    depth_noise=cfg.depth_noise, color=cfg.color)
+                    depth_noise=cfg.depth_noise, color=cfg.color, textured=cfg.look)
 
 
 def _open_writer(path: Path, storage: str) -> Any:
@@ -269,7 +277,7 @@ def _write_bag(scene: Scene, bag: Path, storage: str, progress: bool) -> tuple[i
         for event in _schedule(scene):
             i = event.index
             if event.topic == TOPIC_COLOR:
-                rendered[i] = renderer.render(poses[i], stream(cfg.seed, STREAM_RENDER, i))
+                rendered[i] = _render(renderer, cfg, poses[i], i)
                 masks[i] = rendered[i].ids
                 bar.update(1)
             frame = rendered.get(i) if event.topic in (TOPIC_COLOR, TOPIC_DEPTH) else None

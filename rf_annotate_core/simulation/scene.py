@@ -5,7 +5,17 @@ clutter levels of the paper's experiments (after ARID): ``free`` (gaps of at lea
 ``touching`` (faces in contact with gaps of at most 3 mm, cuboids side by side) and
 ``stacked`` (some objects resting on others, not perfectly aligned). Every tagged object
 carries one tag on a side face. Layout happens in a room frame (z up, floor at z = 0) and
-is then moved into the world (odometry) frame by one rigid transform.
+is then moved into the world (odometry) frame by one rigid transform. The room is the table
+(with legs), the floor and the back wall.
+
+Textured scenes (``make_layout(..., look_rng=...)``) draw everything above from the layout
+stream exactly as a plain scene does, and then, from their own appearance stream: turn some
+objects into bowls, mugs and bottles (``shapes.py``; layout then follows their round
+footprints, a mug's with its handle), let a small object of a ``stacked`` scene stand inside
+a bowl (a can in a bowl is two objects), give every object its artwork (``artwork.py``) and
+the room its finishes (wood table, carpet or concrete floor, painted wall with a skirting
+board) and one or two chairs standing on the floor beside or behind the table (background,
+id 0, like the rest of the room). Tags of bowls, mugs and bottles lie on their outer side.
 
 Scenes of up to ``BASE_TABLE_MAX_OBJECTS`` objects stand on the configured table (their
 layouts, and so their recordings, are fixed by the seed). Larger scenes are packed tightly
@@ -23,10 +33,23 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.simulation.artwork import Artwork, ArtworkConfig, draw_artwork, hsv_to_rgb
+from rf_annotate_core.simulation.shapes import (
+    BOWL_FLOOR_M,
+    NEW_KINDS,
+    ShapeConfig,
+    bowl_inner_floor,
+    draw_new_shape,
+    footprint_local,
+    footprint_reach,
+    tag_on_outer,
+)
 from rf_annotate_core.types import FloatArray
 
 CLUTTER_LEVELS = ('free', 'touching', 'stacked')
-KINDS = ('cuboid', 'cylinder')
+KINDS = ('cuboid', 'cylinder', *NEW_KINDS)
+_SUPPORT_KINDS = ('cuboid', 'cylinder')
+"""Kinds that other objects can be stacked on (a bowl holds one inside instead)."""
 EPC_HEX_CHARS = 24
 
 _FREE_GAP_M = 0.04
@@ -84,13 +107,15 @@ class SimObject:
 
     Attributes:
         id: Object id >= 1 (the value in the ground-truth masks).
-        kind: ``cuboid`` or ``cylinder``.
-        size: Cuboid (x, y, z) extents or cylinder (radius, height) (m).
+        kind: ``cuboid``, ``cylinder``, ``bowl``, ``mug`` or ``bottle``.
+        size: Cuboid (x, y, z) extents, or (radius, height) of the round kinds (m; see
+            ``shapes.py``).
         t_world_object: (4, 4) pose of the object frame in the world frame.
-        color: Albedo (r, g, b), 0-255.
+        color: Albedo (r, g, b), 0-255 (a textured object's dominant colour).
         epc: EPC of the object's tag, or None for an untagged object.
         tag_position: (3,) tag position in the world frame (m), or None.
         tag_normal: (3,) outward unit normal of the face carrying the tag, or None.
+        artwork: How a textured scene's object looks (None: flat ``color``).
     """
 
     id: int
@@ -101,6 +126,7 @@ class SimObject:
     epc: str | None = None
     tag_position: FloatArray | None = None
     tag_normal: FloatArray | None = None
+    artwork: Artwork | None = None
 
     @property
     def height(self) -> float:
@@ -129,19 +155,24 @@ class TagSpec:
 
 @dataclass(frozen=True)
 class Slab:
-    """A box of the surroundings (table top, table leg, floor, wall).
+    """A box of the surroundings (table top, table leg, floor, wall; in textured scenes also
+    ``skirting`` and ``chair`` parts).
 
     Attributes:
-        name: What it is (``table``, ``leg``, ``floor``, ``wall``).
+        name: What it is (``table``, ``leg``, ``floor``, ``wall``, ``skirting``, ``chair``).
         size: (x, y, z) extents (m).
         t_world_box: (4, 4) pose of the box centre in the world frame.
         color: Albedo (r, g, b), 0-255.
+        finish: Surface texture of a textured scene (``artwork.FINISHES``); empty: plain.
+        pattern_seed: Seed of that texture.
     """
 
     name: str
     size: tuple[float, float, float]
     t_world_box: FloatArray
     color: tuple[int, int, int]
+    finish: str = ''
+    pattern_seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -197,6 +228,8 @@ class _Placed:
         if self.kind == 'cuboid':
             hx, hy = self.size[0] / 2, self.size[1] / 2
             local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+        elif self.kind in NEW_KINDS:
+            local = footprint_local(self.kind, self.size, _CIRCLE_VERTICES)
         else:
             a = np.linspace(0.0, 2 * np.pi, _CIRCLE_VERTICES, endpoint=False)
             local = self.size[0] * np.stack([np.cos(a), np.sin(a)], axis=1)
@@ -369,6 +402,8 @@ def _layout_touching(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random
 
 def _reach(p: _Placed) -> float:
     """Radius of a circle about the centre that holds the footprint (m)."""
+    if p.kind in NEW_KINDS:
+        return footprint_reach(p.kind, p.size)
     return float(np.hypot(p.size[0], p.size[1]) / 2 if p.kind == 'cuboid' else p.size[0])
 
 
@@ -493,8 +528,34 @@ def _stack_on(support: _Placed, kind: str, size: tuple[float, ...],
     return _Placed(kind, size, float(x), float(y), float(yaw), support.z_top)
 
 
+def _into_bowl(bowl: _Placed, kind: str, size: tuple[float, ...],
+               rng: np.random.Generator | None) -> _Placed | None:
+    """A cuboid or cylinder standing on the flat inner floor of ``bowl`` (3 mm clear of the
+    wall), or None when it does not fit (without ``rng``: any placement, centred)."""
+    reach = float(np.hypot(size[0], size[1]) / 2 if kind == 'cuboid' else size[0])
+    room = bowl_inner_floor(bowl.size[0]) - 0.003 - reach
+    if kind not in _SUPPORT_KINDS or room < 0:
+        return None
+    if rng is None:
+        return _Placed(kind, size, bowl.x, bowl.y, 0.0, bowl.z_bottom + BOWL_FLOOR_M)
+    a, r = rng.uniform(0, 2 * np.pi), room * np.sqrt(rng.random())
+    return _Placed(kind, size, float(bowl.x + r * np.cos(a)), float(bowl.y + r * np.sin(a)),
+                   float(rng.uniform(0, 2 * np.pi)), bowl.z_bottom + BOWL_FLOOR_M)
+
+
+def _supports(placed: list[_Placed], inside: set[int], full: set[int]) -> list[int]:
+    """Indices of the objects a next one may rest on (cuboids and cylinders not inside a
+    bowl) or go into (bowls that hold nothing yet)."""
+    return [i for i, p in enumerate(placed) if i not in inside and (
+        p.kind in _SUPPORT_KINDS or (p.kind == 'bowl' and i not in full))]
+
+
 def _layout_stacked(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.Generator,
-                    *, z0: float, share: float, dense: bool = False) -> list[_Placed]:
+                    *, z0: float, share: float, dense: bool = False,
+                    in_bowl: bool = False) -> list[_Placed]:
+    """Place the larger objects (``1 - share`` of them) on the table and rest the others on
+    boxes and cylinders, offset and turned; with ``in_bowl``, an object that fits on an
+    empty bowl's inner floor goes there instead."""
     if len(shapes) < 2:
         msg = 'Clutter level stacked needs at least 2 objects; use --objects 2 or more'
         raise ConfigError(msg)
@@ -508,9 +569,28 @@ def _layout_stacked(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.
                                 aligned=False)
     else:
         placed = _layout_free(base, rng, min_gap=0.01, z0=z0)
+    inside: set[int] = set()
+    full: set[int] = set()
     for kind, size in tops:
+        bowls = [i for i in _supports(placed, inside, full) if placed[i].kind == 'bowl'
+                 and _into_bowl(placed[i], kind, size, None) is not None]
+        if bowls and in_bowl:
+            index = bowls[int(rng.integers(0, len(bowls)))]
+            cand_in = _into_bowl(placed[index], kind, size, rng)
+            others = [p for j, p in enumerate(placed) if j != index]
+            if cand_in is not None and _min_gap(cand_in, others) >= 0.002:
+                inside.add(len(placed))
+                full.add(index)
+                placed.append(cand_in)
+                continue
         for _ in range(_MAX_ATTEMPTS):
-            support = placed[int(rng.integers(0, len(placed)))]
+            pool = [i for i in _supports(placed, inside, full)
+                    if placed[i].kind in _SUPPORT_KINDS]
+            if not pool:
+                msg = 'Cannot stack objects: no box or cylinder to rest them on'
+                raise ConfigError(msg)
+            index = pool[int(rng.integers(0, len(pool)))]
+            support = placed[index]
             cand = _stack_on(support, kind, size, rng)
             centre_ok = _point_in_convex(np.array([cand.x, cand.y]), support.footprint(), 0.01)
             if (centre_ok and cand.z_top - z0 <= 0.45
@@ -542,6 +622,8 @@ def _object_pose(p: _Placed) -> FloatArray:
 def _tag_on_side(kind: str, size: tuple[float, ...], rng: np.random.Generator,
                  ) -> tuple[FloatArray, FloatArray]:
     """Tag point and outward normal on a side face, in the object frame."""
+    if kind in NEW_KINDS:
+        return tag_on_outer(kind, size, rng)
     if kind == 'cuboid':
         face = int(rng.integers(0, 4))
         axis, sign = face % 2, (1.0 if face < 2 else -1.0)
@@ -608,6 +690,145 @@ def _surroundings(cfg: LayoutConfig, rng: np.random.Generator,
     return slabs
 
 
+def _seed(rng: np.random.Generator) -> int:
+    return int(rng.integers(0, 2**31))
+
+
+def _floor_finish(rng: np.random.Generator) -> tuple[str, tuple[int, int, int]]:
+    """Carpet (grey-blue, beige, rust or green-grey) or concrete, and its colour."""
+    if rng.random() < 0.5:
+        hue = (0.6, 0.1, 0.03, 0.3)[int(rng.integers(0, 4))]
+        return 'carpet', hsv_to_rgb(hue, rng.uniform(0.12, 0.4), rng.uniform(0.25, 0.55))
+    return 'concrete', hsv_to_rgb(0.1, rng.uniform(0.0, 0.06), rng.uniform(0.45, 0.65))
+
+
+def _chair(rng: np.random.Generator, centre: tuple[float, float], facing: tuple[int, int],
+           ) -> list[Slab]:
+    """An axis-aligned chair on the floor: four legs, a seat and a back on the side away
+    from ``facing`` (the unit direction, along x or y, that the sitter looks)."""
+    finish = 'wood' if rng.random() < 0.5 else 'metal'
+    color = (hsv_to_rgb(0.07, rng.uniform(0.4, 0.7), rng.uniform(0.3, 0.6)) if finish == 'wood'
+             else hsv_to_rgb(float(rng.random()), rng.uniform(0.0, 0.6), rng.uniform(0.1, 0.7)))
+    seat, z_seat = float(rng.uniform(0.4, 0.46)), float(rng.uniform(0.43, 0.48))
+    leg, z_back = float(rng.uniform(0.025, 0.04)), float(rng.uniform(0.85, 0.98))
+    seed = _seed(rng)
+    cx, cy = centre
+    fx, fy = facing
+    inset = seat / 2 - 0.02 - leg / 2
+    parts = [Slab('chair', (seat, seat, 0.03), _translation((cx, cy, z_seat - 0.015)), color,
+                  finish, seed)]
+    for dx in (-1, 1):
+        for dy in (-1, 1):
+            back = dx * fx + dy * fy < 0
+            top = z_back if back else z_seat - 0.03
+            parts.append(Slab('chair', (leg, leg, top), _translation(
+                (cx + dx * inset, cy + dy * inset, top / 2)), color, finish, seed))
+    rail = (0.02, seat, 0.08) if fx else (seat, 0.02, 0.08)
+    parts.append(Slab('chair', rail, _translation(
+        (cx - fx * inset, cy - fy * inset, z_back - 0.05)), color, finish, seed))
+    return parts
+
+
+def _translation(centre: tuple[float, float, float]) -> FloatArray:
+    t = np.eye(4)
+    t[:3, 3] = centre
+    return t
+
+
+def _textured_room(slabs: list[Slab], rng: np.random.Generator, cfg: ShapeConfig,
+                   ) -> list[Slab]:
+    """The plain room with finishes (wood table, carpet or concrete floor, painted wall), a
+    skirting board and ``cfg.chairs`` chairs beside (or, with room to the wall, behind) the
+    table, in the far half of its length, facing it."""
+    by_name = {s.name: s for s in slabs}
+    floor_finish, floor_color = _floor_finish(rng)
+    wall_color = hsv_to_rgb(float(rng.random()), rng.uniform(0.02, 0.14), rng.uniform(0.75, 0.9))
+    out = []
+    for s in slabs:
+        if s.name in ('table', 'leg'):
+            out.append(replace(s, finish='wood', pattern_seed=_seed(rng) if s.name == 'table'
+                               else 7))
+        elif s.name == 'floor':
+            out.append(replace(s, color=floor_color, finish=floor_finish,
+                               pattern_seed=_seed(rng)))
+        else:
+            out.append(replace(s, color=wall_color, finish='paint', pattern_seed=_seed(rng)))
+    table, wall = by_name['table'], by_name['wall']
+    (ox, oy), (sx, sy) = table.t_world_box[:2, 3], table.size[:2]
+    wall_front = float(wall.t_world_box[0, 3]) - wall.size[0] / 2
+    board = float(rng.uniform(0.07, 0.12))
+    out.append(Slab('skirting', (0.015, wall.size[1], board),
+                    _translation((wall_front - 0.0075, 0.0, board / 2)),
+                    hsv_to_rgb(0.1, 0.05, 0.9), 'paint', _seed(rng)))
+    lo, hi = cfg.chairs
+    side = 1 if rng.random() < 0.5 else -1
+    for k in range(int(rng.integers(lo, hi + 1))):
+        gap = float(rng.uniform(0.04, 0.15)) + 0.25
+        behind = ox + sx / 2 + gap
+        if k == 1 and wall_front - behind > 0.3:
+            out += _chair(rng, (behind, oy + float(rng.uniform(-0.3, 0.3)) * sy), (-1, 0))
+            continue
+        sign = side if k % 2 == 0 else -side
+        x = ox + float(rng.uniform(0.05, 0.45)) * sx
+        out += _chair(rng, (x, oy + sign * (sy / 2 + gap)), (0, -sign))
+    return out
+
+
+def _new_shapes(drawn: list[tuple[str, tuple[float, ...]]], rng: np.random.Generator,
+                cfg: ShapeConfig, *, clutter: str, stacked_share: float,
+                ) -> list[tuple[str, tuple[float, ...]]]:
+    """Some of the drawn cuboids and cylinders turned into bowls, mugs and bottles.
+
+    In ``stacked`` scenes at least one object that stays on the table is a cuboid or a
+    cylinder (something to stack on): replacements are undone, largest drawn shape first,
+    until one is. When a bowl stays on the table, with probability ``cfg.in_bowl_share``
+    the smallest object to be stacked becomes a can that fits inside the largest such bowl
+    (unless it fits already).
+    """
+    shapes = list(drawn)
+    to_new = {'cylinder': cfg.cylinder_to_new,
+              'cuboid': 0.0 if clutter == 'touching' else cfg.cuboid_to_new}
+    for i, (kind, _) in enumerate(drawn):
+        share = to_new[kind]
+        if rng.random() < share:
+            shapes[i] = draw_new_shape(rng, cfg)
+    if clutter != 'stacked' or len(shapes) < 2:
+        return shapes
+    n_top = max(1, int(np.rint(stacked_share * len(shapes))))
+
+    def has_support(sh: list[tuple[str, tuple[float, ...]]]) -> bool:
+        order = np.argsort([-_Placed(k, s, 0, 0, 0, 0).area() for k, s in sh])
+        return any(sh[i][0] in _SUPPORT_KINDS for i in order[: len(sh) - n_top])
+
+    by_area = np.argsort([-_Placed(k, s, 0, 0, 0, 0).area() for k, s in drawn], kind='stable')
+    for i in by_area:
+        if has_support(shapes):
+            break
+        shapes[int(i)] = drawn[int(i)]
+    return _can_for_a_bowl(shapes, rng, cfg, n_top)
+
+
+def _can_for_a_bowl(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.Generator,
+                    cfg: ShapeConfig, n_top: int) -> list[tuple[str, tuple[float, ...]]]:
+    """``shapes`` with its smallest top turned into a can that fits the largest bowl on the
+    table, with probability ``cfg.in_bowl_share`` (when there is such a bowl)."""
+    areas = [_Placed(k, s, 0, 0, 0, 0).area() for k, s in shapes]
+    order = [int(i) for i in np.argsort([-a for a in areas])]
+    base, tops = order[: len(shapes) - n_top], order[len(shapes) - n_top:]
+    bowls = [shapes[i][1][0] for i in base if shapes[i][0] == 'bowl']
+    if not bowls or rng.random() >= cfg.in_bowl_share:
+        return shapes
+    floor = bowl_inner_floor(max(bowls)) - 0.003
+    kind, size = shapes[tops[-1]]
+    reach = float(np.hypot(size[0], size[1]) / 2 if kind == 'cuboid' else size[0])
+    if kind in _SUPPORT_KINDS and reach <= floor:
+        return shapes
+    out = list(shapes)
+    radius = float(rng.uniform(0.6, 0.95)) * floor
+    out[tops[-1]] = ('cylinder', (radius, float(rng.uniform(0.07, 0.13))))
+    return out
+
+
 def _distractors(n: int, cfg: LayoutConfig, rng: np.random.Generator, epcs: list[str],
                  ) -> list[TagSpec]:
     tags = []
@@ -656,9 +877,48 @@ def to_world(layout: Layout, t_world_room: FloatArray) -> Layout:
     return Layout(objects, tags, slabs, centre, r @ layout.table_normal, t_world_room)
 
 
+def _place(shapes: list[tuple[str, tuple[float, ...]]], rng: np.random.Generator, *,
+           clutter: str, config: LayoutConfig, dense: bool,
+           in_bowl: bool = False) -> list[_Placed]:
+    """Place the drawn shapes on the table at the clutter level."""
+    z0 = config.table_height_m
+    if dense and clutter == 'free':
+        return _layout_packed(shapes, rng, z0=z0, gap_m=_PACKED_FREE_GAP_M,
+                              clearance=_FREE_GAP_M, aligned=False)
+    if dense and clutter == 'touching':
+        return _layout_packed(shapes, rng, z0=z0, gap_m=_TOUCH_GAP_M,
+                              clearance=_CONTACT_CLEARANCE_M, aligned=True)
+    if clutter == 'free':
+        return _layout_free(shapes, rng, min_gap=_FREE_GAP_M, z0=z0)
+    if clutter == 'touching':
+        return _layout_touching(shapes, rng, z0=z0)
+    return _layout_stacked(shapes, rng, z0=z0, share=config.stacked_share, dense=dense,
+                           in_bowl=in_bowl)
+
+
+def _place_textured(drawn: list[tuple[str, tuple[float, ...]]], rng: np.random.Generator,
+                    look_rng: np.random.Generator, shapes_cfg: ShapeConfig, *, clutter: str,
+                    config: LayoutConfig, dense: bool) -> list[_Placed]:
+    """Turn some shapes into bowls, mugs and bottles and place them; should they find no
+    place, the drawn shapes are placed instead, from the same layout state."""
+    shapes = _new_shapes(drawn, look_rng, shapes_cfg, clutter=clutter,
+                         stacked_share=config.stacked_share)
+    state = rng.bit_generator.state
+    try:
+        return _place(shapes, rng, clutter=clutter, config=config, dense=dense, in_bowl=True)
+    except ConfigError:
+        if shapes == drawn:
+            raise
+        rng.bit_generator.state = state
+        return _place(drawn, rng, clutter=clutter, config=config, dense=dense)
+
+
 def make_layout(*, clutter: str, n_objects: int, n_untagged: int, n_distractor_tags: int,
                 t_world_room: FloatArray, rng: np.random.Generator,
-                config: LayoutConfig = LayoutConfig()) -> Layout:
+                config: LayoutConfig = LayoutConfig(),
+                look_rng: np.random.Generator | None = None,
+                shapes: ShapeConfig | None = None,
+                artwork: ArtworkConfig | None = None) -> Layout:
     """Draw a scene: objects on the table, one tag per tagged object, distractors, room.
 
     Args:
@@ -670,6 +930,10 @@ def make_layout(*, clutter: str, n_objects: int, n_untagged: int, n_distractor_t
         t_world_room: (4, 4) pose of the room frame in the world frame (z stays up).
         rng: Random generator (fixes the layout).
         config: Size ranges and the room.
+        look_rng: Random generator of a textured scene's shapes, artwork, finishes and
+            chairs (None: a plain scene, exactly as drawn from ``rng`` alone).
+        shapes: New shapes and chairs of a textured scene (default ``ShapeConfig()``).
+        artwork: Artwork of a textured scene (default ``ArtworkConfig()``).
 
     Returns:
         The layout in the world frame.
@@ -679,20 +943,14 @@ def make_layout(*, clutter: str, n_objects: int, n_untagged: int, n_distractor_t
         raise ConfigError(msg)
     n_total = n_objects + n_untagged
     dense = n_total > BASE_TABLE_MAX_OBJECTS
-    shapes = [_draw_shape(rng, config) for _ in range(n_total)]
+    drawn = [_draw_shape(rng, config) for _ in range(n_total)]
     z0 = config.table_height_m
-    if dense and clutter == 'free':
-        placed = _layout_packed(shapes, rng, z0=z0, gap_m=_PACKED_FREE_GAP_M,
-                                clearance=_FREE_GAP_M, aligned=False)
-    elif dense and clutter == 'touching':
-        placed = _layout_packed(shapes, rng, z0=z0, gap_m=_TOUCH_GAP_M,
-                                clearance=_CONTACT_CLEARANCE_M, aligned=True)
-    elif clutter == 'free':
-        placed = _layout_free(shapes, rng, min_gap=_FREE_GAP_M, z0=z0)
-    elif clutter == 'touching':
-        placed = _layout_touching(shapes, rng, z0=z0)
+    shapes_cfg = shapes or ShapeConfig()
+    if look_rng is None:
+        placed = _place(drawn, rng, clutter=clutter, config=config, dense=dense)
     else:
-        placed = _layout_stacked(shapes, rng, z0=z0, share=config.stacked_share, dense=dense)
+        placed = _place_textured(drawn, rng, look_rng, shapes_cfg, clutter=clutter,
+                                 config=config, dense=dense)
     shift = np.mean([[p.x, p.y] for p in placed], axis=0)
     placed = [replace(p, x=p.x - shift[0], y=p.y - shift[1]) for p in placed]
     bounds = _footprint_bounds(placed) if dense else None
@@ -705,11 +963,20 @@ def make_layout(*, clutter: str, n_objects: int, n_untagged: int, n_distractor_t
         if i in tagged:
             local_p, local_n = _tag_on_side(p.kind, p.size, rng)
             epc, pos, nrm = epcs.pop(0), t[:3, :3] @ local_p + t[:3, 3], t[:3, :3] @ local_n
-        objects.append(SimObject(i + 1, p.kind, p.size, t, _random_color(rng), epc, pos, nrm))
+        color = _random_color(rng)
+        art = None
+        if look_rng is not None:
+            art = draw_artwork(look_rng, p.kind, artwork or ArtworkConfig())
+            color = art.base
+        objects.append(SimObject(i + 1, p.kind, p.size, t, color, epc, pos, nrm, art))
     heights = [p.z_bottom + p.height / 2 for p in placed]
     centre = np.array([0.0, 0.0, float(np.mean(heights)) * 0.5 + z0 * 0.5])
-    room = Layout(tuple(objects), tuple(_distractors(n_distractor_tags, config, rng, epcs)),
-                  tuple(_surroundings(config, rng, bounds)), centre, np.array([0.0, 0.0, 1.0]))
+    distractors = _distractors(n_distractor_tags, config, rng, epcs)
+    slabs = _surroundings(config, rng, bounds)
+    if look_rng is not None:
+        slabs = _textured_room(slabs, look_rng, shapes_cfg)
+    room = Layout(tuple(objects), tuple(distractors), tuple(slabs), centre,
+                  np.array([0.0, 0.0, 1.0]))
     return to_world(room, np.asarray(t_world_room, dtype=np.float64))
 
 

@@ -4,6 +4,14 @@ Every random choice comes from ``seed`` through independent streams (layout, pat
 reader, per-frame sensor noise), so a scene is reproducible and, for instance, the layout
 does not change with the number of frames.
 
+``SceneConfig.appearance`` picks the look: ``textured`` (the default) turns some objects into
+bowls, mugs and bottles, prints artwork on most objects, finishes the room, adds chairs and
+the depth faults of dark and glossy surfaces; ``plain`` gives the flat-coloured cuboids and
+cylinders of the first simulator, byte for byte. Everything the textured look adds is drawn
+from streams of its own (``STREAM_APPEARANCE`` for the scene, ``STREAM_FAULTS`` per frame),
+so a plain scene's draws are exactly those it always had, and a plain scene's ``to_json``
+leaves the textured parameters out (their absence means plain, as in bags made before).
+
 Scenes of more than ``BASE_TABLE_MAX_OBJECTS`` objects spread wider than one view. Their
 camera stays as close as in small scenes and looks down more steeply, and the whole path pans
 to and fro across the scene (a sideways pan along the band of objects, turning outwards at
@@ -22,7 +30,13 @@ from numpy.typing import NDArray
 
 from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.geometry import invert
-from rf_annotate_core.simulation.render import ColorConfig, DepthNoiseConfig
+from rf_annotate_core.simulation.artwork import ArtworkConfig
+from rf_annotate_core.simulation.render import (
+    ColorConfig,
+    DepthFaultConfig,
+    DepthNoiseConfig,
+    TexturedLook,
+)
 from rf_annotate_core.simulation.rfid import HopSchedule, ReaderConfig, simulate_reads
 from rf_annotate_core.simulation.scene import (
     BASE_TABLE_MAX_OBJECTS,
@@ -32,6 +46,7 @@ from rf_annotate_core.simulation.scene import (
     make_layout,
     to_world,
 )
+from rf_annotate_core.simulation.shapes import ShapeConfig
 from rf_annotate_core.simulation.trajectory import (
     NS_PER_S,
     HandHeldPath,
@@ -48,6 +63,12 @@ from rf_annotate_core.types import CameraIntrinsics, FloatArray, TagReads
 MAX_OBJECTS = 20
 _STREAM_LAYOUT, _STREAM_PATH, _STREAM_TIMING, _STREAM_READER = 1, 2, 3, 4
 STREAM_RENDER, STREAM_TRANSPORT = 5, 6
+STREAM_APPEARANCE, STREAM_FAULTS = 7, 8
+"""Streams of a textured scene: its shapes, artwork and room (7), its depth faults per frame
+(8, frame index)."""
+APPEARANCES = ('textured', 'plain')
+TEXTURED_FIELDS = ('appearance', 'shapes', 'artwork', 'depth_faults')
+"""Parameters that only a textured scene writes into ``to_json``."""
 _MARGIN_S = 0.2
 _PAN_RADIUS_M = (0.7, 1.0)
 """Camera distance range of a panned path (m)."""
@@ -92,6 +113,12 @@ class SceneConfig:
         reader: RFID reader parameters.
         depth_noise: Depth camera artefacts.
         color: Colour shading.
+        appearance: ``textured`` (printed artwork, bowls, mugs and bottles, room finishes
+            and chairs, depth faults on dark and glossy surfaces) or ``plain`` (flat-coloured
+            cuboids and cylinders, exactly as the first simulator drew them).
+        shapes: New shapes and chairs of a textured scene.
+        artwork: Artwork and gloss of a textured scene.
+        depth_faults: Depth faults of a textured scene.
     """
 
     clutter: str = 'free'
@@ -113,9 +140,16 @@ class SceneConfig:
     reader: ReaderConfig = field(default_factory=ReaderConfig)
     depth_noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
     color: ColorConfig = field(default_factory=ColorConfig)
+    appearance: str = 'textured'
+    shapes: ShapeConfig = field(default_factory=ShapeConfig)
+    artwork: ArtworkConfig = field(default_factory=ArtworkConfig)
+    depth_faults: DepthFaultConfig = field(default_factory=DepthFaultConfig)
 
     def __post_init__(self) -> None:
         problems = []
+        if self.appearance not in APPEARANCES:
+            problems.append(f'unknown appearance {self.appearance!r} '
+                            f'(use {" or ".join(APPEARANCES)})')
         if self.clutter not in CLUTTER_LEVELS:
             problems.append(f'unknown clutter level {self.clutter!r} '
                             f'(use {", ".join(CLUTTER_LEVELS)})')
@@ -138,9 +172,24 @@ class SceneConfig:
             msg = 'Impossible simulation parameters: ' + '; '.join(problems)
             raise ConfigError(msg)
 
+    @property
+    def textured(self) -> bool:
+        """Whether the scene has the textured look."""
+        return self.appearance == 'textured'
+
+    @property
+    def look(self) -> TexturedLook | None:
+        """What the renderer needs of a textured scene (None: plain)."""
+        return TexturedLook(self.artwork, self.depth_faults) if self.textured else None
+
     def to_json(self) -> dict[str, Any]:
-        """All parameters as JSON-ready values."""
-        return dataclasses.asdict(self)
+        """All parameters as JSON-ready values; a plain scene leaves out those that only a
+        textured one uses (``TEXTURED_FIELDS``), so it writes what the first simulator wrote."""
+        out = dataclasses.asdict(self)
+        if not self.textured:
+            for name in TEXTURED_FIELDS:
+                out.pop(name)
+        return out
 
     @property
     def intrinsics(self) -> CameraIntrinsics:
@@ -226,10 +275,12 @@ def simulate_scene(config: SceneConfig) -> Scene:
     The world frame is the tracker's odometry frame: its origin is where the tracker was at
     the first pose stamp, z up, x along the tracker's initial heading.
     """
+    look_rng = stream(config.seed, STREAM_APPEARANCE) if config.textured else None
     room = make_layout(clutter=config.clutter, n_objects=config.n_objects,
                        n_untagged=config.n_untagged, n_distractor_tags=config.n_distractor_tags,
                        t_world_room=np.eye(4), rng=stream(config.seed, _STREAM_LAYOUT),
-                       config=config.layout)
+                       config=config.layout, look_rng=look_rng, shapes=config.shapes,
+                       artwork=config.artwork)
     rig = Rig()
     timing = stream(config.seed, _STREAM_TIMING)
     frames = frame_stamps(config.start_ns, config.n_frames, config.fps, timing)
