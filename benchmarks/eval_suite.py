@@ -54,14 +54,18 @@ def simulate(bag: Path, kw: dict[str, Any]) -> None:
 
 
 def annotate(bag: Path, out_root: Path, matchers: list[str],
-             segmenter_options: dict[str, object] | None = None) -> dict[str, float]:
+             segmenter_options: dict[str, object] | None = None,
+             segmenter: str | None = None) -> dict[str, float]:
     """Register once, match with every matcher, write one output per matcher."""
     from rf_annotate_core.annotate import AnnotateOptions, write_output
     from rf_annotate_core.bagio import Recording
     from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator
 
     t0 = time.perf_counter()
-    annotator = SceneAnnotator(PipelineConfig(segmenter_options=segmenter_options or {}))
+    from rf_annotate_core.segmentation import DEFAULT_SEGMENTER
+
+    annotator = SceneAnnotator(PipelineConfig(segmenter=segmenter or DEFAULT_SEGMENTER,
+                                              segmenter_options=segmenter_options or {}))
     with Recording(bag) as rec:
         annotator.add_reads(rec.static_scene().reads)
         for frame in rec.frames():
@@ -88,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--jobs', type=int, default=2)
     p.add_argument('--plain', action='store_true',
                    help='plain scenes (flat-coloured cuboids and cylinders) instead of textured')
+    p.add_argument('--segmenter', default=None, help='segmenter name (default: the default)')
     p.add_argument('--segmenter-option', action='append', default=[], metavar='KEY=VALUE',
                    help='segmenter option, repeatable (e.g. max_rows=240)')
     args = p.parse_args(argv)
@@ -111,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'simulated {len(bags)} scenes in {time.perf_counter() - t0:.0f} s', flush=True)
         t1 = time.perf_counter()
         timings = list(pool.map(annotate, bags, [args.root / 'out'] * len(bags),
-                                [matchers] * len(bags), [seg_options] * len(bags)))
+                                [matchers] * len(bags), [seg_options] * len(bags),
+                                [args.segmenter] * len(bags)))
     print(f'annotated in {time.perf_counter() - t1:.0f} s '
           f'({sum(t["seconds"] for t in timings) / len(bags):.1f} s per scene)', flush=True)
     report: dict[str, Any] = {'scenes': [n for n, _ in specs], 'matchers': {}}

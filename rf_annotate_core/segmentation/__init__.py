@@ -2,7 +2,10 @@
 
 - :mod:`~rf_annotate_core.segmentation.base`: the :class:`Segmenter` protocol and the registry
   (:func:`make_segmenter`, :func:`register_segmenter`);
-- :mod:`~rf_annotate_core.segmentation.classical`: ``classical``, geometry and colour edges;
+- :mod:`~rf_annotate_core.segmentation.classical`: ``classical`` (the default), geometry and
+  colour edges;
+- :mod:`~rf_annotate_core.segmentation.surface`: ``surface``, surface patches joined by
+  geometry (LCCP-like), for printed packaging and real camera frames;
 - :mod:`~rf_annotate_core.segmentation.onnx`: ``onnx``, a learned model run by onnxruntime
   (imported on first use), with :mod:`~rf_annotate_core.segmentation.meanshift` for embeddings;
 - shared stages: :mod:`~rf_annotate_core.segmentation.plane` (the support plane),
@@ -23,6 +26,7 @@ from rf_annotate_core.segmentation.base import (
 from rf_annotate_core.segmentation.classical import ClassicalConfig, ClassicalSegmenter
 from rf_annotate_core.segmentation.plane import Plane, backproject_pixels, fit_support_plane
 from rf_annotate_core.segmentation.resolution import decimate_frame, upsample_labels
+from rf_annotate_core.segmentation.surface import SurfaceConfig, SurfaceSegmenter
 
 __all__ = [
     'DEFAULT_SEGMENTER',
@@ -34,6 +38,8 @@ __all__ = [
     'Plane',
     'Segmenter',
     'SegmenterFactory',
+    'SurfaceConfig',
+    'SurfaceSegmenter',
     'backproject_pixels',
     'decimate_frame',
     'fit_support_plane',

@@ -44,12 +44,12 @@ from rf_annotate_core.segmentation.cues import (
     colour_edges,
     crease_edges,
     depth_edges,
-    dot,
     drop_large,
     drop_small,
     regrow,
     relabel,
     smoothed_depth,
+    split_standing,
     surface_normals,
 )
 from rf_annotate_core.segmentation.plane import fit_support_plane
@@ -257,74 +257,11 @@ def _segment_crop(c: _Crop, cfg: ClassicalConfig, min_area: int) -> LabelImage:
     seeds = drop_small(seeds.astype(np.int32), min_area)
     seeds = drop_large(seeds, c.z, c.rays, cfg.max_object_extent_m)
     if cfg.stand_margin_m > 0:
-        seeds = _split_standing(seeds, pts, normals, c, cfg, min_area)
+        seeds = split_standing(seeds, pts, normals, c.height, c.up, min_area=min_area,
+                               top_tilt_deg=cfg.top_tilt_deg, stand_margin_m=cfg.stand_margin_m)
     grow = (c.above | c.near_plane | ~c.valid) & (seeds == 0)
     labels = regrow(seeds, grow, c.z, c.valid, c.color, cfg)
     return relabel(labels)
-
-
-def _split_standing(seeds: LabelImage, pts: NDArray[np.float32], normals: NDArray[np.float32],
-                    c: _Crop, cfg: ClassicalConfig, min_area: int) -> LabelImage:
-    """Cut off what stands on the top face of another object inside one instance.
-
-    An instance's lowest horizontal face (normals within ``top_tilt_deg`` of the support
-    plane's, at one height) is a top face. Its surface higher than that face by more than
-    ``stand_margin_m``, most of it (80 %) over the face's outline on the plane (its oriented
-    rectangle, 1 cm wider), stands on it: an object of its own, whose seam with the face
-    showed no crease or colour edge. A box's own sides lie below its top face, so a single
-    object is not cut.
-    """
-    out = seeds
-    flat = dot(normals, c.up) > np.float32(np.cos(np.deg2rad(cfg.top_tilt_deg)))
-    for k, box in enumerate(ndimage.find_objects(seeds), start=1):
-        if box is None:
-            continue
-        mine = seeds[box] == k
-        upper = _standing_part(mine, flat[box], c.height[box], pts[:, box[0], box[1]], c.up,
-                               cfg, min_area)
-        if upper is None:
-            continue
-        if out is seeds:
-            out = seeds.copy()
-        parts, n = ndimage.label(upper)
-        top = int(out.max())
-        for part in range(1, n + 1):
-            piece = parts == part
-            out[box][piece] = top + part if piece.sum() >= min_area else 0
-    return out
-
-
-def _standing_part(mine: NDArray[np.bool_], flat: NDArray[np.bool_], height: NDArray[np.float32],
-                   pts: NDArray[np.float32], up: NDArray[np.float32], cfg: ClassicalConfig,
-                   min_area: int) -> NDArray[np.bool_] | None:
-    """Pixels of one instance (``mine``) that stand on its lowest top face, or None."""
-    face_h = height[mine & flat]
-    if face_h.size < min_area or height[mine].max() <= face_h.min() + cfg.stand_margin_m:
-        return None  # no face, or nothing above the lowest one: one object
-    face_h = np.sort(face_h)
-    window = np.searchsorted(face_h, face_h + np.float32(0.01), side='right') - np.arange(
-        face_h.size)
-    dense = np.flatnonzero(window >= min_area)
-    if dense.size == 0:
-        return None
-    level = float(np.median(face_h[dense[0]:dense[0] + window[dense[0]]]))
-    face = mine & flat & (np.abs(height - level) <= 0.005)
-    upper = mine & (height > level + cfg.stand_margin_m)
-    if face.sum() < min_area or upper.sum() < min_area:
-        return None
-    e1 = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    on_plane = np.stack([e1, np.cross(up, e1)]).astype(np.float32)  # (2, 3) plane axes
-    f = on_plane @ pts[:, face]
-    centre = f.mean(axis=1, keepdims=True)
-    _, vecs = np.linalg.eigh(np.cov(f))
-    local = vecs.T @ (f - centre)
-    lo, hi = local.min(axis=1) - 0.01, local.max(axis=1) + 0.01
-    u = vecs.T @ (on_plane @ pts[:, upper] - centre)
-    inside = np.all((u >= lo[:, None]) & (u <= hi[:, None]), axis=0)
-    if inside.mean() < 0.8:
-        return None  # a taller neighbour beside the face, not on it
-    return upper
 
 
 def _make_classical(**options: object) -> ClassicalSegmenter:

@@ -280,3 +280,85 @@ def relabel(labels: LabelImage) -> LabelImage:
     lut = np.cumsum(present, dtype=np.int32) * present
     return lut[labels].astype(np.int32)
 
+
+def split_standing(seeds: LabelImage, pts: NDArray[np.float32], normals: NDArray[np.float32],
+                   height: NDArray[np.float32], up: NDArray[np.float32], *, min_area: int,
+                   top_tilt_deg: float, stand_margin_m: float,
+                   min_extent_m: float = 0.0) -> LabelImage:
+    """Cut off what stands on the top face of another object inside one instance.
+
+    An instance's lowest horizontal face (normals within ``top_tilt_deg`` of the support
+    plane's, at one height) is a top face. Its surface higher than that face by more than
+    ``stand_margin_m``, most of it (80 %) over the face's outline on the plane (its oriented
+    rectangle, 1 cm wider), stands on it: an object of its own, whose seam with the face
+    showed no crease or colour edge. A box's own sides lie below its top face, so a single
+    object is not cut; nor is a part smaller than ``min_extent_m`` across (a knob, a stud).
+
+    Args:
+        seeds: (h, w) instance labels.
+        pts: (3, h, w) camera-frame points (m).
+        normals: (3, h, w) unit normals.
+        height: (h, w) height above the support plane (m).
+        up: (3,) the support plane's normal in the camera frame.
+        min_area: Fewest pixels of a face and of a part standing on it.
+        top_tilt_deg: Largest tilt of a top face's normals from ``up`` (deg).
+        stand_margin_m: How much higher than the face a part must reach (m).
+        min_extent_m: Least extent of a standing part (m, its bounding box diagonal).
+    """
+    out = seeds
+    flat = dot(normals, up) > np.float32(np.cos(np.deg2rad(top_tilt_deg)))
+    for k, box in enumerate(ndimage.find_objects(seeds), start=1):
+        if box is None:
+            continue
+        mine = seeds[box] == k
+        local = pts[:, box[0], box[1]]
+        upper = _standing_part(mine, flat[box], height[box], local, up, stand_margin_m,
+                               min_area)
+        if upper is None or _extent(local[:, upper]) < min_extent_m:
+            continue
+        if out is seeds:
+            out = seeds.copy()
+        parts, n = ndimage.label(upper)
+        top = int(out.max())
+        for part in range(1, n + 1):
+            piece = parts == part
+            out[box][piece] = top + part if piece.sum() >= min_area else 0
+    return out
+
+
+def _extent(points: NDArray[np.float32]) -> float:
+    """Bounding box diagonal of (3, n) points (m)."""
+    return float(np.linalg.norm(points.max(axis=1) - points.min(axis=1))) if points.size else 0.0
+
+
+def _standing_part(mine: NDArray[np.bool_], flat: NDArray[np.bool_], height: NDArray[np.float32],
+                   pts: NDArray[np.float32], up: NDArray[np.float32], stand_margin_m: float,
+                   min_area: int) -> NDArray[np.bool_] | None:
+    """Pixels of one instance (``mine``) that stand on its lowest top face, or None."""
+    face_h = height[mine & flat]
+    if face_h.size < min_area or height[mine].max() <= face_h.min() + stand_margin_m:
+        return None  # no face, or nothing above the lowest one: one object
+    face_h = np.sort(face_h)
+    window = np.searchsorted(face_h, face_h + np.float32(0.01), side='right') - np.arange(
+        face_h.size)
+    dense = np.flatnonzero(window >= min_area)
+    if dense.size == 0:
+        return None
+    level = float(np.median(face_h[dense[0]:dense[0] + window[dense[0]]]))
+    face = mine & flat & (np.abs(height - level) <= 0.005)
+    upper = mine & (height > level + stand_margin_m)
+    if face.sum() < min_area or upper.sum() < min_area:
+        return None
+    e1 = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    on_plane = np.stack([e1, np.cross(up, e1)]).astype(np.float32)  # (2, 3) plane axes
+    f = on_plane @ pts[:, face]
+    centre = f.mean(axis=1, keepdims=True)
+    _, vecs = np.linalg.eigh(np.cov(f))
+    local = vecs.T @ (f - centre)
+    lo, hi = local.min(axis=1) - 0.01, local.max(axis=1) + 0.01
+    u = vecs.T @ (on_plane @ pts[:, upper] - centre)
+    inside = np.all((u >= lo[:, None]) & (u <= hi[:, None]), axis=0)
+    if inside.mean() < 0.8:
+        return None  # a taller neighbour beside the face, not on it
+    return upper

@@ -1,0 +1,911 @@
+"""The ``surface`` RGB-D segmenter: surface patches joined by geometry; colour cuts only where
+a faint seam lies beside it.
+
+Printed packaging has strong colour edges inside one surface, so colour must not cut a
+surface that geometry holds together. This segmenter works as locally convex connected
+patches do (LCCP, Stein et al. 2014), on a depth image of up to ``max_rows`` rows:
+
+1. speckles of missing depth are filled from agreeing neighbours; the support plane is found
+   (RANSAC, :mod:`~rf_annotate_core.segmentation.plane`) and what stands on it is kept;
+2. that surface is cut along depth jumps and concave creases, and along colour edges only
+   where a faint crease or depth step lies beside them (two objects meeting almost flush);
+3. the uncut surface is parted at narrow necks into patches; patches whose seam is
+   depth-continuous and not concave (LCCP's convexity test on the bands either side of the
+   seam) are one surface;
+4. surfaces meeting at a concave seam are one object when the smaller is an appendage (it
+   does not stand on the support, is much smaller and is not a top face: a handle, a cap) or
+   is held up by the other and reaches out beyond it (a drill's body on its handle); they
+   stay two when both stand on the support or one stands on the other's top face; no join
+   makes an object larger than ``max_object_extent_m``;
+5. an object's concave inside (a bowl's, seen over its rim) joins the object around it, and
+   what stands on a top face inside one object is cut off there;
+6. noise (low bumps, flying-pixel strips, specks), things larger than any tabletop object and
+   things off the table's outline are dropped; holes are filled and cut pixels, pixels
+   without depth and the thin band above the plane are grown back.
+
+``docs/segmentation.md`` has the measurements and what was tried.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.segmentation.base import LabelImage, register_segmenter
+from rf_annotate_core.segmentation.cues import (
+    Rays,
+    bounding_box,
+    colour_edges,
+    crease_edges,
+    depth_edges,
+    dot,
+    drop_large,
+    drop_small,
+    regrow,
+    relabel,
+    smoothed_depth,
+    split_standing,
+    surface_normals,
+)
+from rf_annotate_core.segmentation.plane import Plane, fit_support_plane
+from rf_annotate_core.segmentation.resolution import decimate_frame, upsample_labels
+from rf_annotate_core.types import FloatArray, RGBDFrame
+
+_REFERENCE_ROWS = 480
+
+
+@dataclass(frozen=True)
+class SurfaceConfig:
+    """Parameters of the ``surface`` segmenter (lengths in m, pixel sizes at 480 rows).
+
+    Attributes:
+        depth_cutoff_m: Depth beyond this is ignored (the paper culls beyond 1.5 m).
+        depth_noise_m: Depth noise sigma at 1 m; it grows with z^2.
+        speckle_share: A pixel without depth gets the mean depth of its 5x5 neighbours when at
+            least this share of them have depth and they agree (0: no filling).
+        plane_distance_m: RANSAC inlier distance to the support plane.
+        plane_iterations: RANSAC plane hypotheses.
+        plane_max_points: Points sampled from the cloud for RANSAC.
+        up_world: The world's up axis; level planes are preferred as the support. None: the
+            largest plane whatever its tilt.
+        max_plane_tilt_deg: Largest tilt of a preferred support plane from ``up_world`` (deg).
+        min_height_m: Points less than this (plus 2.5 noise sigmas) above the plane are support.
+        depth_edge_m: Depth jump between neighbouring pixels that cuts, at z = 0 ...
+        depth_edge_per_m2: ... plus this times z^2 (m per m^2).
+        normal_window_px: Box filter size for smoothing depth before normals are taken.
+        normal_step_px: Half baseline of the central differences giving the normals.
+        crease_step_px: Distance between the two pixels whose normals are compared.
+        crease_threshold: Concavity below minus this cuts (about 2 sin(theta / 2) for a
+            crease of angle theta).
+        weak_crease_threshold: A faint concave seam (concavity below minus this, about 9
+            degrees) or depth step (``weak_depth_share`` of a cutting jump) lets a colour edge
+            within ``weak_reach_px`` of it cut; 0 lets colour never cut.
+        weak_depth_share: See ``weak_crease_threshold``.
+        weak_reach_px: See ``weak_crease_threshold`` (px).
+        min_patch_fraction: Patches smaller than this fraction of the image are not joined;
+            their pixels are grown into a neighbour at the end.
+        neck_px: The surface is parted at necks narrower than about twice this (px), where
+            two objects touch; their seam then decides whether they are one.
+        min_area_fraction: Objects smaller than this fraction of the image are dropped.
+        max_object_extent_m: Objects whose 3-D bounding box diagonal exceeds this are
+            background (walls, furniture).
+        min_object_height_m: Patches whose median height above the plane is lower are not
+            objects (bumps of depth noise, flying pixels at the support's edges).
+        min_object_extent_m: Objects whose 3-D extent (the diagonal between the 10th and 90th
+            percentiles of their points) is under this are specks of noise, not objects.
+        min_thickness_px: Objects with no pixel this far inside their outline are strips of
+            flying pixels, not objects (px at 480 rows).
+        touch_height_m: A patch whose lowest points are this close to the plane stands on it.
+        touch_min_px: Fewest pixels within ``touch_height_m`` for a patch to stand on the plane.
+        touch_share: ... and their least share of the patch's pixels.
+        appendage_ratio: Surfaces meeting at a concave seam are one object when the smaller
+            does not stand on the support and its extent is at most this share of the
+            larger's (a handle, a cap); else two objects.
+        top_face_share: A surface that is mostly level (this share of its pixels) is a top
+            face, never a handle or a cap of its neighbour.
+        held_reach_m: A surface held up by another (not standing on the support) has its
+            lowest points within this of the seam (m).
+        min_stacked_extent_m: A surface standing on another's top face is an object of its own
+            only when its 3-D extent reaches this (a cap, a knob, a block's studs do not).
+        stack_margin_m: Widening of the lower surface's footprint for ``stack_share``.
+        stack_share: Least share of a standing surface's points over the lower surface's
+            footprint for it to be an object stacked there (not overhanging, as a drill's
+            body over its battery).
+        level_tilt_deg: A face whose normals are within this of the plane's is level (a top
+            face another object can stand on) (deg).
+        seam_step_m: Depth step between two pixels across a seam beyond which the pair is a
+            jump (one surface in front of another), at z = 0 ...
+        seam_step_per_m2: ... plus this times z^2 (m per m^2).
+        inside_share: An object that meets mostly (this share) one other object within
+            ``inside_reach_px`` of its outline may be its inside ...
+        inside_concavity: ... when its surface is concave by more than this (the mean cosine
+            between its normals and the direction away from its middle is below minus this).
+        inside_reach_px: See ``inside_share`` (px at 480 rows).
+        seam_min_px: Fewest depth-continuous pixel pairs for a seam to join two patches.
+        seam_angle_deg: Surfaces either side of a seam whose normals differ by less than this
+            are one smooth surface whatever the sign of the angle (depth noise) (deg).
+        seam_share: Least share of depth-continuous pairs among a seam's pairs for it to join
+            (an object seen in front of another meets it mostly across a depth jump).
+        table_margin_m: How far outside the table's outline (the support plane's inliers)
+            an object may reach before it counts as beyond the table.
+        regrow_radius_px: Cut, invalid and near-plane pixels this close to an object may join it.
+        regrow_colour_tolerance: Largest per-channel colour difference (0..255) of a grown pixel.
+        regrow_depth_m: Largest depth difference of a grown pixel (with depth).
+        seed: Seed of the RANSAC sampling (deterministic per frame).
+        max_rows: Frames with more rows are segmented at an integer fraction of their
+            resolution (k = ceil(rows / max_rows)) and the labels scaled back up along the
+            full-resolution edges; 0 segments at full resolution.
+    """
+
+    depth_cutoff_m: float = 1.5
+    depth_noise_m: float = 0.0015
+    speckle_share: float = 0.3
+    plane_distance_m: float = 0.01
+    plane_iterations: int = 200
+    plane_max_points: int = 2000
+    up_world: tuple[float, float, float] | None = (0.0, 0.0, 1.0)
+    max_plane_tilt_deg: float = 30.0
+    min_height_m: float = 0.007
+    depth_edge_m: float = 0.008
+    depth_edge_per_m2: float = 0.012
+    normal_window_px: int = 5
+    normal_step_px: int = 2
+    crease_step_px: int = 4
+    crease_threshold: float = 0.35
+    weak_crease_threshold: float = 0.15
+    weak_depth_share: float = 0.4
+    weak_reach_px: int = 2
+    min_patch_fraction: float = 4e-5
+    neck_px: int = 4
+    min_area_fraction: float = 2.5e-4
+    max_object_extent_m: float = 0.6
+    min_object_extent_m: float = 0.04
+    min_thickness_px: float = 2.0
+    touch_height_m: float = 0.015
+    touch_min_px: int = 4
+    touch_share: float = 0.005
+    appendage_ratio: float = 0.6
+    top_face_share: float = 0.6
+    held_reach_m: float = 0.03
+    min_stacked_extent_m: float = 0.05
+    stack_margin_m: float = 0.01
+    stack_share: float = 0.7
+    min_object_height_m: float = 0.01
+    level_tilt_deg: float = 20.0
+    seam_min_px: int = 3
+    inside_share: float = 0.6
+    inside_concavity: float = 0.1
+    inside_reach_px: int = 12
+    seam_step_m: float = 0.008
+    seam_step_per_m2: float = 0.012
+    seam_share: float = 0.6
+    seam_angle_deg: float = 15.0
+    table_margin_m: float = 0.03
+    regrow_radius_px: int = 6
+    regrow_colour_tolerance: int = 40
+    regrow_depth_m: float = 0.03
+    seed: int = 0
+    max_rows: int = 240
+    # unused by this segmenter, read by the shared cues
+    chroma_edge: float = 0.035
+    chroma_noise: float = 5.0
+    intensity_edge: float = 0.25
+    flat_angle_deg: float = 15.0
+
+    def __post_init__(self) -> None:
+        if self.max_rows < 0:
+            msg = f'SurfaceConfig.max_rows must be >= 0 (0 = full size), got {self.max_rows}'
+            raise ConfigError(msg)
+        positive = ('depth_cutoff_m', 'plane_distance_m', 'plane_iterations', 'plane_max_points',
+                    'normal_window_px', 'normal_step_px', 'crease_step_px', 'max_object_extent_m')
+        for name in positive:
+            if not getattr(self, name) > 0:
+                msg = f'SurfaceConfig.{name} must be > 0, got {getattr(self, name)!r}'
+                raise ConfigError(msg)
+        if self.up_world is not None and len(self.up_world) != 3:
+            msg = f'SurfaceConfig.up_world must be 3 numbers or None, got {self.up_world!r}'
+            raise ConfigError(msg)
+
+    def scaled_to(self, height: int) -> SurfaceConfig:
+        """The parameters for images of ``height`` rows: pixel sizes scale from 480 rows."""
+        return _scaled(self, int(height))
+
+
+@functools.lru_cache(maxsize=16)
+def _scaled(config: SurfaceConfig, height: int) -> SurfaceConfig:
+    if height == _REFERENCE_ROWS:
+        return config
+    k = height / _REFERENCE_ROWS
+
+    def px(value: int, least: int) -> int:
+        return max(least, round(value * k))
+
+    return dataclasses.replace(
+        config, normal_window_px=px(config.normal_window_px, 2),
+        normal_step_px=px(config.normal_step_px, 1), crease_step_px=px(config.crease_step_px, 1),
+        regrow_radius_px=px(config.regrow_radius_px, 1), neck_px=px(config.neck_px, 1),
+        min_thickness_px=config.min_thickness_px * k,
+        inside_reach_px=px(config.inside_reach_px, 1))
+
+
+class SurfaceSegmenter:
+    """Surface patches joined by geometry (see the module docstring)."""
+
+    name = 'surface'
+
+    def __init__(self, config: SurfaceConfig | None = None) -> None:
+        self.config = config if config is not None else SurfaceConfig()
+
+    def segment(self, frame: RGBDFrame) -> LabelImage:
+        """(H, W) int32 instance labels of ``frame`` (0 = background)."""
+        rows = np.asarray(frame.depth).shape[0]
+        step = -(-rows // self.config.max_rows) if self.config.max_rows else 1
+        if step <= 1:
+            return self._segment(frame)
+        small = decimate_frame(frame, step)
+        return upsample_labels(self._segment(small), frame, small, step)
+
+    def _segment(self, frame: RGBDFrame) -> LabelImage:
+        depth = np.asarray(frame.depth, dtype=np.float32)
+        out = np.zeros(depth.shape, dtype=np.int32)
+        prepared = _prepare(frame, self.config.scaled_to(depth.shape[0]))
+        if prepared is None:
+            return out
+        scene, box, cfg = prepared
+        out[box] = _segment_scene(scene, cfg, *_min_sizes(cfg, depth.size))
+        return out
+
+
+def _min_sizes(cfg: SurfaceConfig, pixels: int) -> tuple[int, int]:
+    """Fewest pixels of a patch and of an object in an image of ``pixels`` pixels."""
+    return (max(1, round(cfg.min_patch_fraction * pixels)),
+            max(1, round(cfg.min_area_fraction * pixels)))
+
+
+def _prepare(frame: RGBDFrame, cfg: SurfaceConfig,
+             ) -> tuple[_Scene, tuple[slice, slice], SurfaceConfig] | None:
+    """The support plane and the surface standing on it, cropped to where that surface is;
+    None when there is no plane or nothing on it."""
+    depth = np.asarray(frame.depth, dtype=np.float32)
+    color = np.asarray(frame.color)
+    if depth.ndim != 2 or color.shape != (*depth.shape, 3):
+        msg = (f'Frame {frame.index}: colour {color.shape} and depth {depth.shape} must be '
+               '(H, W, 3) and (H, W) of the same size')
+        raise ConfigError(msg)
+    valid = np.isfinite(depth) & (depth > 0) & (depth <= cfg.depth_cutoff_m)
+    z, valid = _fill_speckle(np.where(valid, depth, np.float32(0.0)), valid, cfg)
+    rays = Rays.of(frame.intrinsics, depth.shape)
+    plane = fit_support_plane(z, valid, frame.intrinsics, frame.t_world_camera, cfg)
+    if plane is None:
+        return None
+    height = rays.height(z, plane)
+    above = valid & (height > cfg.min_height_m + 2.5 * cfg.depth_noise_m * z * z)
+    near_plane = valid & ~above & (height > -cfg.plane_distance_m)
+    box = bounding_box(above, pad=cfg.regrow_radius_px + cfg.normal_window_px)
+    if box is None:
+        return None
+    border = np.zeros(depth.shape, dtype=bool)  # the image's bottom and sides, not its top
+    border[-1, :] = border[:, 0] = border[:, -1] = True
+    scene = _Scene(z[box], valid[box], above[box], near_plane[box], color[box], rays.crop(box),
+                   height[box], plane, border[box])
+    return scene, box, cfg
+
+
+def _fill_speckle(z: NDArray[np.float32], valid: NDArray[np.bool_], cfg: SurfaceConfig,
+                  ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """Depth for pixels missing in speckles: the mean of the valid pixels of a 5x5 window
+    where at least ``speckle_share`` of them are valid and they agree within a depth-jump
+    limit (a dark or shadowed face seen through dropout stays one surface; holes larger than
+    the window and depth edges stay as they are)."""
+    if cfg.speckle_share <= 0:
+        return z, valid
+    size = 5
+    m = valid.astype(np.float32)
+    weight = ndimage.uniform_filter(m, size=size, mode='constant')
+    mean = ndimage.uniform_filter(z, size=size, mode='constant') / np.maximum(weight, 1e-6)
+    hi = ndimage.maximum_filter(z, size=size, mode='constant')
+    lo = -ndimage.maximum_filter(np.where(valid, -z, -np.inf), size=size, mode='constant')
+    limit = cfg.depth_edge_m + cfg.depth_edge_per_m2 * hi * hi
+    fill = ~valid & (weight >= cfg.speckle_share) & (hi - lo <= limit)
+    return np.where(fill, mean, z).astype(np.float32), valid | fill
+
+
+@dataclass(frozen=True)
+class _Scene:
+    z: NDArray[np.float32]
+    valid: NDArray[np.bool_]
+    above: NDArray[np.bool_]
+    near_plane: NDArray[np.bool_]
+    color: NDArray[np.uint8]
+    rays: Rays
+    height: NDArray[np.float32]
+    plane: Plane
+    border: NDArray[np.bool_]
+
+
+def _segment_scene(s: _Scene, cfg: SurfaceConfig, min_patch: int, min_area: int,
+                   trace: dict[str, Any] | None = None) -> LabelImage:
+    """Objects of a prepared scene (module docs); ``trace`` collects the stages."""
+    zs = smoothed_depth(s.z, s.above, cfg.normal_window_px)
+    pts = s.rays.points(zs)
+    normals = surface_normals(zs, s.rays, cfg.normal_step_px)
+    crease = crease_edges(pts, normals, s.above, cfg.crease_step_px, cfg.crease_threshold)
+    cut = depth_edges(s.z, s.above, cfg) | crease
+    if cfg.weak_crease_threshold > 0:
+        crease |= _colour_seams(s, pts, normals, cfg)
+        cut |= crease
+    patches = _drop_low(_patches(s.above & ~cut, min_patch, cfg.neck_px), s, cfg)
+    objects = _join_patches(patches, s, pts, normals, cfg, trace)
+    objects = split_standing(objects, pts, normals, s.height, s.plane.normal.astype(np.float32),
+                             min_area=min_area, top_tilt_deg=cfg.level_tilt_deg,
+                             stand_margin_m=cfg.stack_margin_m,
+                             min_extent_m=cfg.min_stacked_extent_m)
+    for _ in range(3):  # an inside in pieces joins itself first, then its host
+        joined = _join_insides(objects, s, pts, normals, cfg)
+        if int(joined.max()) == int(objects.max()):
+            break
+        objects = joined
+    objects = drop_small(objects, min_area)
+    objects = drop_large(objects, s.z, s.rays, cfg.max_object_extent_m)
+    objects = _drop_tiny(objects, s, cfg.min_object_extent_m)
+    objects = _drop_thin(objects, cfg.min_thickness_px)
+    objects = _drop_off_table(objects, s, cfg)
+    objects = _fill_holes(objects, s.valid)
+    grow = (s.above | s.near_plane | ~s.valid) & (objects == 0)
+    out = relabel(regrow(objects, grow, s.z, s.valid, s.color, cfg))
+    if trace is not None:
+        trace.update(scene=s, pts=pts, normals=normals, cut=cut, patches=patches,
+                     kept=objects, objects=out)
+    return out
+
+
+def _extents(labels: LabelImage, s: _Scene, trim: float = 10.0,
+             max_samples: int = 2000) -> NDArray[np.float64]:
+    """(N + 1,) 3-D extent of each label: the diagonal between the ``trim`` and
+    100 - ``trim`` percentiles of its points along x, y, z (m; flying pixels do not count),
+    from up to ``max_samples`` of its pixels; 0 for label 0 and absent labels."""
+    out = np.zeros(int(labels.max()) + 1)
+    for k, box in enumerate(ndimage.find_objects(labels), start=1):
+        if box is None:
+            continue
+        inside = np.flatnonzero((labels[box] == k) & s.valid[box])
+        if inside.size == 0:
+            continue
+        inside = inside[::max(1, inside.size // max_samples)]
+        rows, cols = np.divmod(inside, box[1].stop - box[1].start)
+        rows += box[0].start
+        cols += box[1].start
+        zk = s.z[rows, cols]
+        p = np.stack([s.rays.ru[0, cols] * zk, s.rays.rv[rows, 0] * zk, zk])
+        lo, hi = np.percentile(p, [trim, 100.0 - trim], axis=1)
+        out[k] = float(np.linalg.norm(hi - lo))
+    return out
+
+
+def _drop_tiny(labels: LabelImage, s: _Scene, min_extent: float) -> LabelImage:
+    """Remove labels whose 3-D extent is under ``min_extent`` (m): specks of depth noise and
+    flying pixels, not objects."""
+    if labels.max() == 0:
+        return labels
+    keep = _extents(labels, s) >= min_extent
+    keep[0] = False
+    return np.where(keep[labels], labels, 0).astype(np.int32)
+
+
+def _drop_thin(labels: LabelImage, min_thickness_px: float) -> LabelImage:
+    """Remove labels with no pixel farther than ``min_thickness_px`` from their outline:
+    strips of flying pixels along an object's edge, not objects."""
+    if labels.max() == 0 or min_thickness_px <= 0:
+        return labels
+    inner = ndimage.distance_transform_edt(labels > 0)
+    # labels touching each other share an outline only where they are both present; the
+    # distance to any other label is the distance to the outline of each one
+    edge = np.zeros(labels.shape, dtype=bool)
+    edge[:-1] |= labels[:-1] != labels[1:]
+    edge[1:] |= labels[:-1] != labels[1:]
+    edge[:, :-1] |= labels[:, :-1] != labels[:, 1:]
+    edge[:, 1:] |= labels[:, :-1] != labels[:, 1:]
+    inner = np.minimum(inner, ndimage.distance_transform_edt(~edge))
+    n = int(labels.max()) + 1
+    thick = np.zeros(n)
+    np.maximum.at(thick, labels.reshape(-1), inner.reshape(-1))
+    keep = thick >= min_thickness_px
+    keep[0] = False
+    return np.where(keep[labels], labels, 0).astype(np.int32)
+
+
+def _fill_holes(labels: LabelImage, valid: NDArray[np.bool_]) -> LabelImage:
+    """Give each object the unlabelled pixels it encloses (a bowl's bottom, print the depth
+    camera could not see), but not another object inside it."""
+    out = labels.copy()
+    for k, box in enumerate(ndimage.find_objects(labels), start=1):
+        if box is None:
+            continue
+        mine = labels[box] == k
+        holes = ndimage.binary_fill_holes(mine) & ~mine & (labels[box] == 0)
+        out[box][holes] = k
+    return out
+
+
+def _patches(core: NDArray[np.bool_], min_patch: int, neck_px: int) -> LabelImage:
+    """Over-segment the uncut surface into patches that do not leak through narrow contacts.
+
+    Connected regions of ``core`` join two objects wherever they touch. Eroding ``core`` by
+    ``neck_px`` parts it at necks narrower than about twice that; each part seeds a patch,
+    and every pixel of ``core`` joins the nearest seed of its own connected region (a region
+    too thin to hold a seed is a patch of its own). Long objects may come out in chunks,
+    which their smooth seams join again.
+    """
+    pieces, n_pieces = ndimage.label(core)
+    if n_pieces == 0 or neck_px <= 0:
+        return relabel(drop_small(pieces.astype(np.int32), min_patch))
+    seeds, n_seeds = ndimage.label(ndimage.binary_erosion(core, iterations=neck_px))
+    _, (iy, ix) = ndimage.distance_transform_edt(seeds == 0, return_indices=True)
+    nearest = seeds[iy, ix]
+    same = pieces[iy, ix] == pieces
+    # a pixel whose nearest seed lies in another region keeps its region (offset past seeds)
+    patches = np.where(core, np.where(same & (nearest > 0), nearest, n_seeds + pieces), 0)
+    return relabel(drop_small(patches.astype(np.int32), min_patch))
+
+
+def _label_quantile(labels: LabelImage, values: NDArray[np.floating], q: float,
+                    ) -> NDArray[np.float64]:
+    """(N + 1,) the ``q`` quantile (0..1, lower value) of ``values`` over each label's pixels;
+    NaN for label 0 and for absent labels."""
+    n = int(labels.max())
+    out = np.full(n + 1, np.nan)
+    lab = labels.reshape(-1)
+    inside = np.flatnonzero(lab)
+    if inside.size == 0:
+        return out
+    vals = np.asarray(values).reshape(-1)[inside]
+    order = np.lexsort((vals, lab[inside]))
+    sorted_lab = lab[inside][order]
+    starts = np.searchsorted(sorted_lab, np.arange(1, n + 1))
+    ends = np.searchsorted(sorted_lab, np.arange(1, n + 1), side='right')
+    present = ends > starts
+    pick = starts + np.floor(q * np.maximum(ends - starts - 1, 0)).astype(np.int64)
+    out[1:][present] = vals[order][pick[present]]
+    return out
+
+
+def _colour_seams(s: _Scene, pts: NDArray[np.float32], normals: NDArray[np.float32],
+                  cfg: SurfaceConfig) -> NDArray[np.bool_]:
+    """Colour edges where the geometry shows a faint seam too: touching objects of different
+    colours whose faces meet almost flush (a groove of a millimetre or two, a shallow
+    crease). A colour edge on a smooth or convex surface (print on a box, a label round a
+    can) has no such seam beside it and never cuts."""
+    weak = crease_edges(pts, normals, s.above, cfg.crease_step_px, cfg.weak_crease_threshold)
+    weak |= depth_edges(s.z, s.above, dataclasses.replace(
+        cfg, depth_edge_m=cfg.depth_edge_m * cfg.weak_depth_share,
+        depth_edge_per_m2=cfg.depth_edge_per_m2 * cfg.weak_depth_share))
+    near = ndimage.binary_dilation(weak, iterations=cfg.weak_reach_px)
+    return near & colour_edges(s.color, normals, s.above, cfg)
+
+
+def _drop_low(labels: LabelImage, s: _Scene, cfg: SurfaceConfig) -> LabelImage:
+    """Remove patches whose median height above the plane is under ``min_object_height_m``:
+    bumps of depth noise on the support and flying pixels at its edges, not objects."""
+    if labels.max() == 0:
+        return labels
+    keep = _label_quantile(labels, s.height, 0.5) >= cfg.min_object_height_m
+    keep[0] = False
+    return relabel(np.where(keep[labels], labels, 0).astype(np.int32))
+
+
+def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
+                  normals: NDArray[np.float32], cfg: SurfaceConfig,
+                  trace: dict[str, Any] | None = None) -> LabelImage:
+    """Objects from patches (module docs), in two rounds: patches whose seam is smooth or
+    convex are one surface; then surfaces meeting at a concave seam are one object unless
+    they stand side by side on the support or one stands on the other."""
+    if int(patches.max()) <= 1:
+        return patches
+    seams = _seams(patches, s, pts, normals, cfg)
+    smooth = sorted((k for k, seam in seams.items() if _continuous(seam, cfg) and not seam.concave),
+                    key=lambda k: -seams[k].continuous)  # the strongest seams first
+    surfaces = _union(patches, smooth, _bounds(patches, s), cfg.max_object_extent_m)
+    n = int(surfaces.max())
+    if trace is not None:
+        trace['surfaces'] = surfaces
+    if n <= 1:
+        return surfaces
+    touches = _touches_support(surfaces, s, n, cfg)
+    level = dot(normals, s.plane.normal.astype(np.float32)) > np.float32(
+        np.cos(np.deg2rad(cfg.level_tilt_deg)))
+    shapes = _Shapes(surfaces, s, level)
+    joined = [(a, b) for (a, b), seam in _seams(surfaces, s, pts, normals, cfg).items()
+              if _continuous(seam, cfg) and _one_object(seam, a, b, s, touches, level, shapes, cfg)]
+    return _union(surfaces, joined, _bounds(surfaces, s), cfg.max_object_extent_m)
+
+
+def _one_object(seam: _Seam, a: int, b: int, s: _Scene, touches: NDArray[np.bool_],
+                level: NDArray[np.bool_], shapes: _Shapes, cfg: SurfaceConfig) -> bool:
+    """Whether two surfaces meeting at a depth-continuous concave seam are one object."""
+    if _stacked(seam, a, b, s, level, shapes, cfg) or _stacked(seam, b, a, s, level, shapes, cfg):
+        return False
+    if _appendage(a, b, touches, shapes, cfg) or _appendage(b, a, touches, shapes, cfg):
+        return True
+    return (_held(seam, a, b, s, touches, shapes, cfg)
+            or _held(seam, b, a, s, touches, shapes, cfg))
+
+
+def _held(seam: _Seam, part: int, holder: int, s: _Scene, touches: NDArray[np.bool_],
+          shapes: _Shapes, cfg: SurfaceConfig) -> bool:
+    """Whether ``part`` is held up by ``holder`` and reaches out over the table beyond it (a
+    drill's body on its handle): ``part`` does not stand on the support, it is not a top
+    face, its lowest points are at the seam, and most of it lies beyond ``holder``'s
+    footprint (an object standing on another lies within it)."""
+    if touches[part] or not touches[holder] or shapes.level_share(part) >= cfg.top_face_share:
+        return False
+    pix = seam.pixels_a if part < holder else seam.pixels_b
+    h = s.height.reshape(-1)
+    low = _label_quantile(shapes.labels, s.height, 0.05)[part]
+    if not float(np.median(h[pix])) <= low + cfg.held_reach_m:
+        return False
+    return shapes.share_over(part, holder, cfg.stack_margin_m) < cfg.stack_share
+
+
+def _appendage(part: int, whole: int, touches: NDArray[np.bool_], shapes: _Shapes,
+               cfg: SurfaceConfig) -> bool:
+    """Whether surface ``part`` is a piece of ``whole`` that meets it at a concave seam (a
+    mug's handle, a bottle's cap, a block's studs): it does not stand on the support and is
+    much smaller, and is not mostly a level face (the top of a box behind another, of which
+    little else shows). Two objects meeting at a concave seam otherwise stay apart."""
+    return (not touches[part]
+            and shapes.points(part)[1] <= cfg.appendage_ratio * shapes.points(whole)[1]
+            and shapes.level_share(part) < cfg.top_face_share)
+
+
+def _join_insides(objects: LabelImage, s: _Scene, pts: NDArray[np.float32],
+                  normals: NDArray[np.float32], cfg: SurfaceConfig) -> LabelImage:
+    """Join the inside of a bowl, a mug or a box to the object around it.
+
+    An object that meets mostly one other object within ``inside_reach_px`` of its outline,
+    whose points stay below that object's highest, and whose surface is concave (its
+    normals point towards its middle) is that object's inside seen over its near rim; a can
+    standing in a bowl is convex, or rises above the rim, and stays.
+    """
+    n = int(objects.max())
+    if n <= 1:
+        return objects
+    top = _label_quantile(objects, np.where(s.valid, s.height, -np.inf), 1.0)
+    pairs = []
+    for k, box in enumerate(ndimage.find_objects(objects), start=1):
+        if box is None:
+            continue
+        r = cfg.inside_reach_px
+        grown = (slice(max(box[0].start - r, 0), box[0].stop + r),
+                 slice(max(box[1].start - r, 0), box[1].stop + r))
+        near = objects[grown]
+        mine = near == k
+        rim = ndimage.binary_dilation(mine, iterations=r) & ~mine
+        around = near[rim & (near > 0)]
+        if around.size == 0:
+            continue
+        host = int(np.bincount(around).argmax())
+        if np.mean(around == host) < cfg.inside_share:
+            continue
+        if not top[k] <= top[host] + cfg.stack_margin_m:
+            continue
+        if _bulge(mine, pts[:, grown[0], grown[1]], normals[:, grown[0], grown[1]],
+                  s.valid[grown]) < -cfg.inside_concavity:
+            pairs.append((k, host))
+    return _union(objects, pairs) if pairs else objects
+
+
+def _bulge(mask: NDArray[np.bool_], pts: NDArray[np.float32], normals: NDArray[np.float32],
+           valid: NDArray[np.bool_]) -> float:
+    """Mean of n . (x - c) / |x - c| over a region (c its centroid): > 0 convex (normals
+    point away from its middle), < 0 concave, about 0 flat."""
+    at = mask & valid
+    if at.sum() < 3:
+        return 0.0
+    x = pts[:, at].astype(np.float64)
+    nrm = normals[:, at].astype(np.float64)
+    d = x - x.mean(axis=1, keepdims=True)
+    return float(np.mean((nrm * d).sum(axis=0) / np.maximum(np.linalg.norm(d, axis=0), 1e-9)))
+
+
+def _continuous(seam: _Seam, cfg: SurfaceConfig) -> bool:
+    """A seam mostly without a depth jump (else one object is seen in front of another)."""
+    return seam.continuous >= max(cfg.seam_min_px,
+                                  cfg.seam_share * (seam.continuous + seam.jump))
+
+
+def _union(labels: LabelImage, pairs: list[tuple[int, int]],
+           bounds: tuple[FloatArray, FloatArray] | None = None,
+           max_extent: float = np.inf) -> LabelImage:
+    """Labels renumbered 1..N after joining the given pairs (union-find, in the given order).
+
+    With ``bounds`` ((N + 1, 3) low and high corners of each label's points), a pair is not
+    joined when the joined bounding box's diagonal would exceed ``max_extent``: no object
+    grows larger than a tabletop object by leaking into the furniture behind it.
+    """
+    parent = np.arange(int(labels.max()) + 1)
+    lo, hi = (bounds[0].copy(), bounds[1].copy()) if bounds is not None else (None, None)
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = int(parent[a])
+        return a
+
+    for a, b in pairs:
+        ra, rb = find(a), find(b)
+        if ra == rb:
+            continue
+        keep, gone = min(ra, rb), max(ra, rb)
+        if lo is not None and hi is not None:
+            new_lo, new_hi = np.minimum(lo[ra], lo[rb]), np.maximum(hi[ra], hi[rb])
+            if float(np.linalg.norm(new_hi - new_lo)) > max_extent:
+                continue
+            lo[keep], hi[keep] = new_lo, new_hi
+        parent[gone] = keep
+    roots = np.array([find(k) for k in range(parent.size)])
+    return relabel(roots[labels].astype(np.int32))
+
+
+def _bounds(labels: LabelImage, s: _Scene) -> tuple[FloatArray, FloatArray]:
+    """(N + 1, 3) low and high corners of each label's points (their 2nd and 98th
+    percentiles along x, y, z, so that flying pixels do not count; 0 for absent labels)."""
+    pts = s.rays.points(s.z)
+    lab = np.where(s.valid, labels, 0)
+    lo = np.stack([_label_quantile(lab, pts[d], 0.02) for d in range(3)], axis=1)
+    hi = np.stack([_label_quantile(lab, pts[d], 0.98) for d in range(3)], axis=1)
+    return np.nan_to_num(lo), np.nan_to_num(hi)
+
+
+@dataclass
+class _Seam:
+    """The pixel pairs across the seam between two patches ``a`` < ``b``.
+
+    Attributes:
+        continuous: Pairs without a depth jump.
+        jump: Pairs across a depth jump.
+        concave: Whether the surfaces meet at a concave angle: the mean normals and points
+            of the bands either side of the seam (``crease_step_px`` from it) are not convex,
+            (n_a - n_b) . (x_a - x_b) <= 0, and the normals differ by more than
+            ``seam_angle_deg`` (LCCP's convexity and sanity test, on seam bands).
+        pixels_a: Flat pixel index on the ``a`` side of each continuous pair.
+        pixels_b: Flat pixel index on the ``b`` side of each continuous pair.
+    """
+
+    continuous: int = 0
+    jump: int = 0
+    concave: bool = False
+    pixels_a: NDArray[np.int64] = dataclasses.field(
+        default_factory=lambda: np.zeros(0, np.int64))
+    pixels_b: NDArray[np.int64] = dataclasses.field(
+        default_factory=lambda: np.zeros(0, np.int64))
+
+
+def _seams(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
+           normals: NDArray[np.float32], cfg: SurfaceConfig) -> dict[tuple[int, int], _Seam]:
+    """Neighbouring patches and what the pixel pairs across their seam say.
+
+    Every surface pixel (cut ones included) takes the patch of the nearest patch pixel within
+    a few pixels; two 4-neighbours of different patches are a pair across the seam between
+    those patches: depth-continuous or a jump. The continuous pairs' bands either side tell
+    whether the seam is concave (:class:`_Seam`).
+    """
+    dist, (iy, ix) = ndimage.distance_transform_cdt(patches == 0, metric='chessboard',
+                                                    return_indices=True)
+    owner = np.where(s.above & (dist <= cfg.crease_step_px + 1), patches[iy, ix], 0)
+    h, w = patches.shape
+    flat_owner = owner.reshape(-1)
+    zf = s.z.reshape(-1)
+    keys, conts, ps, qs, pfs, qfs = [], [], [], [], [], []
+    reach = max(1, cfg.crease_step_px)
+    for axis in (0, 1):
+        a = owner[:-1, :] if axis == 0 else owner[:, :-1]
+        b = owner[1:, :] if axis == 0 else owner[:, 1:]
+        rows, cols = np.nonzero((a != b) & (a > 0) & (b > 0))
+        if rows.size == 0:
+            continue
+        stride = w if axis == 0 else 1
+        along = rows if axis == 0 else cols
+        size = h if axis == 0 else w
+        p = rows * w + cols
+        q = p + stride
+        zm = np.maximum(zf[p], zf[q])
+        cont = np.abs(zf[p] - zf[q]) <= cfg.seam_step_m + cfg.seam_step_per_m2 * zm * zm
+        p_far = p - np.minimum(along, reach) * stride
+        q_far = q + np.minimum(size - 2 - along, reach) * stride
+        la, lb = flat_owner[p], flat_owner[q]
+        swap = la > lb
+        keys.append(np.where(swap, lb, la).astype(np.int64) * (1 << 20)
+                    + np.where(swap, la, lb))
+        conts.append(cont)
+        ps.append(np.where(swap, q, p))
+        qs.append(np.where(swap, p, q))
+        pfs.append(np.where(swap, q_far, p_far))
+        qfs.append(np.where(swap, p_far, q_far))
+    out: dict[tuple[int, int], _Seam] = {}
+    if not keys:
+        return out
+    key, cont = np.concatenate(keys), np.concatenate(conts)
+    pa, pb, fa, fb = (np.concatenate(x) for x in (ps, qs, pfs, qfs))
+    order = np.argsort(key, kind='stable')
+    key, cont, pa, pb, fa, fb = (x[order] for x in (key, cont, pa, pb, fa, fb))
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    ends = np.r_[starts[1:], key.size]
+    nf, xf = normals.reshape(3, -1), pts.reshape(3, -1)
+    w_cont = cont.astype(np.float64)
+
+    def band_sum(values: NDArray[np.float32], at: NDArray[np.int64]) -> NDArray[np.float64]:
+        """(3, seams) sums over each seam's continuous pairs of ``values`` at ``at``."""
+        return np.add.reduceat(values[:, at] * w_cont, starts, axis=1)
+
+    na, nb = band_sum(nf, fa), band_sum(nf, fb)
+    na /= np.maximum(np.linalg.norm(na, axis=0), 1e-9)
+    nb /= np.maximum(np.linalg.norm(nb, axis=0), 1e-9)
+    n_cont = np.add.reduceat(cont.astype(np.int64), starts)
+    dx = (band_sum(xf, fa) - band_sum(xf, fb)) / np.maximum(n_cont, 1)
+    concave = (((na - nb) * dx).sum(axis=0) <= 0) & ((na * nb).sum(axis=0)
+                                                     < np.cos(np.deg2rad(cfg.seam_angle_deg)))
+    for g, (i, j) in enumerate(zip(starts, ends)):
+        k = int(key[i])
+        c = cont[i:j]
+        out[(k >> 20, k & ((1 << 20) - 1))] = _Seam(
+            int(n_cont[g]), int(j - i - n_cont[g]), bool(concave[g] and n_cont[g] > 0),
+            pa[i:j][c], pb[i:j][c])
+    return out
+
+
+def _touches_support(patches: LabelImage, s: _Scene, n: int,
+                     cfg: SurfaceConfig) -> NDArray[np.bool_]:
+    """Which patches reach down to the support plane: enough of their pixels (a few, and a
+    small share) lie within ``touch_height_m`` of it, so that a few flying pixels at an
+    edge do not count."""
+    lab = patches.reshape(-1)
+    area = np.bincount(lab, minlength=n + 1)
+    low = np.bincount(lab, weights=(s.height.reshape(-1) <= cfg.touch_height_m) & (lab > 0),
+                      minlength=n + 1)
+    return (low >= cfg.touch_min_px) & (low >= cfg.touch_share * area)
+
+
+class _Shapes:
+    """Per-label points on the support plane (a sample), extent and footprint, on demand."""
+
+    def __init__(self, labels: LabelImage, s: _Scene, level: NDArray[np.bool_],
+                 max_points: int = 800) -> None:
+        self.labels, self.s, self.level, self.max_points = labels, s, level, max_points
+        self._level: dict[int, float] = {}
+        self.boxes = ndimage.find_objects(labels)
+        self.axes = _plane_axes(s.plane.normal)
+        self._cache: dict[int, tuple[NDArray[np.float64], float]] = {}
+
+    def points(self, k: int) -> tuple[NDArray[np.float64], float]:
+        """(n, 2) plane coordinates of a sample of label ``k``'s points, and its 3-D extent."""
+        if k not in self._cache:
+            box = self.boxes[k - 1]
+            inside = np.flatnonzero((self.labels[box] == k) & self.s.valid[box])
+            inside = inside[::max(1, inside.size // self.max_points)]
+            rows, cols = np.divmod(inside, box[1].stop - box[1].start)
+            rows += box[0].start
+            cols += box[1].start
+            zk = self.s.z[rows, cols].astype(np.float64)
+            p = np.stack([self.s.rays.ru[0, cols] * zk, self.s.rays.rv[rows, 0] * zk, zk])
+            extent = 0.0
+            if inside.size:
+                lo, hi = np.percentile(p, [10.0, 90.0], axis=1)
+                extent = float(np.linalg.norm(hi - lo))
+            self._cache[k] = ((self.axes @ p).T, extent)
+        return self._cache[k]
+
+    def level_share(self, k: int) -> float:
+        """Share of label ``k``'s pixels on a level face."""
+        if k not in self._level:
+            mine = self.labels == k
+            self._level[k] = float(self.level[mine].mean()) if mine.any() else 0.0
+        return self._level[k]
+
+    def share_over(self, upper: int, lower: int, margin: float) -> float:
+        """Share of ``upper``'s points whose place on the plane lies over ``lower``'s
+        footprint (the convex hull of its points on the plane, widened by ``margin``)."""
+        from scipy.spatial import ConvexHull, QhullError
+
+        up, _ = self.points(upper)
+        low, _ = self.points(lower)
+        if up.shape[0] == 0 or low.shape[0] < 3:
+            return 0.0
+        try:
+            eq = ConvexHull(low).equations
+        except QhullError:
+            return 0.0
+        return float(np.mean(np.all(up @ eq[:, :2].T + eq[:, 2] <= margin, axis=1)))
+
+
+def _stacked(seam: _Seam, upper: int, lower: int, s: _Scene, level: NDArray[np.bool_],
+             shapes: _Shapes, cfg: SurfaceConfig) -> bool:
+    """Whether surface ``upper`` is an object of its own standing on a level face of
+    ``lower``: the seam lies on that face, ``upper`` is higher there, large enough to be an
+    object (a cap or a knob is not) and stands over ``lower``'s footprint (a drill's body
+    overhangs the battery it is joined to; a can on a box does not)."""
+    pix_upper = seam.pixels_a if upper < lower else seam.pixels_b
+    pix_lower = seam.pixels_b if upper < lower else seam.pixels_a
+    if pix_upper.size == 0:
+        return False
+    h = s.height.reshape(-1)
+    if float(np.mean(level.reshape(-1)[pix_lower])) < 0.5:
+        return False
+    if float(np.median(h[pix_upper]) - np.median(h[pix_lower])) <= -0.005:
+        return False
+    if shapes.points(upper)[1] < cfg.min_stacked_extent_m:
+        return False
+    return shapes.share_over(upper, lower, cfg.stack_margin_m) >= cfg.stack_share
+
+
+def _plane_axes(normal: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(2, 3) orthonormal axes spanning the plane with this normal."""
+    e1 = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    return np.stack([e1, np.cross(normal, e1)])
+
+
+def _table_region(near_plane: NDArray[np.bool_], share: float = 0.2) -> NDArray[np.bool_]:
+    """The support's own pixels: the large connected regions on the plane (a chair seat or a
+    shelf at the table's height elsewhere in the view is a small region of its own)."""
+    regions, n = ndimage.label(near_plane)
+    if n <= 1:
+        return near_plane
+    area = np.bincount(regions.reshape(-1))
+    area[0] = 0
+    keep = area >= share * area.max()
+    return keep[regions]
+
+
+def _drop_off_table(objects: LabelImage, s: _Scene, cfg: SurfaceConfig,
+                    max_points: int = 3000) -> LabelImage:
+    """Remove objects most of whose footprint lies outside the table's outline (the convex
+    hull of the support plane's inliers, widened by ``table_margin_m``), unless the image
+    cuts them off at its bottom or sides (their base, and the table under it, may lie out of
+    view there; what the top edge cuts off stands far away, beyond the table)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    if objects.max() == 0:
+        return objects
+    axes = _plane_axes(s.plane.normal)
+    table = np.flatnonzero(_table_region(s.near_plane).reshape(-1))
+    if table.size < 10:
+        return objects
+    table = table[::max(1, table.size // max_points)]
+    flat_pts = s.rays.points(s.z).reshape(3, -1)
+    try:
+        hull = ConvexHull((axes @ flat_pts[:, table]).T)
+    except QhullError:
+        return objects
+    lab = objects.reshape(-1)
+    at = np.flatnonzero(lab)
+    at = at[::max(1, at.size // (4 * max_points))]
+    uv = (axes @ flat_pts[:, at]).T
+    inside = np.all(uv @ hull.equations[:, :2].T + hull.equations[:, 2] <= cfg.table_margin_m,
+                    axis=1)
+    n = int(objects.max()) + 1
+    share = np.bincount(lab[at], weights=inside, minlength=n) / np.maximum(
+        np.bincount(lab[at], minlength=n), 1)
+    cut_off = np.bincount(objects.reshape(-1), weights=s.border.reshape(-1), minlength=n) > 0
+    keep = (share >= 0.5) | cut_off  # an object the image cuts off may stand beyond the view
+    keep[0] = False
+    return np.where(keep[objects], objects, 0).astype(np.int32)
+
+
+def _make_surface(**options: object) -> SurfaceSegmenter:
+    known = {f.name for f in fields(SurfaceConfig)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        msg = (f'Unknown surface segmenter options {unknown}; known options: '
+               f'{", ".join(sorted(known))}')
+        raise ConfigError(msg)
+    return SurfaceSegmenter(SurfaceConfig(**options))  # type: ignore[arg-type]
+
+
+register_segmenter('surface', _make_surface)

@@ -1,0 +1,175 @@
+"""Known answers for the ``surface`` segmenter on rendered textured tabletops.
+
+Each scene is rendered by the simulator's textured renderer (printed artwork, D435-like
+depth noise and dropouts) from fixed views; the answer is the number of instances that
+cover each object and what else they cover. An object counts as found whole when one
+instance covers at least ``WHOLE`` of its visible pixels and no other instance covers more
+than ``PIECE`` of them; two objects are kept apart when no instance covers more than
+``PIECE`` of both.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rf_annotate_core.geometry import look_at, transform_from
+from rf_annotate_core.segmentation import make_segmenter
+from rf_annotate_core.simulation.artwork import ArtworkConfig, draw_artwork
+from rf_annotate_core.simulation.render import DepthNoiseConfig, Renderer, TexturedLook
+from rf_annotate_core.simulation.scene import SimObject, Slab
+from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
+
+WHOLE = 0.8
+PIECE = 0.1
+TABLE_Z = 0.75
+INTR = CameraIntrinsics(fx=300.0, fy=300.0, cx=159.5, cy=119.5, width=320, height=240)
+PRINTED = ArtworkConfig(printed_share=1.0, dark_share=0.0, glossy_share=0.0)
+
+
+def _object(oid: int, kind: str, size: tuple[float, ...], xy: tuple[float, float],
+            base: float = TABLE_Z, yaw: float = 0.0, seed: int = 0) -> SimObject:
+    height = size[2] if kind == 'cuboid' else size[1]
+    pose = transform_from([xy[0], xy[1], base + height / 2],
+                          [0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
+    art = draw_artwork(np.random.default_rng([seed, oid]), kind, PRINTED)
+    return SimObject(oid, kind, size, pose, (128, 128, 128), artwork=art)
+
+
+def _room() -> list[Slab]:
+    table = Slab('table', (1.4, 1.0, 0.04), transform_from([0, 0, TABLE_Z - 0.02], [0, 0, 0, 1]),
+                 (150, 105, 70), finish='wood', pattern_seed=3)
+    floor = Slab('floor', (6.0, 6.0, 0.02), transform_from([0, 0, -0.01], [0, 0, 0, 1]),
+                 (90, 90, 95), finish='carpet', pattern_seed=4)
+    return [table, floor]
+
+
+def _views(objects: list[SimObject], azimuths_deg: list[float], distance: float = 0.75,
+           elevation_deg: float = 40.0, seed: int = 0) -> list[tuple[RGBDFrame, np.ndarray]]:
+    renderer = Renderer(objects, _room(), INTR, depth_noise=DepthNoiseConfig(),
+                        textured=TexturedLook(artwork=PRINTED))
+    centre = np.mean([o.t_world_object[:3, 3] for o in objects], axis=0)
+    centre[2] = TABLE_Z + 0.05
+    out = []
+    for k, az in enumerate(np.deg2rad(azimuths_deg)):
+        el = np.deg2rad(elevation_deg)
+        eye = centre + distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az),
+                                            np.sin(el)])
+        pose = look_at(eye, centre)
+        view = renderer.render(pose, np.random.default_rng([seed, k]))
+        out.append((RGBDFrame(k, 0, view.color, view.depth, INTR, pose, pose), view.ids))
+    return out
+
+
+def _cover(labels: np.ndarray, ids: np.ndarray, oid: int) -> np.ndarray:
+    """Share of object ``oid``'s pixels under each instance 1..N (index 0: none)."""
+    mine = labels[ids == oid]
+    return np.bincount(mine, minlength=int(labels.max()) + 1) / max(mine.size, 1)
+
+
+def _whole(labels: np.ndarray, ids: np.ndarray, oid: int) -> bool:
+    share = np.sort(_cover(labels, ids, oid)[1:])[::-1]
+    return share.size > 0 and share[0] >= WHOLE and (share.size == 1 or share[1] <= PIECE)
+
+
+def _apart(labels: np.ndarray, ids: np.ndarray, a: int, b: int) -> bool:
+    share_a, share_b = _cover(labels, ids, a)[1:], _cover(labels, ids, b)[1:]
+    n = min(share_a.size, share_b.size)
+    return not np.any((share_a[:n] > PIECE) & (share_b[:n] > PIECE))
+
+
+@pytest.fixture(scope='module')
+def segmenter():
+    return make_segmenter('surface')
+
+
+def test_a_printed_box_is_one_instance_from_every_side(segmenter):
+    box = _object(1, 'cuboid', (0.16, 0.1, 0.2), (0.0, 0.0), yaw=0.3, seed=1)
+    for frame, ids in _views([box], [0, 90, 180, 270]):
+        labels = segmenter.segment(frame)
+        assert _whole(labels, ids, 1), f'view {frame.index}: {_cover(labels, ids, 1)}'
+
+
+def test_a_cylinder_with_a_wrapped_label_is_one_instance(segmenter):
+    can = _object(1, 'cylinder', (0.04, 0.14), (0.0, 0.0), seed=2)
+    for frame, ids in _views([can], [20, 200]):
+        labels = segmenter.segment(frame)
+        assert _whole(labels, ids, 1), f'view {frame.index}: {_cover(labels, ids, 1)}'
+
+
+def test_a_mug_with_its_handle_is_one_instance(segmenter):
+    mug = _object(1, 'mug', (0.04, 0.095), (0.0, 0.0), seed=3)
+    for frame, ids in _views([mug], [60, 120], distance=0.6):  # handle to the side
+        labels = segmenter.segment(frame)
+        assert _whole(labels, ids, 1), f'view {frame.index}: {_cover(labels, ids, 1)}'
+
+
+def test_two_touching_boxes_of_different_print_meeting_at_a_concave_seam_are_two(segmenter):
+    # side by side, the low one turned a little and further forward, so that no faces are
+    # flush (a flush seam is where only colour could tell them apart)
+    tall = _object(1, 'cuboid', (0.12, 0.12, 0.2), (0.0, -0.061), seed=4)
+    low = _object(2, 'cuboid', (0.12, 0.1, 0.1), (0.035, 0.066), yaw=0.25, seed=5)
+    for frame, ids in _views([tall, low], [45, 70]):
+        assert _two_apart(segmenter.segment(frame), ids), f'view {frame.index}'
+
+
+def _box_on_box() -> list[SimObject]:
+    lower = _object(1, 'cuboid', (0.2, 0.16, 0.1), (0.0, 0.0), seed=6)
+    upper = _object(2, 'cuboid', (0.1, 0.08, 0.08), (0.01, 0.0), base=TABLE_Z + 0.1, yaw=0.4,
+                    seed=7)
+    return [lower, upper]
+
+
+def _two_apart(labels: np.ndarray, ids: np.ndarray) -> bool:
+    return _whole(labels, ids, 1) and _whole(labels, ids, 2) and _apart(labels, ids, 1, 2)
+
+
+def test_a_box_standing_on_a_box_is_two(segmenter):
+    [(frame, ids)] = _views(_box_on_box(), [60])
+    assert _two_apart(segmenter.segment(frame), ids)
+
+
+@pytest.mark.xfail(strict=True, reason="seen square on, the upper box's front face and the "
+                   "lower box's top meet in a crease too faint at 240 rows: one instance")
+def test_a_box_standing_on_a_box_seen_square_on_is_two(segmenter):
+    [(frame, ids)] = _views(_box_on_box(), [0])
+    assert _two_apart(segmenter.segment(frame), ids)
+
+
+@pytest.mark.xfail(strict=True, reason="the can meets the bowl's inner floor where depth is "
+                   'continuous and the floor is concave: the can is joined to the bowl')
+def test_a_bowl_with_a_can_inside_is_two(segmenter):
+    bowl = _object(1, 'bowl', (0.08, 0.07), (0.0, 0.0), seed=8)
+    can = _object(2, 'cylinder', (0.03, 0.12), (0.0, 0.0), base=TABLE_Z + 0.006, seed=9)
+    for frame, ids in _views([bowl, can], [0, 120], distance=0.6, elevation_deg=50.0):
+        labels = segmenter.segment(frame)
+        assert _whole(labels, ids, 2), f'view {frame.index}: can {_cover(labels, ids, 2)}'
+        assert _cover(labels, ids, 1)[1:].max() >= 0.7, f'view {frame.index}: bowl'
+        assert _apart(labels, ids, 1, 2)
+
+
+def test_the_surface_segmenter_is_registered_and_names_a_wrong_option():
+    from rf_annotate_core.errors import ConfigError
+    from rf_annotate_core.segmentation import SurfaceConfig, SurfaceSegmenter
+
+    seg = make_segmenter('surface', max_rows=0, seam_angle_deg=12.0)
+    assert isinstance(seg, SurfaceSegmenter)
+    assert seg.config == SurfaceConfig(max_rows=0, seam_angle_deg=12.0)
+    with pytest.raises(ConfigError, match=r"Unknown surface segmenter options \['seam_angel'\]"):
+        make_segmenter('surface', seam_angel=12.0)
+    with pytest.raises(ConfigError, match='max_rows must be >= 0'):
+        SurfaceConfig(max_rows=-1)
+
+
+def test_pixel_sizes_scale_with_the_rows_and_a_frame_without_a_plane_gives_no_instances():
+    from rf_annotate_core.segmentation import SurfaceConfig
+
+    half = SurfaceConfig().scaled_to(240)
+    assert (half.crease_step_px, half.neck_px, half.regrow_radius_px) == (2, 2, 3)
+    assert SurfaceConfig().scaled_to(480) == SurfaceConfig()
+    blank = RGBDFrame(0, 0, np.zeros((48, 64, 3), np.uint8), np.zeros((48, 64), np.float32),
+                      CameraIntrinsics(60.0, 60.0, 31.5, 23.5, 64, 48), np.eye(4), np.eye(4))
+    labels = make_segmenter('surface').segment(blank)
+    assert labels.shape == (48, 64)
+    assert labels.dtype == np.int32
+    assert labels.max() == 0
