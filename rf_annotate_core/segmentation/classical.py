@@ -28,7 +28,6 @@ for the support.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from dataclasses import dataclass, fields
 
@@ -41,6 +40,7 @@ from rf_annotate_core.segmentation.base import LabelImage, register_segmenter
 from rf_annotate_core.segmentation.cues import (
     Rays,
     bounding_box,
+    check_config,
     colour_edges,
     crease_edges,
     depth_edges,
@@ -48,6 +48,7 @@ from rf_annotate_core.segmentation.cues import (
     drop_small,
     regrow,
     relabel,
+    scaled_pixels,
     smoothed_depth,
     split_standing,
     surface_normals,
@@ -55,8 +56,6 @@ from rf_annotate_core.segmentation.cues import (
 from rf_annotate_core.segmentation.plane import fit_support_plane
 from rf_annotate_core.segmentation.resolution import decimate_frame, upsample_labels
 from rf_annotate_core.types import RGBDFrame
-
-_REFERENCE_ROWS = 480
 
 
 @dataclass(frozen=True)
@@ -141,15 +140,7 @@ class ClassicalConfig:
     max_rows: int = 0
 
     def __post_init__(self) -> None:
-        if self.max_rows < 0:
-            msg = f'ClassicalConfig.max_rows must be >= 0 (0 = full size), got {self.max_rows}'
-            raise ConfigError(msg)
-        positive = ('depth_cutoff_m', 'plane_distance_m', 'plane_iterations', 'plane_max_points',
-                    'normal_window_px', 'normal_step_px', 'crease_step_px', 'max_object_extent_m')
-        for name in positive:
-            if not getattr(self, name) > 0:
-                msg = f'ClassicalConfig.{name} must be > 0, got {getattr(self, name)!r}'
-                raise ConfigError(msg)
+        check_config(self)
         if not 0.0 <= self.min_area_fraction < 1.0:
             msg = ('ClassicalConfig.min_area_fraction must be in [0, 1), '
                    f'got {self.min_area_fraction}')
@@ -157,9 +148,6 @@ class ClassicalConfig:
         if self.erode_px < 0 or self.regrow_radius_px < 0:
             msg = (f'ClassicalConfig.erode_px and regrow_radius_px must be >= 0, got '
                    f'{self.erode_px} and {self.regrow_radius_px}')
-            raise ConfigError(msg)
-        if self.up_world is not None and len(self.up_world) != 3:
-            msg = f'ClassicalConfig.up_world must be 3 numbers or None, got {self.up_world!r}'
             raise ConfigError(msg)
 
 
@@ -170,17 +158,9 @@ class ClassicalConfig:
 
 @functools.lru_cache(maxsize=16)
 def _scaled(config: ClassicalConfig, height: int) -> ClassicalConfig:
-    if height == _REFERENCE_ROWS:
-        return config
-    k = height / _REFERENCE_ROWS
-
-    def px(value: int, least: int) -> int:
-        return max(least, round(value * k))
-
-    return dataclasses.replace(
-        config, normal_window_px=px(config.normal_window_px, 2),
-        normal_step_px=px(config.normal_step_px, 1), crease_step_px=px(config.crease_step_px, 1),
-        regrow_radius_px=px(config.regrow_radius_px, 1), erode_px=px(config.erode_px, 0))
+    return scaled_pixels(config, height, {'normal_window_px': 2, 'normal_step_px': 1,
+                                          'crease_step_px': 1, 'regrow_radius_px': 1,
+                                          'erode_px': 0})
 
 
 class ClassicalSegmenter:

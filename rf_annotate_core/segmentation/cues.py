@@ -3,6 +3,7 @@ edges, and the clean-up of connected components (drop, regrow, renumber)."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -10,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.segmentation.base import LabelImage
 from rf_annotate_core.segmentation.plane import Plane
 from rf_annotate_core.types import CameraIntrinsics
@@ -362,3 +364,44 @@ def _standing_part(mine: NDArray[np.bool_], flat: NDArray[np.bool_], height: NDA
     if inside.mean() < 0.8:
         return None  # a taller neighbour beside the face, not on it
     return upper
+
+
+REFERENCE_ROWS = 480
+"""Pixel sizes of the geometric segmenters' configs are given for images of this many rows."""
+
+_POSITIVE = ('depth_cutoff_m', 'plane_distance_m', 'plane_iterations', 'plane_max_points',
+             'normal_window_px', 'normal_step_px', 'crease_step_px', 'max_object_extent_m')
+
+
+def check_config(config: Any) -> None:
+    """Check the settings the geometric segmenters share (their configs' ``__post_init__``).
+
+    Raises:
+        ConfigError: ``max_rows`` < 0, a size that must be positive is not, or ``up_world`` is
+            neither 3 numbers nor None.
+    """
+    name = type(config).__name__
+    if config.max_rows < 0:
+        msg = f'{name}.max_rows must be >= 0 (0 = full size), got {config.max_rows}'
+        raise ConfigError(msg)
+    for field in _POSITIVE:
+        if not getattr(config, field) > 0:
+            msg = f'{name}.{field} must be > 0, got {getattr(config, field)!r}'
+            raise ConfigError(msg)
+    if config.up_world is not None and len(config.up_world) != 3:
+        msg = f'{name}.up_world must be 3 numbers or None, got {config.up_world!r}'
+        raise ConfigError(msg)
+
+
+def scaled_pixels(config: Any, height: int, least: dict[str, int],
+                  proportional: tuple[str, ...] = ()) -> Any:
+    """``config`` for images of ``height`` rows: each field of ``least`` (pixels at
+    ``REFERENCE_ROWS``) scaled and rounded, at least its value there; each field of
+    ``proportional`` scaled as a float."""
+    if height == REFERENCE_ROWS:
+        return config
+    k = height / REFERENCE_ROWS
+    changes: dict[str, Any] = {f: max(low, round(getattr(config, f) * k))
+                               for f, low in least.items()}
+    changes.update({f: getattr(config, f) * k for f in proportional})
+    return dataclasses.replace(config, **changes)

@@ -42,6 +42,7 @@ from rf_annotate_core.segmentation.base import LabelImage, register_segmenter
 from rf_annotate_core.segmentation.cues import (
     Rays,
     bounding_box,
+    check_config,
     colour_edges,
     crease_edges,
     depth_edges,
@@ -50,6 +51,7 @@ from rf_annotate_core.segmentation.cues import (
     drop_small,
     regrow,
     relabel,
+    scaled_pixels,
     smoothed_depth,
     split_standing,
     surface_normals,
@@ -57,8 +59,6 @@ from rf_annotate_core.segmentation.cues import (
 from rf_annotate_core.segmentation.plane import Plane, fit_support_plane
 from rf_annotate_core.segmentation.resolution import decimate_frame, upsample_labels
 from rf_annotate_core.types import FloatArray, RGBDFrame
-
-_REFERENCE_ROWS = 480
 
 
 @dataclass(frozen=True)
@@ -193,25 +193,14 @@ class SurfaceConfig:
     regrow_depth_m: float = 0.03
     seed: int = 0
     max_rows: int = 240
-    # unused by this segmenter, read by the shared cues
+    # colour edges (they cut only beside a faint seam, see weak_crease_threshold)
     chroma_edge: float = 0.035
     chroma_noise: float = 5.0
     intensity_edge: float = 0.25
     flat_angle_deg: float = 15.0
 
     def __post_init__(self) -> None:
-        if self.max_rows < 0:
-            msg = f'SurfaceConfig.max_rows must be >= 0 (0 = full size), got {self.max_rows}'
-            raise ConfigError(msg)
-        positive = ('depth_cutoff_m', 'plane_distance_m', 'plane_iterations', 'plane_max_points',
-                    'normal_window_px', 'normal_step_px', 'crease_step_px', 'max_object_extent_m')
-        for name in positive:
-            if not getattr(self, name) > 0:
-                msg = f'SurfaceConfig.{name} must be > 0, got {getattr(self, name)!r}'
-                raise ConfigError(msg)
-        if self.up_world is not None and len(self.up_world) != 3:
-            msg = f'SurfaceConfig.up_world must be 3 numbers or None, got {self.up_world!r}'
-            raise ConfigError(msg)
+        check_config(self)
 
     def scaled_to(self, height: int) -> SurfaceConfig:
         """The parameters for images of ``height`` rows: pixel sizes scale from 480 rows."""
@@ -220,19 +209,10 @@ class SurfaceConfig:
 
 @functools.lru_cache(maxsize=16)
 def _scaled(config: SurfaceConfig, height: int) -> SurfaceConfig:
-    if height == _REFERENCE_ROWS:
-        return config
-    k = height / _REFERENCE_ROWS
-
-    def px(value: int, least: int) -> int:
-        return max(least, round(value * k))
-
-    return dataclasses.replace(
-        config, normal_window_px=px(config.normal_window_px, 2),
-        normal_step_px=px(config.normal_step_px, 1), crease_step_px=px(config.crease_step_px, 1),
-        regrow_radius_px=px(config.regrow_radius_px, 1), neck_px=px(config.neck_px, 1),
-        min_thickness_px=config.min_thickness_px * k,
-        inside_reach_px=px(config.inside_reach_px, 1))
+    return scaled_pixels(config, height, {'normal_window_px': 2, 'normal_step_px': 1,
+                                          'crease_step_px': 1, 'regrow_radius_px': 1,
+                                          'neck_px': 1, 'inside_reach_px': 1},
+                         proportional=('min_thickness_px',))
 
 
 class SurfaceSegmenter:
