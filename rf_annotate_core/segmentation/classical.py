@@ -150,7 +150,6 @@ class ClassicalConfig:
                    f'{self.erode_px} and {self.regrow_radius_px}')
             raise ConfigError(msg)
 
-
     def scaled_to(self, height: int) -> ClassicalConfig:
         """The parameters for images of ``height`` rows: pixel sizes scale from 480 rows."""
         return _scaled(self, int(height))
