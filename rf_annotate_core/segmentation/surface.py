@@ -527,7 +527,7 @@ def _held(seam: _Seam, part: int, holder: int, s: _Scene, touches: NDArray[np.bo
         return False
     pix = seam.pixels_a if part < holder else seam.pixels_b
     h = s.height.reshape(-1)
-    low = _label_quantile(shapes.labels, s.height, 0.05)[part]
+    low = shapes.lowest(part)
     if not float(np.median(h[pix])) <= low + cfg.held_reach_m:
         return False
     return shapes.share_over(part, holder, cfg.stack_margin_m) < cfg.stack_share
@@ -762,6 +762,14 @@ class _Shapes:
         self.boxes = ndimage.find_objects(labels)
         self.axes = _plane_axes(s.plane.normal)
         self._cache: dict[int, tuple[NDArray[np.float64], float]] = {}
+        self._low: NDArray[np.float64] | None = None
+
+    def lowest(self, k: int) -> float:
+        """Height above the plane of label ``k``'s lowest points (5th percentile, m); the
+        quantiles of every label are taken once, on first use."""
+        if self._low is None:
+            self._low = _label_quantile(self.labels, self.s.height, 0.05)
+        return float(self._low[k])
 
     def points(self, k: int) -> tuple[NDArray[np.float64], float]:
         """(n, 2) plane coordinates of a sample of label ``k``'s points, and its 3-D extent."""
