@@ -21,7 +21,7 @@ import numpy as np
 from rf_annotate_core import conversions as cv
 from rf_annotate_core.errors import BagError, MessageError, MissingTopicError, TransformError
 from rf_annotate_core.frames import FrameSynchronizer, PoseBuffer, TransformTree
-from rf_annotate_core.salvage import Salvage, open_salvage
+from rf_annotate_core.salvage import STORAGE_SUFFIXES, Salvage, open_salvage
 from rf_annotate_core.types import FloatArray, RGBDFrame, TagReads
 from rf_annotate_core.typestore import TAG_READ_ARRAY, typestore
 
@@ -340,7 +340,7 @@ def _open_reader(path: Path, strict: bool) -> tuple[Any, Salvage | None]:
 
 
 def _has_storage(path: Path) -> bool:
-    return any(p.suffix in ('.mcap', '.db3') for p in path.iterdir())
+    return any(p.suffix in STORAGE_SUFFIXES for p in path.iterdir())
 
 
 def _salvage(path: Path, problem: str) -> tuple[Any, Salvage]:

@@ -32,6 +32,9 @@ from rf_annotate_core.errors import BagError
 
 log = logging.getLogger(__name__)
 
+STORAGE_SUFFIXES = ('.mcap', '.db3')
+"""Suffixes of rosbag2 storage files this module reads."""
+
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_DATA_END = 0x03, 0x04, 0x05, 0x06, 0x0F
 _RECORD_HEAD = struct.Struct('<BQ')
@@ -99,7 +102,7 @@ def storage_files(path: Path) -> tuple[str, list[Path]]:
     if path.is_file():
         files = [path]
     else:
-        files = sorted((p for p in path.iterdir() if p.suffix in ('.mcap', '.db3')),
+        files = sorted((p for p in path.iterdir() if p.suffix in STORAGE_SUFFIXES),
                        key=_natural_key)
     kinds = {p.suffix for p in files}
     if not files:
