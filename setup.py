@@ -54,6 +54,8 @@ setup(
             'ruff>=0.5',
             'mypy>=1.10',
         ],
+        # batch annotation on a Ray cluster (`rf-annotate batch --engine ray`)
+        'fleet': ['ray>=2.9'],
     },
     zip_safe=True,
     maintainer='RF-Annotate developers',

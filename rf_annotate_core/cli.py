@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 from rf_annotate_core.errors import RFAnnotateError
 
-COMMANDS = ('simulate', 'annotate', 'segment', 'evaluate', 'reader', 'play')
+COMMANDS = ('simulate', 'annotate', 'batch', 'segment', 'evaluate', 'reader', 'play')
 EXIT_USAGE = 2
 
 

@@ -62,7 +62,7 @@ pipi() {
 if [ "$latest" = 1 ]; then
   log "installing the newest versions setup.py and requirements-ros.txt allow (no lock)"
   pipi --upgrade pip "setuptools<80" wheel uv
-  pipi --upgrade --upgrade-strategy eager -r "$root/scripts/requirements-ros.txt" -e "$root[dev]"
+  pipi --upgrade --upgrade-strategy eager -r "$root/scripts/requirements-ros.txt" -e "$root[dev,fleet]"
 else
   log "installing the locked packages ($(basename "$lock")): dependencies, ROS 2 Jazzy wheels, tools"
   pipi --require-hashes --no-deps -r "$lock"

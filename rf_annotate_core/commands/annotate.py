@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
-from rf_annotate_core.errors import ConfigError, RFAnnotateError
+from rf_annotate_core.errors import ConfigError
 
 HELP = 'annotate recordings: EPC-labelled masks (COCO), overlays and assignments'
 
@@ -20,6 +19,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     dest.add_argument('--out-root', type=Path,
                       help='one output directory per bag under this folder (many bags)')
     parser.add_argument('--jobs', type=int, default=1, help='bags annotated at once (processes)')
+    add_pipeline_arguments(parser)
+
+
+def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of one recording's annotation (segmenter, matcher, outputs, topics), shared
+    by ``annotate`` and ``batch``; :func:`pipeline_settings` reads them back."""
     parser.add_argument('--labels', type=Path, help='label map: JSON/YAML {EPC or prefix: class}')
     parser.add_argument('--segmenter', default=None,
                         help='segmenter name (default: the pipeline default; classical, onnx)')
@@ -109,7 +114,7 @@ def key_values(items: list[str], flag: str) -> dict[str, Any]:
     return out
 
 
-def _options(args: argparse.Namespace) -> Any:
+def _options(args: argparse.Namespace, progress: bool) -> Any:
     from rf_annotate_core.annotate import AnnotateOptions
     from rf_annotate_core.bagio import SyncConfig
     from rf_annotate_core.output import LabelMap
@@ -122,25 +127,21 @@ def _options(args: argparse.Namespace) -> Any:
         topics=topics, sync=SyncConfig(tolerance_ns=int(args.sync_tolerance_ms * 1e6)),
         label_map=LabelMap.load(args.labels) if args.labels else None,
         overlays=not args.no_overlays, overlay_stride=args.overlay_stride,
-        report=not args.no_report, progress=not args.no_progress and args.jobs == 1,
-        strict=args.strict)
+        report=not args.no_report, progress=progress, strict=args.strict)
 
 
-def _one(bag: str, out: Path, config: Any, options: Any) -> tuple[bool, list[str]]:
-    from rf_annotate_core.annotate import annotate_bag
-
-    try:
-        return True, annotate_bag(bag, out, config, options).lines()
-    except RFAnnotateError as err:
-        return False, [f'ERROR: {err}']
+def pipeline_settings(args: argparse.Namespace, *, progress: bool) -> tuple[Any, Any]:
+    """The :class:`~rf_annotate_core.pipeline.PipelineConfig` and
+    :class:`~rf_annotate_core.annotate.AnnotateOptions` of :func:`add_pipeline_arguments`'s
+    options; ``progress`` says whether one recording shows its own progress bar."""
+    return _config(args), _options(args, progress)
 
 
 def run(args: argparse.Namespace) -> int:
     """Annotate each bag; with several, report a failing bag and finish the others."""
-    from rf_annotate_core.output import check_output_dir
-
-    config, options = _config(args), _options(args)
-    if args.out is not None:
+    one = args.out is not None
+    config, options = pipeline_settings(args, progress=one and not args.no_progress)
+    if one:
         if len(args.bags) != 1:
             msg = f'--out takes one bag, got {len(args.bags)}; use --out-root DIR for many'
             raise ConfigError(msg)
@@ -149,33 +150,25 @@ def run(args: argparse.Namespace) -> int:
         for line in annotate_bag(args.bags[0], args.out, config, options).lines():
             print(line)
         return 0
-    outs = [args.out_root / Path(b.rstrip('/')).name for b in args.bags]
-    if len(set(outs)) != len(outs):
-        msg = 'two bags share a name; annotate them into different --out-root folders'
-        raise ConfigError(msg)
-    for o in outs:
-        check_output_dir(o)
-    return _run_many(args.bags, outs, config, options, max(1, args.jobs), not args.no_progress)
+    return _run_many(args, config, options)
 
 
-def _run_many(bags: list[str], outs: list[Path], config: Any, options: Any, jobs: int,
-              progress: bool) -> int:
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+def _run_many(args: argparse.Namespace, config: Any, options: Any) -> int:
+    """Several bags into ``--out-root`` on ``--jobs`` worker processes (the batch scheduler's
+    local engine, without retries; outputs must not exist yet: ``rf-annotate batch`` skips
+    or redoes them)."""
+    from rf_annotate_core.batch import LocalEngine, TaskSpec, plan_batch, run_batch
+    from rf_annotate_core.batch.task import DONE
+    from rf_annotate_core.output import check_output_dir
 
-    from tqdm import tqdm
-
-    failed = 0
-    bar = tqdm(total=len(bags), desc='bags', unit='bag', disable=not progress)
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = {pool.submit(_one, b, o, config, options): b for b, o in zip(bags, outs)}
-        for fut in as_completed(futures):
-            try:
-                ok, lines = fut.result()
-            except Exception as err:  # a crash in one bag must not stop the others
-                ok, lines = False, [f'ERROR: {futures[fut]}: {type(err).__name__}: {err}']
-            failed += not ok
-            bar.write('\n'.join(lines), file=sys.stdout if ok else sys.stderr)
-            bar.update(1)
-    bar.close()
-    print(f'{len(bags) - failed}/{len(bags)} bags annotated into {outs[0].parent}')
-    return 0 if failed == 0 else 2
+    items = plan_batch(args.bags, args.out_root)
+    for item in items:
+        check_output_dir(item.out)
+    engine = LocalEngine(TaskSpec(config, options, score=False), jobs=max(1, args.jobs))
+    report = run_batch(items, engine, retries=0, progress=not args.no_progress)
+    for item in items:
+        for line in report.outcomes[item].lines:
+            print(line)
+    done = report.count(DONE)
+    print(f'{done}/{len(items)} bags annotated into {args.out_root}')
+    return 0 if done == len(items) else 2
