@@ -458,17 +458,23 @@ def test_a_second_batch_into_the_same_output_root_is_refused_while_the_first_run
     assert sorted(p.name for p in root.iterdir()) == ['batch.json', 'sim0']
 
 
-def test_ctrl_c_stops_the_workers_and_leaves_batch_json_saying_what_is_pending(recordings,
-                                                                             tmp_path):
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)  # a background shell may have ignored it
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['ctrl-c', 'sigterm'])
+def test_a_stopped_batch_stops_its_workers_and_batch_json_says_what_is_pending(
+        recordings, tmp_path, signum):
     root = tmp_path / 'out'
     names = ['touching', 'sim0', 'sim1']
     proc = subprocess.Popen([*CLI, 'batch', *(str(recordings[n]) for n in names), '--out-root',
                              str(root), '--jobs', '1', *QUICK], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=_env())
+                            stderr=subprocess.PIPE, text=True, env=_env(),
+                            preexec_fn=_default_sigint)
     assert wait_for_partial(root, 240, lambda: proc.poll() is None) is not None
     workers = local_workers(proc.pid)
     assert workers
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signum)
     _out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert 'Traceback' not in err

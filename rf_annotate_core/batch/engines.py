@@ -63,7 +63,7 @@ class TaskResources:
     """
 
     cpus: float = 1.0
-    memory_bytes: int = 2 * GIB
+    memory_bytes: int = GIB
     gpus: float = 0.0
 
     def __post_init__(self) -> None:
@@ -339,6 +339,15 @@ class RayEngine:
             msg = f'no Ray cluster {where}: {why}{hint}'
             raise WorkerError(msg) from err
         self._owns = True
+
+    def describe(self) -> str:
+        """The cluster's resources and how many tasks they hold at once, in one line."""
+        have = self._ray.cluster_resources()
+        r = self.resources
+        return (f'Ray cluster: {have.get("CPU", 0):g} CPUs, {have.get("GPU", 0):g} GPUs, '
+                f'{have.get("memory", 0) / GIB:.1f} GiB for tasks; each task asks for '
+                f'{r.cpus:g} CPUs, {r.gpus:g} GPUs and {r.memory_bytes / GIB:.1f} GiB: '
+                f'{self.capacity()} at once')
 
     def capacity(self) -> int:
         """Tasks the cluster's resources hold at once (re-read: clusters grow and shrink)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -49,11 +50,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='do not score recordings that carry ground truth')
     res = parser.add_argument_group('Ray task resources')
     res.add_argument('--cpus-per-task', type=float, default=1.0, metavar='N')
-    res.add_argument('--memory-per-task', type=float, default=2.0, metavar='GIB',
-                     help='memory a task declares (GiB; a scheduling figure; default 2)')
+    res.add_argument('--memory-per-task', type=float, default=1.0, metavar='GIB',
+                     help='memory a task declares (GiB; a scheduling figure, not a limit; '
+                          'default 1; batch.json reports each peak_rss_mb)')
     res.add_argument('--gpus-per-task', type=float, default=None, metavar='N',
                      help='default: 1 for --segmenter onnx with a CUDA provider, else 0')
     add_pipeline_arguments(parser)
+
+
+def _stop_on_sigterm() -> None:
+    """SIGTERM (a cluster scheduler, ``kill``, systemd) ends the batch as Ctrl-C does: workers
+    stopped, their half-written outputs removed, ``batch.json`` saying what is pending."""
+    import signal
+
+    def stop(signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGTERM, stop)
 
 
 def _gpus(args: argparse.Namespace, config: Any) -> float:
@@ -104,6 +117,9 @@ def run(args: argparse.Namespace) -> int:
     spec = TaskSpec(config, options, force=args.force, score=not args.no_scores)
     engine = _engine(args, spec, config)
     journal = args.out_root / JOURNAL
+    _stop_on_sigterm()
+    if hasattr(engine, 'describe'):
+        print(engine.describe(), file=sys.stderr)
     report = run_batch(items, engine, retries=args.retries, force=args.force,
                        progress=not args.no_progress, journal=journal)
     print(format_table(report))
