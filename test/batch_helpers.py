@@ -23,6 +23,16 @@ class CrashingSpec(TaskSpec):
         return super().run(item)
 
 
+@dataclass(frozen=True)
+class HangingSpec(TaskSpec):
+    """Hangs (as on a stalled file system) on recordings whose name starts with ``hang``."""
+
+    def run(self, item: BatchItem) -> Outcome:
+        if item.bag.name.startswith('hang'):
+            time.sleep(3600)
+        return super().run(item)
+
+
 def children_of(pid: int) -> list[int]:
     """Processes whose parent is ``pid`` (from /proc)."""
     out = []

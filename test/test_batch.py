@@ -16,7 +16,13 @@ import time
 from pathlib import Path
 
 import pytest
-from batch_helpers import CrashingSpec, local_workers, ray_task_workers, wait_for_partial
+from batch_helpers import (
+    CrashingSpec,
+    HangingSpec,
+    local_workers,
+    ray_task_workers,
+    wait_for_partial,
+)
 
 from rf_annotate_core.annotate import AnnotateOptions, annotate_bag
 from rf_annotate_core.batch import (
@@ -485,3 +491,36 @@ def test_a_stopped_batch_stops_its_workers_and_batch_json_says_what_is_pending(
     assert sorted(p.name for p in root.iterdir()) == ['batch.json']
     time.sleep(0.5)
     assert not [w for w in workers if Path(f'/proc/{w}').exists()], 'workers outlived the batch'
+
+
+def test_an_attempt_that_hangs_is_stopped_after_the_timeout_and_retried(recordings, tmp_path):
+    hang = tmp_path / 'recs' / 'hang0'
+    shutil.copytree(recordings['sim0'], hang)
+    items = plan_batch([hang, recordings['sim1']], tmp_path / 'out')
+    t0 = time.monotonic()
+    report = run_batch(items, LocalEngine(HangingSpec(None, _options()), jobs=2), retries=1,
+                       timeout_s=4.0, progress=False)
+    assert time.monotonic() - t0 < 120  # two attempts of 4 s, not an hour
+    bad, good = (report.outcomes[i] for i in items)
+    assert good.status == DONE
+    assert bad.status == FAILED
+    assert bad.attempts == 2
+    assert 'took longer than --timeout 4 s' in bad.error
+    assert report.earlier_errors[items[0]][0].startswith(f'{hang}: took longer')
+    assert sorted(p.name for p in (tmp_path / 'out').iterdir()) == ['sim1']
+
+
+@needs_ray
+def test_a_ray_task_over_the_timeout_is_cancelled_and_reported(recordings, tmp_path):
+    root = tmp_path / 'out'
+    proc = subprocess.run([*CLI, 'batch', str(recordings['free']), '--out-root', str(root),
+                           '--engine', 'ray', '--jobs', '1', '--timeout', '0.5', '--retries',
+                           '1', *QUICK], capture_output=True, text=True, timeout=600,
+                          env=_env())
+    assert proc.returncode == 2, proc.stderr
+    row = _rows(root)['free']
+    assert row['status'] == FAILED
+    assert row['attempts'] == 2
+    assert 'took longer than --timeout 0.5 s; its Ray task was cancelled' in row['error']
+    _no_partials(root)
+    assert sorted(p.name for p in root.iterdir()) == ['batch.json']

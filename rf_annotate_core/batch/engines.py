@@ -90,6 +90,10 @@ class Engine(Protocol):
         """Outcomes of tasks finished since the last call; waits up to ``timeout`` s for one."""
         ...
 
+    def cancel(self, item: BatchItem, why: str) -> Outcome:
+        """Stop ``item``'s running task (its worker is killed); its failed outcome."""
+        ...
+
     def close(self) -> None:
         """Stop every task still running and release the workers."""
         ...
@@ -214,6 +218,19 @@ class LocalEngine:
                                f'{w.process.pid} {reason} while annotating it', retryable=True,
                                worker=f'{os.uname().nodename}:{w.process.pid}')
 
+    def cancel(self, item: BatchItem, why: str) -> Outcome:
+        """Kill the worker running ``item`` (a new one starts with the next task)."""
+        for w in self._workers:
+            if w.item == item:
+                pid = w.process.pid
+                w.process.kill()
+                w.process.join()
+                self._drop(w)
+                return Outcome.failure(item.bag, item.out, f'{item.bag}: {why}; its worker '
+                                       f'process {pid} was stopped', retryable=True,
+                                       worker=f'{os.uname().nodename}:{pid}')
+        return Outcome.failure(item.bag, item.out, f'{item.bag}: {why}', retryable=True)
+
     def _drop(self, w: _Worker) -> None:
         w.conn.close()
         self._workers.remove(w)
@@ -239,6 +256,8 @@ class LocalEngine:
 # --- Ray -------------------------------------------------------------------------------------
 
 RAY_EXTRA = "pip install 'rf-annotate-ros[fleet]'"
+CANCEL_WAIT_S = 30.0
+"""How long a cancelled Ray task may take to end before its recording is tried again."""
 
 
 def import_ray() -> Any:
@@ -389,6 +408,20 @@ class RayEngine:
                                    f'{item.bag}: the Ray task failed ({type(err).__name__}: '
                                    f'{first})', retryable=True)
         return outcome
+
+    def cancel(self, item: BatchItem, why: str) -> Outcome:
+        """Cancel ``item``'s task (its worker is killed) and wait until it has ended, so
+        that a retry does not meet it still writing."""
+        refs = [ref for ref, it in self._pending.items() if it == item]
+        for ref in refs:
+            del self._pending[ref]
+            try:
+                self._ray.cancel(ref, force=True)
+                self._ray.wait([ref], timeout=CANCEL_WAIT_S)
+            except Exception as err:  # it ended meanwhile
+                log.debug('cancel %s: %s', item.bag, err)
+        return Outcome.failure(item.bag, item.out, f'{item.bag}: {why}; its Ray task was '
+                               'cancelled', retryable=True)
 
     def close(self) -> None:
         """Cancel unfinished tasks; shut down a cluster this engine started."""

@@ -192,7 +192,8 @@ def output_root_lock(root: Path) -> Iterator[None]:
 
 def run_batch(items: Sequence[BatchItem], engine: Engine, *, retries: int = 2,
               force: bool = False, progress: bool = True, journal: Path | None = None,
-              on_outcome: Callable[[BatchItem, Outcome], None] | None = None) -> BatchReport:
+              on_outcome: Callable[[BatchItem, Outcome], None] | None = None,
+              timeout_s: float = 0.0) -> BatchReport:
     """Annotate every item on ``engine``; complete outputs are skipped (``force``: redone).
 
     Args:
@@ -205,27 +206,44 @@ def run_batch(items: Sequence[BatchItem], engine: Engine, *, retries: int = 2,
         progress: Show a progress bar (done, running, failed, ETA).
         journal: ``batch.json`` to write as recordings finish (None: none).
         on_outcome: Called with each recording's final outcome.
+        timeout_s: Stop an attempt that runs longer (s; a stalled file system, a hung
+            worker); it counts as a crash (retried). 0: no limit.
 
     Returns:
         Every recording's outcome; failures are in it, never raised.
     """
-    if retries < 0:
+    if retries < 0 or timeout_s < 0:
         engine.close()
-        msg = f'--retries must be >= 0 (got {retries})'
+        msg = f'--retries and --timeout must be >= 0 (got {retries} and {timeout_s})'
         raise ConfigError(msg)
+    limits = _Limits(retries, timeout_s)
     if journal is None:
-        return _run(items, engine, retries, force, progress, None, on_outcome)
+        return _run(items, engine, limits, force, progress, None, on_outcome)
     with contextlib.ExitStack() as stack:
         try:
             stack.enter_context(output_root_lock(journal.parent))
         except OutputError:
             engine.close()
             raise
-        return _run(items, engine, retries, force, progress, journal, on_outcome)
+        return _run(items, engine, limits, force, progress, journal, on_outcome)
 
 
-def _run(items: Sequence[BatchItem], engine: Engine, retries: int, force: bool, progress: bool,
-         journal: Path | None,
+@dataclass(frozen=True)
+class _Limits:
+    retries: int
+    timeout_s: float
+
+
+def _overdue(started: dict[BatchItem, float], timeout_s: float) -> list[BatchItem]:
+    """The running items whose attempt has lasted longer than ``timeout_s`` (0: none)."""
+    if timeout_s <= 0:
+        return []
+    now = time.monotonic()
+    return [item for item, t in started.items() if now - t > timeout_s]
+
+
+def _run(items: Sequence[BatchItem], engine: Engine, limits: _Limits, force: bool,
+         progress: bool, journal: Path | None,
          on_outcome: Callable[[BatchItem, Outcome], None] | None) -> BatchReport:
     report = BatchReport(list(items), engine=engine.name)
     t0 = time.perf_counter()
@@ -251,22 +269,28 @@ def _run(items: Sequence[BatchItem], engine: Engine, retries: int, force: bool, 
     if journal is not None:
         write_journal(journal, report)
     attempts: dict[BatchItem, int] = {}
-    running: set[BatchItem] = set()
+    running: dict[BatchItem, float] = {}  # item -> when its attempt started
     try:
         while todo or running:
             while todo and len(running) < max(1, engine.capacity()):
                 item = todo.popleft()
                 attempts[item] = attempts.get(item, 0) + 1
-                running.add(item)
+                running[item] = time.monotonic()
                 engine.submit(item)
             bar.show(len(running))
-            for item, outcome in engine.wait(POLL_S):
-                running.discard(item)
+            finished = engine.wait(POLL_S)
+            finished += [(item, engine.cancel(item, f'took longer than --timeout '
+                                                    f'{limits.timeout_s:g} s'))
+                         for item in _overdue(running, limits.timeout_s)
+                         if item not in {i for i, _ in finished}]
+            for item, outcome in finished:
+                running.pop(item, None)
                 outcome = replace(outcome, attempts=attempts[item])
-                if outcome.status == FAILED and outcome.retryable and attempts[item] <= retries:
+                if (outcome.status == FAILED and outcome.retryable
+                        and attempts[item] <= limits.retries):
                     report.earlier_errors.setdefault(item, []).append(outcome.error)
                     log.warning('%s (attempt %d of %d); trying again', outcome.error,
-                                attempts[item], retries + 1)
+                                attempts[item], limits.retries + 1)
                     clean_partials(item.out)
                     todo.appendleft(item)
                     continue

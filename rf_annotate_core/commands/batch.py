@@ -44,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--retries', type=int, default=2,
                         help='further attempts for a recording whose task crashed or whose '
                              'worker died (default 2; an unreadable recording is not retried)')
+    parser.add_argument('--timeout', type=float, default=0.0, metavar='S',
+                        help='stop an attempt that runs longer than S seconds (a stalled file '
+                             'system, a hung worker) and retry it (default 0: no limit)')
     parser.add_argument('--force', action='store_true',
                         help='redo recordings whose output is complete (default: skip them)')
     parser.add_argument('--no-scores', action='store_true',
@@ -121,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
     if hasattr(engine, 'describe'):
         print(engine.describe(), file=sys.stderr)
     report = run_batch(items, engine, retries=args.retries, force=args.force,
-                       progress=not args.no_progress, journal=journal)
+                       progress=not args.no_progress, journal=journal,
+                       timeout_s=args.timeout)
     print(format_table(report))
     print(f'per recording: {journal}')
     return 0 if report.ok else 2
