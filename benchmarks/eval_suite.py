@@ -55,17 +55,19 @@ def simulate(bag: Path, kw: dict[str, Any]) -> None:
 
 def annotate(bag: Path, out_root: Path, matchers: list[str],
              segmenter_options: dict[str, object] | None = None,
-             segmenter: str | None = None) -> dict[str, float]:
+             segmenter: str | None = None, join_pieces: bool = False) -> dict[str, float]:
     """Register once, match with every matcher, write one output per matcher."""
     from rf_annotate_core.annotate import AnnotateOptions, write_output
     from rf_annotate_core.bagio import Recording
     from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator
 
     t0 = time.perf_counter()
+    from rf_annotate_core.registration import RegistrationConfig
     from rf_annotate_core.segmentation import DEFAULT_SEGMENTER
 
-    annotator = SceneAnnotator(PipelineConfig(segmenter=segmenter or DEFAULT_SEGMENTER,
-                                              segmenter_options=segmenter_options or {}))
+    annotator = SceneAnnotator(PipelineConfig(
+        segmenter=segmenter or DEFAULT_SEGMENTER, segmenter_options=segmenter_options or {},
+        registration=RegistrationConfig(join_pieces=join_pieces)))
     with Recording(bag) as rec:
         annotator.add_reads(rec.static_scene().reads)
         for frame in rec.frames():
@@ -93,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--plain', action='store_true',
                    help='plain scenes (flat-coloured cuboids and cylinders) instead of textured')
     p.add_argument('--segmenter', default=None, help='segmenter name (default: the default)')
+    p.add_argument('--join-pieces', action='store_true',
+                   help='merge tracks joined on one smooth convex surface in most views')
     p.add_argument('--segmenter-option', action='append', default=[], metavar='KEY=VALUE',
                    help='segmenter option, repeatable (e.g. max_rows=240)')
     args = p.parse_args(argv)
@@ -117,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
         t1 = time.perf_counter()
         timings = list(pool.map(annotate, bags, [args.root / 'out'] * len(bags),
                                 [matchers] * len(bags), [seg_options] * len(bags),
-                                [args.segmenter] * len(bags)))
+                                [args.segmenter] * len(bags),
+                                [args.join_pieces] * len(bags)))
     print(f'annotated in {time.perf_counter() - t1:.0f} s '
           f'({sum(t["seconds"] for t in timings) / len(bags):.1f} s per scene)', flush=True)
     report: dict[str, Any] = {'scenes': [n for n, _ in specs], 'matchers': {}}

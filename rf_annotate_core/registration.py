@@ -40,6 +40,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.geometry import apply, backproject, invert, project
+from rf_annotate_core.joints import frame_joints
 from rf_annotate_core.types import CameraIntrinsics, FloatArray, RGBDFrame
 
 _INF = float('inf')
@@ -145,6 +146,16 @@ class RegistrationConfig:
             than it is dropped as several objects segmented as one, unless the most seen part
             covers at least this share of its points: then it is that object seen again after
             it was lost, and the parts are merged into it.
+        join_pieces: Merge final candidates whose segments meet on one smooth convex surface
+            (:mod:`rf_annotate_core.joints`) in at least ``join_min_share`` of the frames
+            where both were seen, and in at least ``join_min_together`` frames: pieces of one
+            object that the segmenter cut apart (along printed artwork) in every view. Off by
+            default: it also joins two objects standing flush (coplanar faces), which
+            geometry cannot tell from one printed face (docs/segmentation.md has figures).
+        join_min_share: With ``join_pieces``: the share of the frames where two final
+            candidates were both seen in which their segments must be joined to merge them.
+        join_min_together: With ``join_pieces``: the frames two final candidates must have
+            been seen together in to be merged.
         drop_after_frames: A candidate seen in fewer than ``min_seen_frames`` frames and missed
             in this many frames where it should have been visible is forgotten while streaming
             (it could no longer reach ``min_visible_fraction``); 0 keeps every candidate.
@@ -181,6 +192,9 @@ class RegistrationConfig:
     beside_together: float = 0.5
     beside_seen: float = 0.5
     restart_share: float = 0.5
+    join_pieces: bool = False
+    join_min_share: float = 0.5
+    join_min_together: int = 3
     drop_after_frames: int = 30
     seed: int = 0
     brute_force: bool = False
@@ -254,6 +268,7 @@ class Track:
         frame_centroids: (k, 3) centroid of its matched instance(s) in each of those frames.
         seen_count: Frames where it was seen (k).
         expected_count: Frames where it should have been visible (>= seen_count).
+        members: Ids of the candidates merged into it (empty: just ``track_id``).
     """
 
     track_id: int
@@ -263,6 +278,12 @@ class Track:
     frame_centroids: FloatArray
     seen_count: int
     expected_count: int
+    members: tuple[int, ...] = ()
+
+    @property
+    def member_ids(self) -> tuple[int, ...]:
+        """The candidates it holds (at least its own id)."""
+        return self.members or (self.track_id,)
 
     @property
     def visible_fraction(self) -> float:
@@ -466,6 +487,8 @@ class InstanceRegistrar:
         self._next_id = 1
         self._rng = np.random.default_rng(self.config.seed)
         self._pending: tuple[list[FrameInstance], list[int], list[_View]] | None = None
+        self._pending_joints: tuple[RGBDFrame, NDArray[np.integer]] | None = None
+        self._joints: dict[tuple[int, int], set[int]] = {}
 
     @property
     def candidate_count(self) -> int:
@@ -503,20 +526,39 @@ class InstanceRegistrar:
             if assigned[k] < 0:
                 assigned[k] = self._start(inst)
         self._pending = (instances, assigned, views)
+        self._pending_joints = (frame, labels) if self.config.join_pieces else None
         return list(zip(instances, assigned))
 
     def commit(self) -> None:
         """Fold the frame of the last :meth:`match_frame` into the candidates (if not yet)."""
         pending, self._pending = self._pending, None
         if pending is not None:
+            self._note_joints(pending[0], pending[1])
             self._update(*pending)
+
+    def _note_joints(self, instances: list[FrameInstance], assigned: list[int]) -> None:
+        """Record which candidates' segments are joined in the frame being committed."""
+        pending, self._pending_joints = self._pending_joints, None
+        if pending is None or len(instances) < 2:
+            return
+        frame, labels = pending
+        candidate = {inst.label: cid for inst, cid in zip(instances, assigned)}
+        for la, lb in frame_joints(frame.depth, frame.intrinsics, labels):
+            ca, cb = candidate.get(la), candidate.get(lb)
+            if ca is not None and cb is not None and ca != cb:
+                self._joints.setdefault((min(ca, cb), max(ca, cb)), set()).add(frame.index)
+
+    def joints(self) -> Joints:
+        """The frames where each pair of candidates' segments was joined, so far."""
+        self.commit()
+        return {k: frozenset(v) for k, v in self._joints.items()}
 
     def tracks(self) -> list[Track]:
         """The final instance list X: candidates pruned and merged, sorted by ``track_id``.
 
         Does not change the registrar: more frames may be added and the tracks read again.
         """
-        return final_tracks(self.established(), self.config)
+        return final_tracks(self.established(), self.config, self.joints())
 
     def established(self) -> list[Track]:
         """Copies of the candidates that survive pruning now, before the merges of
@@ -681,14 +723,64 @@ class InstanceRegistrar:
         cand.centroids.append(centroid)
 
 
-def final_tracks(established: list[Track], config: RegistrationConfig) -> list[Track]:
+Joints: TypeAlias = dict[tuple[int, int], frozenset[int]]
+"""Candidate id pair (a < b) -> the frames where their segments were joined
+(:func:`rf_annotate_core.joints.frame_joints`)."""
+
+
+def final_tracks(established: list[Track], config: RegistrationConfig,
+                 joints: Joints | None = None) -> list[Track]:
     """The final instance list X from the established candidates: pieces, copies and
-    restarts of one object merged, sorted by ``track_id``."""
+    restarts of one object merged (with ``joints``, also pieces joined in most views where
+    both are seen; see ``RegistrationConfig.join_pieces``), sorted by ``track_id``."""
     kept = _merge_duplicates(list(established), config)
     kept = _resolve_parts(kept, config)
     kept = _merge_handovers(kept, config)
     kept = _merge_enclosed(kept, config)
+    if joints and config.join_pieces:
+        kept = join_pieces(kept, joints, config)
     return sorted(kept, key=lambda t: t.track_id)
+
+
+def _joined_frames(a: Track, b: Track, joints: Joints) -> int:
+    frames: set[int] = set()
+    for x in a.member_ids:
+        for y in b.member_ids:
+            frames |= joints.get((min(x, y), max(x, y)), frozenset())
+    return len(frames)
+
+
+def join_pieces(tracks: list[Track], joints: Joints, cfg: RegistrationConfig) -> list[Track]:
+    """Merge the tracks whose segments were joined in at least ``join_min_share`` of the
+    frames where both were seen (and in ``join_min_together`` frames or more); a group of
+    such pieces becomes one track, under the id of its most seen piece."""
+    parent = list(range(len(tracks)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i, a in enumerate(tracks):
+        for j in range(i + 1, len(tracks)):
+            b = tracks[j]
+            together = np.intersect1d(a.frame_indices, b.frame_indices).size
+            if together < max(1, cfg.join_min_together):
+                continue
+            if _joined_frames(a, b, joints) >= cfg.join_min_share * together:
+                parent[root(j)] = root(i)
+    groups: dict[int, list[Track]] = {}
+    for i, t in enumerate(tracks):
+        groups.setdefault(root(i), []).append(t)
+    out = []
+    for group in groups.values():
+        group.sort(key=lambda t: -t.seen_count)
+        merged = group[0]
+        for other in group[1:]:
+            merged = _combine(merged, other, cfg)
+        out.append(merged)
+    return out
 
 
 def _as_points(a: NDArray[np.floating], name: str) -> FloatArray:
@@ -716,7 +808,7 @@ def _snapshot(c: _Candidate) -> Track:
     return Track(c.track_id, c.points.copy(), c.points.mean(axis=0),
                  np.asarray(c.frames, dtype=np.int64),
                  np.asarray(c.centroids, dtype=np.float64).reshape(-1, 3),
-                 c.seen, max(c.expected, c.seen))
+                 c.seen, max(c.expected, c.seen), (c.track_id,))
 
 
 def _combine(keep: Track, other: Track, cfg: RegistrationConfig) -> Track:
@@ -733,7 +825,8 @@ def _combine(keep: Track, other: Track, cfg: RegistrationConfig) -> Track:
     seen = int(uniq.size)
     expected = max(keep.expected_count, other.expected_count, seen)
     return Track(keep.track_id, points, points.mean(axis=0), uniq.astype(np.int64),
-                 mean_cents, seen, expected)
+                 mean_cents, seen, expected,
+                 tuple(sorted({*keep.member_ids, *other.member_ids})))
 
 
 def _merge_duplicates(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:

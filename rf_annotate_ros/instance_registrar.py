@@ -146,7 +146,8 @@ class InstanceRegistrarNode(Node):
         self.tracks_time = time.monotonic()
         self.tracks_published_at = self.frames
         self.worker.submit((self.frames, self.last_stamp_ns, registrar.candidate_count),
-                           final_tracks, registrar.established(), registrar.config)
+                           final_tracks, registrar.established(), registrar.config,
+                           registrar.joints())
 
     def _publish_finished_tracks(self) -> None:
         try:

@@ -40,6 +40,11 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar=('X', 'Y', 'Z'),
                         help="the antenna's boresight in its own frame (default +x, REP 103; "
                              '0 0 0: unknown, taken to aim at the scene)')
+    parser.add_argument('--join-pieces', action='store_true',
+                        help='merge tracks whose segments meet on one smooth convex surface in '
+                             'most views where both are seen (pieces of a printed object cut '
+                             'by the segmenter; also joins objects standing flush: see '
+                             'docs/segmentation.md)')
     parser.add_argument('--min-confidence', type=float, default=0.0, metavar='C',
                         help='leave tags and tracks unmatched where the assignment confidence is '
                              'below C (0-1; default 0 keeps every assignment)')
@@ -82,9 +87,11 @@ def _config(args: argparse.Namespace) -> Any:
     options = key_values(args.segmenter_option, '--segmenter-option')
     if args.model is not None:
         options['model'] = str(args.model)
+    from rf_annotate_core.registration import RegistrationConfig
     from rf_annotate_core.segmentation import DEFAULT_SEGMENTER
 
     return PipelineConfig(segmenter=args.segmenter or DEFAULT_SEGMENTER,
+                          registration=RegistrationConfig(join_pieces=args.join_pieces),
                           segmenter_options=options,
                           matcher=args.matcher,
                           matcher_options=key_values(args.matcher_option, '--matcher-option'),

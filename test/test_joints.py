@@ -1,0 +1,143 @@
+"""Joints between segments of one frame (rf_annotate_core.joints) and the merge of tracks that
+are joined in most views (registration.join_pieces), on depth images with known geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from rf_annotate_core.joints import frame_joints
+from rf_annotate_core.registration import RegistrationConfig, Track, final_tracks, join_pieces
+from rf_annotate_core.types import CameraIntrinsics
+
+W, H = 160, 120
+K = CameraIntrinsics(fx=150.0, fy=150.0, cx=W / 2, cy=H / 2, width=W, height=H)
+
+
+def depth_of(surface) -> NDArray[np.float32]:
+    """Depth of the surface z = surface(x) seen by the camera (ray-marched per column: x/z
+    of a column's ray is fixed, so solve x = u' z on the surface by fixed-point steps)."""
+    u = (np.arange(W) - K.cx) / K.fx
+    z = np.full(W, 0.6)
+    for _ in range(60):
+        z = surface(u * z)
+    return np.repeat(z[None, :].astype(np.float32), H, axis=0)
+
+
+def halves() -> NDArray[np.int32]:
+    labels = np.ones((H, W), dtype=np.int32)
+    labels[:, W // 2:] = 2
+    return labels
+
+
+@pytest.mark.parametrize(('surface', 'joined'), [
+    (lambda x: 0.6 + 0.0 * x, True),                        # one flat face, cut by print
+    (lambda x: 0.6 + 0.5 * np.abs(x), True),                # a convex edge (the box's corner)
+    (lambda x: 0.6 - 0.5 * np.abs(x), False),               # a concave crease (box beside box)
+    (lambda x: np.where(x < 0, 0.55, 0.62), False),         # a step in depth (one in front)
+], ids=['flat', 'convex-edge', 'concave-crease', 'depth-step'])
+def test_two_segments_are_joined_on_a_smooth_convex_surface_only(surface, joined):
+    z = depth_of(surface)
+    got = frame_joints(z, K, halves())
+    assert got == ([(1, 2)] if joined else [])
+
+
+def test_a_border_without_depth_is_no_joint_and_background_meets_nothing():
+    z = depth_of(lambda x: 0.6 + 0.0 * x)
+    z[:, W // 2 - 6:W // 2 + 6] = 0.0  # a hole along the border
+    assert frame_joints(z, K, halves()) == []
+    labels = halves()
+    labels[:, :W // 2] = 0
+    assert frame_joints(depth_of(lambda x: 0.6 + 0.0 * x), K, labels) == []
+
+
+def track(track_id: int, frames: range, x: float) -> Track:
+    pts = np.array([[x, 0.0, 0.0], [x + 0.01, 0.0, 0.0], [x, 0.01, 0.0]])
+    idx = np.asarray(frames, dtype=np.int64)
+    return Track(track_id, pts, pts.mean(axis=0), idx, np.zeros((idx.size, 3)), idx.size,
+                 idx.size, (track_id,))
+
+
+@pytest.mark.parametrize(('joined_frames', 'merged'), [(6, True), (5, True), (4, False)])
+def test_tracks_joined_in_half_the_frames_where_both_are_seen_are_merged(joined_frames,
+                                                                         merged):
+    a, b = track(1, range(20), 0.0), track(2, range(10, 20), 0.5)
+    joints = {(1, 2): frozenset(range(10, 10 + joined_frames))}
+    out = join_pieces([a, b], joints, RegistrationConfig())
+    assert len(out) == (1 if merged else 2)
+    if merged:
+        assert out[0].track_id == 1  # the most seen piece's id
+        assert out[0].member_ids == (1, 2)
+        assert out[0].seen_count == 20
+
+
+def test_a_chain_of_joined_pieces_becomes_one_track_and_members_carry_the_evidence():
+    a, b, c = track(1, range(10), 0.0), track(2, range(10), 0.5), track(3, range(10), 1.0)
+    joints = {(1, 2): frozenset(range(10)), (2, 3): frozenset(range(8))}
+    out = join_pieces([a, b, c], joints, RegistrationConfig())
+    assert [t.member_ids for t in out] == [(1, 2, 3)]
+    # evidence between members counts for the merged track: a fourth piece joined to 3 only
+    d = track(4, range(10), 1.5)
+    out = join_pieces([out[0], d], {(3, 4): frozenset(range(10))}, RegistrationConfig())
+    assert len(out) == 1
+
+
+def test_too_few_frames_together_no_evidence_or_join_pieces_off_merge_nothing():
+    a, b = track(1, range(2), 0.0), track(2, range(2), 0.5)
+    assert len(join_pieces([a, b], {(1, 2): frozenset({0, 1})}, RegistrationConfig())) == 2
+    a, b = track(1, range(10), 0.0), track(2, range(10), 5.0)
+    joints = {(1, 2): frozenset(range(10))}
+    on = RegistrationConfig(join_pieces=True)
+    assert len(final_tracks([a, b], on, joints)) == 1
+    assert len(final_tracks([a, b], RegistrationConfig(), joints)) == 2  # off by default
+    assert len(final_tracks([a, b], on)) == 2  # no evidence
+
+
+def test_join_pieces_registers_each_printed_object_of_a_textured_scene_as_one_track(tmp_path):
+    """A free textured scene (seed 5, 40 frames, 320x240, 3 printed objects): the classical
+    segmenter cuts objects along their print, so without joins 5 tracks hold 2 of the 3
+    objects whole; with ``join_pieces`` 3 tracks hold all 3 (instance recall 1), and the mask
+    F does not drop."""
+    from rf_annotate_core import evaluation as ev
+    from rf_annotate_core.annotate import AnnotateOptions, annotate_bag
+    from rf_annotate_core.pipeline import PipelineConfig
+    from rf_annotate_core.simulation import SceneConfig, write_recording
+
+    bag = tmp_path / 'printed'
+    write_recording(SceneConfig(clutter='free', seed=5, n_frames=40, width=320, height=240,
+                                n_objects=3), bag, progress=False)
+    scores = {}
+    for join in (False, True):
+        out = tmp_path / f'out-{join}'
+        summary = annotate_bag(bag, out, PipelineConfig(
+            registration=RegistrationConfig(join_pieces=join)),
+            AnnotateOptions(progress=False, overlays=False, report=False))
+        scene = ev.evaluate_scene(out, ev.find_ground_truth(bag), bag=bag)
+        scores[join] = (summary.tracks, scene.instance_recall, scene.mask.f)
+    assert scores[True][0] < scores[False][0]
+    assert scores[False][1] < 1.0
+    assert scores[True][1] == 1.0
+    assert scores[True][2] >= scores[False][2] - 0.005
+
+
+def test_the_join_pieces_option_reaches_the_registration():
+    from rf_annotate_core.cli import build_parser
+    from rf_annotate_core.commands.annotate import pipeline_settings
+
+    for command in ('annotate', 'batch'):
+        dest = ['--out', 'o'] if command == 'annotate' else ['--out-root', 'o']
+        for flag, want in (([], False), (['--join-pieces'], True)):
+            args = build_parser().parse_args([command, 'bag', *dest, *flag])
+            config, _options = pipeline_settings(args, progress=False)
+            assert config.registration.join_pieces is want
+
+
+def test_a_tall_frame_is_judged_as_its_decimated_self():
+    z = depth_of(lambda x: 0.6 - 0.5 * np.abs(x))  # concave at 120 rows
+    big = np.kron(z, np.ones((4, 4), dtype=np.float32))
+    labels = np.kron(halves(), np.ones((4, 4), dtype=np.int32))
+    k4 = CameraIntrinsics(fx=600.0, fy=600.0, cx=2 * W, cy=2 * H, width=4 * W, height=4 * H)
+    assert frame_joints(big, k4, labels) == []
+    flat = np.kron(depth_of(lambda x: 0.6 + 0.0 * x), np.ones((4, 4), dtype=np.float32))
+    assert frame_joints(flat, k4, labels) == [(1, 2)]
