@@ -27,7 +27,8 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
     by ``annotate`` and ``batch``; :func:`pipeline_settings` reads them back."""
     parser.add_argument('--labels', type=Path, help='label map: JSON/YAML {EPC or prefix: class}')
     parser.add_argument('--segmenter', default=None,
-                        help='segmenter name (default: the pipeline default; classical, onnx)')
+                        help='segmenter name (default: the pipeline default; classical, surface, '
+                             'onnx)')
     parser.add_argument('--model', type=Path, help='ONNX model for --segmenter onnx')
     parser.add_argument('--segmenter-option', action='append', default=[], metavar='KEY=VALUE',
                         help='segmenter option, repeatable (e.g. providers=cuda, output=labels)')

@@ -38,9 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='Ray cluster to join (auto: the running one; HOST:PORT); default: '
                              'start a local one for this batch')
     parser.add_argument('--jobs', type=int, default=None,
-                        help='recordings at once: local worker processes, or the cores of a '
-                             'local Ray cluster divided by --cpus-per-task (default: the '
-                             'cores available)')
+                        help='recordings at once: local worker processes, or tasks of a Ray '
+                             'cluster started for the batch (it gets JOBS x --cpus-per-task '
+                             'cores); default: the cores available')
     parser.add_argument('--retries', type=int, default=2,
                         help='further attempts for a recording whose task crashed or whose '
                              'worker died (default 2; an unreadable recording is not retried)')
