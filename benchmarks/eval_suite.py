@@ -55,7 +55,7 @@ def simulate(bag: Path, kw: dict[str, Any]) -> None:
 
 def annotate(bag: Path, out_root: Path, matchers: list[str],
              segmenter_options: dict[str, object] | None = None,
-             segmenter: str | None = None, join_pieces: bool = False) -> dict[str, float]:
+             segmenter: str | None = None, join_pieces: bool = True) -> dict[str, float]:
     """Register once, match with every matcher, write one output per matcher."""
     from rf_annotate_core.annotate import AnnotateOptions, write_output
     from rf_annotate_core.bagio import Recording
@@ -95,8 +95,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--plain', action='store_true',
                    help='plain scenes (flat-coloured cuboids and cylinders) instead of textured')
     p.add_argument('--segmenter', default=None, help='segmenter name (default: the default)')
-    p.add_argument('--join-pieces', action='store_true',
-                   help='merge tracks joined on one smooth convex surface in most views')
+    p.add_argument('--join-pieces', action=argparse.BooleanOptionalAction, default=True,
+                   help='merge untagged pieces joined on one smooth convex surface in most '
+                        'views (default: on, as annotate)')
     p.add_argument('--segmenter-option', action='append', default=[], metavar='KEY=VALUE',
                    help='segmenter option, repeatable (e.g. max_rows=240)')
     args = p.parse_args(argv)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import array
 import importlib
 import struct
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -568,8 +568,10 @@ def frame_labels_and_instances(msg: Any, topic: str = '/rf_annotate/frame_instan
 
 
 def tracks_msg(tracks: Sequence[Track], *, stamp_ns: int, world_frame: str, frames: int,
-               candidates: int, factory: MessageFactory) -> Any:
-    """rf_annotate_msgs/TrackArray of the registrar's current tracks (exact float64 clouds)."""
+               candidates: int, factory: MessageFactory,
+               joined: Mapping[tuple[int, int], int] | None = None) -> Any:
+    """rf_annotate_msgs/TrackArray of the registrar's current tracks (exact float64 clouds)
+    and which of them were joined in how many frames (``joined``, as triples)."""
     track_cls = factory('rf_annotate_msgs/msg/Track')
     items = [track_cls(track_id=int(t.track_id), centroid=_point_msg(t.centroid, factory),
                        point_count=len(t.points), seen_count=int(t.seen_count),
@@ -577,8 +579,23 @@ def tracks_msg(tracks: Sequence[Track], *, stamp_ns: int, world_frame: str, fram
                        frame_indices=np.asarray(t.frame_indices, dtype=np.uint32),
                        frame_centroids=_cloud(t.frame_centroids), points=_cloud(t.points))
              for t in tracks]
+    triples = [v for (a, b), n in sorted((joined or {}).items()) for v in (a, b, n)]
     return factory(TRACK_ARRAY)(header=make_header(stamp_ns, world_frame, factory),
-                                frames=int(frames), candidates=int(candidates), tracks=items)
+                                frames=int(frames), candidates=int(candidates), tracks=items,
+                                joined=np.asarray(triples, dtype=np.uint32))
+
+
+def joined_from_msg(msg: Any, topic: str = '/rf_annotate/tracks') -> dict[tuple[int, int], int]:
+    """The ``joined`` triples of an rf_annotate_msgs/TrackArray as track id pair -> frames.
+
+    Raises:
+        MessageError: Their count is not a multiple of 3.
+    """
+    flat = np.asarray(getattr(msg, 'joined', ()), dtype=np.int64).ravel()
+    if flat.size % 3:
+        msg_ = f'{topic}: joined holds {flat.size} numbers, not triples (track_a, track_b, frames)'
+        raise MessageError(msg_)
+    return {(int(min(a, b)), int(max(a, b))): int(n) for a, b, n in flat.reshape(-1, 3)}
 
 
 def tracks_from_msg(msg: Any, topic: str = '/rf_annotate/tracks') -> list[Track]:

@@ -36,6 +36,8 @@ from rf_annotate_core.registration import (
     RegistrationConfig,
     Track,
     cap_points,
+    join_pieces,
+    joined_counts,
 )
 from rf_annotate_core.reprojection import Reprojector, paint_labels
 from rf_annotate_core.segmentation import DEFAULT_SEGMENTER, Segmenter, make_segmenter
@@ -193,7 +195,8 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
                 frame_stamps_ns: NDArray[np.int64], antenna_positions: FloatArray, *,
                 matcher: str | Matcher | None = None,
                 timings: dict[str, float] | None = None,
-                antenna_axes: FloatArray | None = None) -> SceneResult:
+                antenna_axes: FloatArray | None = None,
+                joined: Mapping[tuple[int, int], int] | None = None) -> SceneResult:
     """Spatial profiles (III-B) and the matching (III-C) of one scene, without the per-frame
     reprojection (``frame_tracks`` is empty).
 
@@ -210,6 +213,10 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
         timings: Seconds to add the time of the profiles and of the matching to.
         antenna_axes: (F, 3) antenna boresight in the world at each frame, if known (see
             :meth:`SceneAnnotator.antenna_axes`).
+        joined: Track id pair -> frames where their segments were joined
+            (:func:`~rf_annotate_core.registration.joined_counts`); with
+            ``registration.join_pieces``, pieces are merged after this matching (never two
+            tagged tracks) and the merged tracks matched again.
     """
     given: Matcher | None = None
     if isinstance(matcher, str) or matcher is None:
@@ -218,21 +225,32 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
         name, given = matcher.name, matcher
     options = dict(config.matcher_options) if name == config.matcher else {}
     chosen = given if given is not None else configured_matcher(name, options)
-    t0 = time.perf_counter()
     tracks = tuple(tracks)
     epcs = tuple(reads.epcs)
-    inputs = build_match_inputs(tracks=list(tracks), reads=reads, epcs=list(epcs),
-                                frame_stamps_ns=frame_stamps_ns,
-                                antenna_positions=antenna_positions, config=config.profiles,
-                                antenna_axes=antenna_axes)
-    t1 = time.perf_counter()
-    match = drop_uncertain(match_informative(chosen, inputs, config.match),
-                           config.match.min_confidence)
+
+    def solve(candidates: tuple[Track, ...]) -> tuple[MatchResult, MatchResult]:
+        """The matching of ``candidates``, before and after dropping uncertain pairs."""
+        t0 = time.perf_counter()
+        inputs = build_match_inputs(tracks=list(candidates), reads=reads, epcs=list(epcs),
+                                    frame_stamps_ns=frame_stamps_ns,
+                                    antenna_positions=antenna_positions,
+                                    config=config.profiles, antenna_axes=antenna_axes)
+        t1 = time.perf_counter()
+        found = match_informative(chosen, inputs, config.match)
+        if timings is not None:
+            timings['profiles'] = timings.get('profiles', 0.0) + t1 - t0
+            timings['matching'] = timings.get('matching', 0.0) + time.perf_counter() - t1
+        return found, drop_uncertain(found, config.match.min_confidence)
+
+    every, match = solve(tracks)
+    if joined and config.registration.join_pieces:
+        # a track that took a tag, however uncertain, holds a tagged object: never joined
+        tagged = {tracks[a.track_index].track_id for a in every.pairs}
+        merged = tuple(join_pieces(tracks, joined, config.registration, tagged))
+        if len(merged) < len(tracks):
+            tracks, (_every, match) = merged, solve(merged)
     epc_of_track = {tracks[a.track_index].track_id: epcs[a.tag_index] for a in match.pairs}
     conf = {tracks[a.track_index].track_id: float(a.confidence) for a in match.pairs}
-    if timings is not None:
-        timings['profiles'] = timings.get('profiles', 0.0) + t1 - t0
-        timings['matching'] = timings.get('matching', 0.0) + time.perf_counter() - t1
     return SceneResult(tracks, epcs, match, epc_of_track, conf, (), name, options)
 
 
@@ -320,7 +338,8 @@ class SceneAnnotator:
         return np.asarray(rot @ (bore / np.linalg.norm(bore)), dtype=np.float64)
 
     def solve(self, matcher: str | None = None,
-              tracks: Sequence[Track] | None = None, *, reproject: bool = True) -> SceneResult:
+              tracks: Sequence[Track] | None = None, *, reproject: bool = True,
+              joined: Mapping[tuple[int, int], int] | None = None) -> SceneResult:
         """Tracks, matching and per-frame track maps from everything added so far.
 
         Args:
@@ -330,18 +349,26 @@ class SceneAnnotator:
                 node receives them from the registrar node).
             reproject: Map every frame's instances to the tracks (``frame_tracks``); without,
                 ``frame_tracks`` is empty (a live solve labels each frame as it comes).
+            joined: With ``tracks``: which of them were joined in how many frames (the ROS
+                registrar sends it beside them); with this annotator's own registrar it comes
+                from there.
         """
         t0 = time.perf_counter()
-        tracks = tuple(self.registrar.tracks() if tracks is None else tracks)
+        if tracks is None:
+            tracks = self.registrar.tracks()
+            if self.config.registration.join_pieces:
+                joined = joined_counts(tracks, self.registrar.joints())
+        tracks = tuple(tracks)
         self.timings['profiles'] += time.perf_counter() - t0  # the final merges, as before
         stamps, antenna = self.frame_geometry()
         result = match_scene(self.config, tracks, self.reads, stamps, antenna,
                              matcher=self._matcher if matcher is None else matcher,
-                             timings=self.timings, antenna_axes=self.antenna_axes())
+                             timings=self.timings, antenna_axes=self.antenna_axes(),
+                             joined=joined)
         if not reproject:
             return result
         t1 = time.perf_counter()
-        reprojector = self.reprojector(tracks)
+        reprojector = self.reprojector(result.tracks)
         frame_tracks = tuple(reprojector.assign(list(r.instances)) for r in self.records)
         self.timings['reprojection'] += time.perf_counter() - t1
         return dataclasses.replace(result, frame_tracks=frame_tracks)

@@ -30,6 +30,7 @@ candidate.
 
 from __future__ import annotations
 
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TypeAlias
 
@@ -146,12 +147,12 @@ class RegistrationConfig:
             than it is dropped as several objects segmented as one, unless the most seen part
             covers at least this share of its points: then it is that object seen again after
             it was lost, and the parts are merged into it.
-        join_pieces: Merge final candidates whose segments meet on one smooth convex surface
-            (:mod:`rf_annotate_core.joints`) in at least ``join_min_share`` of the frames
-            where both were seen, and in at least ``join_min_together`` frames: pieces of one
-            object that the segmenter cut apart (along printed artwork) in every view. Off by
-            default: it also joins two objects standing flush (coplanar faces), which
-            geometry cannot tell from one printed face (docs/segmentation.md has figures).
+        join_pieces: After the first matching, merge tracks whose segments meet on one smooth
+            convex surface (:mod:`rf_annotate_core.joints`) in at least ``join_min_share`` of
+            the frames where both were seen, and in at least ``join_min_together`` frames:
+            pieces of one object that the segmenter cut apart (along printed artwork) in
+            every view; never two that both carry a tag (two boxes standing flush look like
+            one printed face), then match again (:func:`join_pieces`).
         join_min_share: With ``join_pieces``: the share of the frames where two final
             candidates were both seen in which their segments must be joined to merge them.
         join_min_together: With ``join_pieces``: the frames two final candidates must have
@@ -192,7 +193,7 @@ class RegistrationConfig:
     beside_together: float = 0.5
     beside_seen: float = 0.5
     restart_share: float = 0.5
-    join_pieces: bool = False
+    join_pieces: bool = True
     join_min_share: float = 0.5
     join_min_together: int = 3
     drop_after_frames: int = 30
@@ -558,7 +559,7 @@ class InstanceRegistrar:
 
         Does not change the registrar: more frames may be added and the tracks read again.
         """
-        return final_tracks(self.established(), self.config, self.joints())
+        return final_tracks(self.established(), self.config)
 
     def established(self) -> list[Track]:
         """Copies of the candidates that survive pruning now, before the merges of
@@ -728,17 +729,13 @@ Joints: TypeAlias = dict[tuple[int, int], frozenset[int]]
 (:func:`rf_annotate_core.joints.frame_joints`)."""
 
 
-def final_tracks(established: list[Track], config: RegistrationConfig,
-                 joints: Joints | None = None) -> list[Track]:
+def final_tracks(established: list[Track], config: RegistrationConfig) -> list[Track]:
     """The final instance list X from the established candidates: pieces, copies and
-    restarts of one object merged (with ``joints``, also pieces joined in most views where
-    both are seen; see ``RegistrationConfig.join_pieces``), sorted by ``track_id``."""
+    restarts of one object merged, sorted by ``track_id``."""
     kept = _merge_duplicates(list(established), config)
     kept = _resolve_parts(kept, config)
     kept = _merge_handovers(kept, config)
     kept = _merge_enclosed(kept, config)
-    if joints and config.join_pieces:
-        kept = join_pieces(kept, joints, config)
     return sorted(kept, key=lambda t: t.track_id)
 
 
@@ -750,11 +747,35 @@ def _joined_frames(a: Track, b: Track, joints: Joints) -> int:
     return len(frames)
 
 
-def join_pieces(tracks: list[Track], joints: Joints, cfg: RegistrationConfig) -> list[Track]:
+def joined_counts(tracks: Sequence[Track], joints: Joints) -> dict[tuple[int, int], int]:
+    """Track id pair (a < b) -> the frames where their segments were joined (their candidates'
+    ``joints``, through ``Track.members``); pairs never joined are left out."""
+    out: dict[tuple[int, int], int] = {}
+    for i, a in enumerate(tracks):
+        for b in tracks[i + 1:]:
+            n = _joined_frames(a, b, joints)
+            if n:
+                out[(min(a.track_id, b.track_id), max(a.track_id, b.track_id))] = n
+    return out
+
+
+def tracks_and_joints(established: list[Track], config: RegistrationConfig,
+                      joints: Joints) -> tuple[list[Track], dict[tuple[int, int], int]]:
+    """:func:`final_tracks` and, with ``config.join_pieces``, their :func:`joined_counts`
+    (what the ROS registrar publishes; a plain function, so that it runs in a worker)."""
+    tracks = final_tracks(established, config)
+    return tracks, joined_counts(tracks, joints) if config.join_pieces else {}
+
+
+def join_pieces(tracks: Sequence[Track], joined: Mapping[tuple[int, int], int],
+                cfg: RegistrationConfig, tagged: Collection[int] = ()) -> list[Track]:
     """Merge the tracks whose segments were joined in at least ``join_min_share`` of the
-    frames where both were seen (and in ``join_min_together`` frames or more); a group of
-    such pieces becomes one track, under the id of its most seen piece."""
+    frames where both were seen (and in ``join_min_together`` frames or more), never two
+    groups that both hold a track of ``tagged``: a tag on each says they are two objects
+    (two boxes standing flush look like one printed face). A group becomes one track under the
+    id of its tagged track, else of its most seen one; sorted by ``track_id``."""
     parent = list(range(len(tracks)))
+    has_tag = [t.track_id in tagged for t in tracks]
 
     def root(i: int) -> int:
         while parent[i] != i:
@@ -762,25 +783,30 @@ def join_pieces(tracks: list[Track], joints: Joints, cfg: RegistrationConfig) ->
             i = parent[i]
         return i
 
+    pairs = []
     for i, a in enumerate(tracks):
         for j in range(i + 1, len(tracks)):
             b = tracks[j]
+            n = joined.get((min(a.track_id, b.track_id), max(a.track_id, b.track_id)), 0)
             together = np.intersect1d(a.frame_indices, b.frame_indices).size
-            if together < max(1, cfg.join_min_together):
-                continue
-            if _joined_frames(a, b, joints) >= cfg.join_min_share * together:
-                parent[root(j)] = root(i)
+            if together >= max(1, cfg.join_min_together) and n >= cfg.join_min_share * together:
+                pairs.append((n / together, i, j))
+    for _share, i, j in sorted(pairs, reverse=True):  # the surest joints first
+        ri, rj = root(i), root(j)
+        if ri != rj and not (has_tag[ri] and has_tag[rj]):
+            parent[rj] = ri
+            has_tag[ri] = has_tag[ri] or has_tag[rj]
     groups: dict[int, list[Track]] = {}
     for i, t in enumerate(tracks):
         groups.setdefault(root(i), []).append(t)
     out = []
     for group in groups.values():
-        group.sort(key=lambda t: -t.seen_count)
+        group.sort(key=lambda t: (t.track_id not in tagged, -t.seen_count))
         merged = group[0]
         for other in group[1:]:
             merged = _combine(merged, other, cfg)
         out.append(merged)
-    return out
+    return sorted(out, key=lambda t: t.track_id)
 
 
 def _as_points(a: NDArray[np.floating], name: str) -> FloatArray:

@@ -20,7 +20,7 @@ from rclpy.node import Node
 from rf_annotate_core import conversions as cv
 from rf_annotate_core.errors import ConfigError, MessageError, WorkerError
 from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator
-from rf_annotate_core.registration import final_tracks
+from rf_annotate_core.registration import tracks_and_joints
 from rf_annotate_ros import qos
 from rf_annotate_ros._node_utils import (
     BackgroundWorker,
@@ -135,8 +135,9 @@ class InstanceRegistrarNode(Node):
     def _publish_tracks_if_due(self) -> None:
         """Publish the tracks that the worker finished; start the next ones when due.
 
-        The merges of :func:`final_tracks` take 15-20 ms at 640x480 and grow with the scene:
-        in the frame callback they would hold up the next frame's instances.
+        The merges of :func:`~rf_annotate_core.registration.final_tracks` take 15-20 ms at
+        640x480 and grow with the scene: in the frame callback they would hold up the next
+        frame's instances.
         """
         self._publish_finished_tracks()
         if self.worker.busy or self.frames == self.tracks_published_at or \
@@ -146,7 +147,7 @@ class InstanceRegistrarNode(Node):
         self.tracks_time = time.monotonic()
         self.tracks_published_at = self.frames
         self.worker.submit((self.frames, self.last_stamp_ns, registrar.candidate_count),
-                           final_tracks, registrar.established(), registrar.config,
+                           tracks_and_joints, registrar.established(), registrar.config,
                            registrar.joints())
 
     def _publish_finished_tracks(self) -> None:
@@ -158,10 +159,10 @@ class InstanceRegistrarNode(Node):
             return
         if done is None:
             return
-        (frames, stamp_ns, candidates), tracks = done
+        (frames, stamp_ns, candidates), (tracks, joined) = done
         self.pub_tracks.publish(cv.tracks_msg(
             tracks, stamp_ns=stamp_ns, world_frame=self.world_frame, frames=frames,
-            candidates=candidates, factory=self.factory))
+            candidates=candidates, factory=self.factory, joined=joined))
 
     def close(self) -> None:
         """Stop the worker; log what was registered and dropped."""

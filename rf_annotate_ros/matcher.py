@@ -164,6 +164,7 @@ class MatcherNode(Node):
     def _new_scene(self) -> None:
         self.annotator = SceneAnnotator(self.pipeline)
         self.latest_tracks: list[Track] = []
+        self.latest_joined: dict[tuple[int, int], int] = {}
         self.track_frames = 0
         self.frames: list[_Frame] = []
         self.result: SceneResult | None = None
@@ -186,10 +187,12 @@ class MatcherNode(Node):
 
     def _on_tracks(self, msg: Any) -> None:
         try:
-            self.latest_tracks = cv.tracks_from_msg(msg, self.cfg.tracks_topic)
+            tracks = cv.tracks_from_msg(msg, self.cfg.tracks_topic)
+            joined = cv.joined_from_msg(msg, self.cfg.tracks_topic)
         except MessageError as err:
             self.drops.drop(self.cfg.tracks_topic, cv.stamp_to_ns(msg.header.stamp), str(err))
             return
+        self.latest_tracks, self.latest_joined = tracks, joined
         self.track_frames = int(msg.frames)
         self.world_frame = str(msg.header.frame_id)
 
@@ -266,7 +269,7 @@ class MatcherNode(Node):
                 f'finalising while the tracks cover {self.track_frames} frames and '
                 f'{len(self.frames)} frame instances arrived: the result can differ from the '
                 'offline one')
-        self.result = self.annotator.solve(tracks=self.latest_tracks)
+        self.result = self.annotator.solve(tracks=self.latest_tracks, joined=self.latest_joined)
         self.solved_frames = len(self.frames)
         msg = self._assignments_msg(self.result, final)
         self.pub_assignments.publish(msg)
@@ -278,7 +281,8 @@ class MatcherNode(Node):
         if not due or self.worker.busy:
             return  # one at a time; the next frame (or the timer) asks again
         stamps, antenna = self.annotator.frame_geometry()
-        solve = functools.partial(match_scene, antenna_axes=self.annotator.antenna_axes())
+        solve = functools.partial(match_scene, antenna_axes=self.annotator.antenna_axes(),
+                                  joined=self.latest_joined)
         self.worker.submit(len(self.frames), solve, self.pipeline, self.latest_tracks,
                            self.annotator.reads, stamps, antenna)
 

@@ -8,7 +8,7 @@ import pytest
 from numpy.typing import NDArray
 
 from rf_annotate_core.joints import frame_joints
-from rf_annotate_core.registration import RegistrationConfig, Track, final_tracks, join_pieces
+from rf_annotate_core.registration import RegistrationConfig, Track, join_pieces, joined_counts
 from rf_annotate_core.types import CameraIntrinsics
 
 W, H = 160, 120
@@ -52,19 +52,18 @@ def test_a_border_without_depth_is_no_joint_and_background_meets_nothing():
     assert frame_joints(depth_of(lambda x: 0.6 + 0.0 * x), K, labels) == []
 
 
-def track(track_id: int, frames: range, x: float) -> Track:
+def track(track_id: int, frames: range, x: float, members: tuple[int, ...] = ()) -> Track:
     pts = np.array([[x, 0.0, 0.0], [x + 0.01, 0.0, 0.0], [x, 0.01, 0.0]])
     idx = np.asarray(frames, dtype=np.int64)
     return Track(track_id, pts, pts.mean(axis=0), idx, np.zeros((idx.size, 3)), idx.size,
-                 idx.size, (track_id,))
+                 idx.size, members or (track_id,))
 
 
 @pytest.mark.parametrize(('joined_frames', 'merged'), [(6, True), (5, True), (4, False)])
 def test_tracks_joined_in_half_the_frames_where_both_are_seen_are_merged(joined_frames,
                                                                          merged):
     a, b = track(1, range(20), 0.0), track(2, range(10, 20), 0.5)
-    joints = {(1, 2): frozenset(range(10, 10 + joined_frames))}
-    out = join_pieces([a, b], joints, RegistrationConfig())
+    out = join_pieces([a, b], {(1, 2): joined_frames}, RegistrationConfig())
     assert len(out) == (1 if merged else 2)
     if merged:
         assert out[0].track_id == 1  # the most seen piece's id
@@ -72,26 +71,38 @@ def test_tracks_joined_in_half_the_frames_where_both_are_seen_are_merged(joined_
         assert out[0].seen_count == 20
 
 
-def test_a_chain_of_joined_pieces_becomes_one_track_and_members_carry_the_evidence():
+def test_two_tagged_tracks_are_never_joined_and_a_piece_takes_its_tagged_neighbours_id():
+    """Flush boxes look like one printed face: a tag on each keeps them apart; an untagged
+    piece joins the tagged one, under the tagged one's id even when seen more often."""
+    a, b, c = track(1, range(10), 0.0), track(2, range(10), 0.5), track(3, range(12), 1.0)
+    joined = {(1, 2): 10, (2, 3): 10}
+    out = join_pieces([a, b, c], joined, RegistrationConfig(), tagged={1, 3})
+    assert [t.track_id for t in out] in ([1, 3], [3, 1])
+    assert {t.track_id: t.member_ids for t in out} in ({1: (1, 2), 3: (3,)},
+                                                       {1: (1,), 3: (2, 3)})
+    out = join_pieces([a, c], {(1, 3): 10}, RegistrationConfig(), tagged={1})
+    assert [(t.track_id, t.member_ids) for t in out] == [(1, (1, 3))]
+    assert len(join_pieces([a, c], {(1, 3): 10}, RegistrationConfig(), tagged={1, 3})) == 2
+
+
+def test_joined_counts_follow_the_candidates_merged_into_a_track():
+    a = track(1, range(10), 0.0, members=(1, 4))
+    b = track(2, range(10), 0.5)
+    c = track(3, range(10), 1.0)
+    joints = {(2, 4): frozenset({1, 2, 3}), (1, 2): frozenset({3, 5}),
+              (3, 9): frozenset({1})}
+    assert joined_counts([a, b, c], joints) == {(1, 2): 4}
+
+
+def test_a_chain_of_joined_pieces_becomes_one_track():
     a, b, c = track(1, range(10), 0.0), track(2, range(10), 0.5), track(3, range(10), 1.0)
-    joints = {(1, 2): frozenset(range(10)), (2, 3): frozenset(range(8))}
-    out = join_pieces([a, b, c], joints, RegistrationConfig())
+    out = join_pieces([a, b, c], {(1, 2): 10, (2, 3): 8}, RegistrationConfig())
     assert [t.member_ids for t in out] == [(1, 2, 3)]
-    # evidence between members counts for the merged track: a fourth piece joined to 3 only
-    d = track(4, range(10), 1.5)
-    out = join_pieces([out[0], d], {(3, 4): frozenset(range(10))}, RegistrationConfig())
-    assert len(out) == 1
 
 
-def test_too_few_frames_together_no_evidence_or_join_pieces_off_merge_nothing():
+def test_too_few_frames_together_merge_nothing():
     a, b = track(1, range(2), 0.0), track(2, range(2), 0.5)
-    assert len(join_pieces([a, b], {(1, 2): frozenset({0, 1})}, RegistrationConfig())) == 2
-    a, b = track(1, range(10), 0.0), track(2, range(10), 5.0)
-    joints = {(1, 2): frozenset(range(10))}
-    on = RegistrationConfig(join_pieces=True)
-    assert len(final_tracks([a, b], on, joints)) == 1
-    assert len(final_tracks([a, b], RegistrationConfig(), joints)) == 2  # off by default
-    assert len(final_tracks([a, b], on)) == 2  # no evidence
+    assert len(join_pieces([a, b], {(1, 2): 2}, RegistrationConfig())) == 2
 
 
 def test_join_pieces_registers_each_printed_object_of_a_textured_scene_as_one_track(tmp_path):
@@ -127,7 +138,7 @@ def test_the_join_pieces_option_reaches_the_registration():
 
     for command in ('annotate', 'batch'):
         dest = ['--out', 'o'] if command == 'annotate' else ['--out-root', 'o']
-        for flag, want in (([], False), (['--join-pieces'], True)):
+        for flag, want in (([], True), (['--no-join-pieces'], False), (['--join-pieces'], True)):
             args = build_parser().parse_args([command, 'bag', *dest, *flag])
             config, _options = pipeline_settings(args, progress=False)
             assert config.registration.join_pieces is want

@@ -924,6 +924,7 @@ def _round_trip(store, msg, name):
 
 
 def test_frame_instances_and_tracks_round_trip_exactly_through_cdr(store):
+    from rf_annotate_core.errors import MessageError
     from rf_annotate_core.registration import FrameInstance, Track
     from rf_annotate_core.types import RGBDFrame
 
@@ -955,9 +956,13 @@ def test_frame_instances_and_tracks_round_trip_exactly_through_cdr(store):
     tracks = [Track(k, rng.normal(size=(50, 3)), rng.normal(size=3), np.array([0, 2, 5]),
                     rng.normal(size=(3, 3)), 3, 4) for k in (1, 5)]
     msg = cv.tracks_msg(tracks, stamp_ns=T0, world_frame=WORLD, frames=6, candidates=3,
-                        factory=f)
+                        factory=f, joined={(1, 5): 3})
     back = _round_trip(store, msg, cv.TRACK_ARRAY)
     assert (back.frames, back.candidates, back.header.frame_id) == (6, 3, WORLD)
+    assert cv.joined_from_msg(back) == {(1, 5): 3}
+    back.joined = np.array([1, 5], dtype=np.uint32)
+    with pytest.raises(MessageError, match='not triples'):
+        cv.joined_from_msg(back)
     for a, b in zip(cv.tracks_from_msg(back), tracks):
         assert (a.track_id, a.seen_count, a.expected_count) == (b.track_id, 3, 4)
         np.testing.assert_array_equal(a.points, b.points)

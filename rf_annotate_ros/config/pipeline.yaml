@@ -97,13 +97,13 @@
         # this share of its points: then it is that object seen again after it was lost, and the
         # parts are merged into it.
         restart_share: 0.5
-        # Merge final candidates whose segments meet on one smooth convex surface
+        # After the first matching, merge tracks whose segments meet on one smooth convex surface
         # (:mod:`rf_annotate_core.joints`) in at least ``join_min_share`` of the frames where both
         # were seen, and in at least ``join_min_together`` frames: pieces of one object that the
-        # segmenter cut apart (along printed artwork) in every view. Off by default: it also joins
-        # two objects standing flush (coplanar faces), which geometry cannot tell from one printed
-        # face (docs/segmentation.md has figures).
-        join_pieces: false
+        # segmenter cut apart (along printed artwork) in every view; never two that both carry a
+        # tag (two boxes standing flush look like one printed face), then match again
+        # (:func:`join_pieces`).
+        join_pieces: true
         # With ``join_pieces``: the share of the frames where two final candidates were both seen
         # in which their segments must be joined to merge them.
         join_min_share: 0.5
