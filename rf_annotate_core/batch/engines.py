@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from rf_annotate_core.batch.plan import BatchItem
-from rf_annotate_core.batch.task import Outcome, annotate_recording
+from rf_annotate_core.batch.task import Outcome, annotate_recording, worker_name
 from rf_annotate_core.errors import ConfigError, WorkerError
 
 log = logging.getLogger(__name__)
@@ -192,14 +192,12 @@ class LocalEngine:
         for w in busy:
             assert w.item is not None
             item = w.item
-            outcome = self._collect(w)
+            outcome = self._collect(w, item)
             if outcome is not None:
                 done.append((item, outcome))
         return done
 
-    def _collect(self, w: _Worker) -> Outcome | None:
-        assert w.item is not None
-        item = w.item
+    def _collect(self, w: _Worker, item: BatchItem) -> Outcome | None:
         try:
             if w.conn.poll():
                 outcome: Outcome = w.conn.recv()
@@ -216,7 +214,7 @@ class LocalEngine:
         self._drop(w)
         return Outcome.failure(item.bag, item.out, f'{item.bag}: its worker process '
                                f'{w.process.pid} {reason} while annotating it', retryable=True,
-                               worker=f'{os.uname().nodename}:{w.process.pid}')
+                               worker=worker_name(w.process.pid))
 
     def cancel(self, item: BatchItem, why: str) -> Outcome:
         """Kill the worker running ``item`` (a new one starts with the next task)."""
@@ -228,7 +226,7 @@ class LocalEngine:
                 self._drop(w)
                 return Outcome.failure(item.bag, item.out, f'{item.bag}: {why}; its worker '
                                        f'process {pid} was stopped', retryable=True,
-                                       worker=f'{os.uname().nodename}:{pid}')
+                                       worker=worker_name(pid))
         return Outcome.failure(item.bag, item.out, f'{item.bag}: {why}', retryable=True)
 
     def _drop(self, w: _Worker) -> None:

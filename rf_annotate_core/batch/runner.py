@@ -134,12 +134,12 @@ def _same(a: Path, b: Path) -> bool:
 def triage(item: BatchItem, force: bool, previous: dict[str, Any]) -> Outcome | None:
     """The outcome of a recording that need not run (complete output: skipped; an output
     path taken by something else: failed), or None to run it."""
-    if item.out.exists() and not output_is_complete(item.out):
+    if not output_is_complete(item.out):
+        if not item.out.exists():
+            return None
         return Outcome.failure(item.bag, item.out,
                                f'{item.out} exists and is not an RF-Annotate output; move it '
                                'away or choose another --out-root', retryable=False)
-    if not output_is_complete(item.out):
-        return None
     made_from = recorded_bag(item.out)
     if made_from is not None and not _same(made_from, item.bag):
         return Outcome.failure(item.bag, item.out,

@@ -8,17 +8,17 @@ directory appears whole or not at all, as with ``rf-annotate annotate``.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import shutil
 import time
 import uuid
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from rf_annotate_core.errors import OutputError, RFAnnotateError
+from rf_annotate_core.evaluation import ANNOTATIONS, ASSIGNMENTS
 
 DONE = 'done'
 SKIPPED = 'skipped'
@@ -90,11 +90,12 @@ class Outcome:
                 seconds: float = 0.0, worker: str = '') -> Outcome:
         """A failed outcome (``worker``: where it ran; default this process)."""
         return cls(str(bag), str(out), FAILED, error=error, retryable=retryable,
-                   seconds=seconds, worker=worker or _worker())
+                   seconds=seconds, worker=worker or worker_name())
 
 
-def _worker() -> str:
-    return f'{os.uname().nodename}:{os.getpid()}'
+def worker_name(pid: int | None = None) -> str:
+    """``host:pid`` of a worker process (default: this one), as ``Outcome.worker`` gives it."""
+    return f'{os.uname().nodename}:{os.getpid() if pid is None else pid}'
 
 
 def peak_rss_mb() -> float:
@@ -110,16 +111,21 @@ def output_is_complete(out: str | Path) -> bool:
     """Whether ``out`` holds a finished output directory (it is renamed into place only when
     whole, so one with both JSON files is complete)."""
     out = Path(out)
-    return (out / 'annotations.json').is_file() and (out / 'assignments.json').is_file()
+    return (out / ANNOTATIONS).is_file() and (out / ASSIGNMENTS).is_file()
+
+
+def _assignments(out: str | Path) -> dict[str, Any]:
+    """An output directory's ``assignments.json`` ({} where it cannot be read)."""
+    try:
+        doc = json.loads((Path(out) / ASSIGNMENTS).read_text(encoding='utf-8'))
+    except (OSError, ValueError):
+        return {}
+    return doc if isinstance(doc, dict) else {}
 
 
 def recorded_bag(out: str | Path) -> Path | None:
     """The recording a finished output directory was made from (its ``assignments.json``)."""
-    try:
-        doc = json.loads((Path(out) / 'assignments.json').read_text(encoding='utf-8'))
-    except (OSError, ValueError):
-        return None
-    bag = doc.get('bag') if isinstance(doc, dict) else None
+    bag = _assignments(out).get('bag')
     return Path(bag) if bag else None
 
 
@@ -179,7 +185,7 @@ def annotate_recording(bag: str | Path, out: str | Path, config: Any = None,
     return Outcome(str(bag), str(out), DONE, frames=summary.frames, tracks=summary.tracks,
                    tags=len(summary.tags), matched=len(summary.assignments),
                    seconds=time.perf_counter() - t0, recording_s=summary.recording_s,
-                   scores=scores, note=note, lines=tuple(summary.lines()), worker=_worker(),
+                   scores=scores, note=note, lines=tuple(summary.lines()), worker=worker_name(),
                    peak_rss_mb=peak_rss_mb())
 
 
@@ -200,22 +206,14 @@ def _annotate(bag: Path, out: Path, config: Any, options: Any, force: bool) -> A
         raise OutputError(msg) from err
     os.replace(staged, out)
     shutil.rmtree(old, ignore_errors=True)
-    return _with_out(summary, out)
-
-
-def _with_out(summary: Any, out: Path) -> Any:
-    from dataclasses import replace
-
     return replace(summary, out=out)
 
 
 def skipped_outcome(bag: str | Path, out: str | Path) -> Outcome:
     """The outcome of a recording whose output is complete: its counts read back from
     ``assignments.json``."""
-    doc: dict[str, Any] = {}
-    with contextlib.suppress(OSError, ValueError):
-        doc = json.loads((Path(out) / 'assignments.json').read_text(encoding='utf-8'))
-    tags = doc.get('tags', []) if isinstance(doc, dict) else []
+    doc = _assignments(out)
+    tags = doc.get('tags', [])
     return Outcome(str(bag), str(out), SKIPPED, frames=int(doc.get('frames', 0) or 0),
                    tracks=len(doc.get('tracks', [])), tags=len(tags),
                    matched=sum(1 for t in tags if t.get('track_id') is not None),
