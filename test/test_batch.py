@@ -174,6 +174,18 @@ def test_a_corrupt_recording_is_a_failed_outcome_not_an_exception(recordings, tm
     assert not partials(out)
 
 
+def test_force_never_replaces_a_folder_that_is_not_an_output(recordings, tmp_path):
+    out = tmp_path / 'sim0'
+    out.mkdir()
+    (out / 'notes.txt').write_text('mine')
+    o = annotate_recording(recordings['sim0'], out, None, _options(), force=True)
+    assert o.status == FAILED
+    assert not o.retryable
+    assert 'exists' in o.error
+    assert (out / 'notes.txt').read_text() == 'mine'
+    assert not partials(out)
+
+
 def test_a_task_scores_a_recording_that_carries_ground_truth(recordings, references, tmp_path):
     o = annotate_recording(recordings['sim0'], tmp_path / 'sim0', None, _options())
     assert o.status == DONE

@@ -192,7 +192,7 @@ def annotate_recording(bag: str | Path, out: str | Path, config: Any = None,
 def _annotate(bag: Path, out: Path, config: Any, options: Any, force: bool) -> Any:
     from rf_annotate_core.annotate import annotate_bag
 
-    if not (force and out.exists()):
+    if not (force and output_is_complete(out)):  # only a finished output is ever replaced
         return annotate_bag(bag, out, config, options)
     token = uuid.uuid4().hex[:8]
     staged = out.parent / f'.{out.name}.redo-{token}'
