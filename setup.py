@@ -38,6 +38,7 @@ setup(
         'rosbags>=0.10.4',
         'mcap>=1.1',
         'pyserial>=3.5',
+        'sllurp>=3.0.5,<3.1',
         'pycocotools>=2.0.7',
         'matplotlib>=3.7',
         'pillow>=10',

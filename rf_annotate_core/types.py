@@ -7,7 +7,9 @@ the parent frame, REP 103); images are row-major (H, W[, C]).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -121,6 +123,21 @@ class TagReads:
                    np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int64))
 
     @classmethod
+    def of_reads(cls, reads: Sequence[ReadLike]) -> TagReads:
+        """Column-wise reads of a reader driver's read objects, sorted by stamp (stable)."""
+        if not reads:
+            return cls.empty()
+        out = cls(np.array([r.stamp_ns for r in reads], dtype=np.int64),
+                  np.array([r.epc for r in reads], dtype=np.str_),
+                  np.array([r.antenna for r in reads], dtype=np.int64),
+                  np.array([r.rssi for r in reads], dtype=np.float64),
+                  np.array([r.phase for r in reads], dtype=np.float64),
+                  np.array([r.phase_period for r in reads], dtype=np.float64),
+                  np.array([r.frequency for r in reads], dtype=np.int64))
+        order = np.argsort(out.stamp_ns, kind='stable')
+        return cls(*(getattr(out, f)[order] for f in _TAG_FIELDS))
+
+    @classmethod
     def concatenate(cls, parts: list[TagReads]) -> TagReads:
         """Join reads and sort them by stamp (stable)."""
         if not parts:
@@ -128,6 +145,25 @@ class TagReads:
         joined = cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in _TAG_FIELDS))
         order = np.argsort(joined.stamp_ns, kind='stable')
         return cls(*(getattr(joined, f)[order] for f in _TAG_FIELDS))
+
+
+class ReadLike(Protocol):
+    """One read of a reader driver (M6e, LLRP): what :meth:`TagReads.of_reads` takes."""
+
+    @property
+    def stamp_ns(self) -> int: ...
+    @property
+    def epc(self) -> str: ...
+    @property
+    def antenna(self) -> int: ...
+    @property
+    def rssi(self) -> float: ...
+    @property
+    def phase(self) -> float: ...
+    @property
+    def phase_period(self) -> float: ...
+    @property
+    def frequency(self) -> int: ...
 
 
 _TAG_FIELDS = ('stamp_ns', 'epc', 'antenna', 'rssi', 'phase', 'phase_period', 'frequency_khz')

@@ -6,12 +6,18 @@ Sources (parameter ``source``):
 - ``m6e``: a ThingMagic Mercury6e on a serial port (``rf_annotate_core.m6e``); reads are
   batched every ``publish_period_s``. Errors are logged and the reader is reconnected with
   exponential back-off; the node never exits because of the reader.
+- ``llrp``: an LLRP reader on the network (Impinj Speedway R420/R220, R700;
+  ``rf_annotate_core.llrp``, set up through sllurp) at ``host`` (``llrp_port`` 5084): phase
+  from Impinj's RF phase angle, frequency from the reader's own hop table, stamps from the
+  reader's clock aligned with the host's. Dropped connections, reboots and silent links are
+  reconnected with back-off; malformed reports are dropped and counted.
 
 Reads without a usable phase or frequency are dropped and counted.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -27,7 +33,7 @@ from rf_annotate_core.typestore import TAG_READ_ARRAY
 from rf_annotate_ros import qos
 from rf_annotate_ros._node_utils import DropCounter, declare_config, run_node
 
-SOURCES = ('replay', 'm6e')
+SOURCES = ('replay', 'm6e', 'llrp')
 MATCH_SETTLE_S = 0.5
 """Wait after the subscribers matched, so that their side has matched this writer too (s)."""
 
@@ -37,7 +43,8 @@ class ReaderConfig:
     """Parameters of rfid_reader.
 
     Attributes:
-        source: 'm6e' (serial reader) or 'replay' (tag reads of a recording).
+        source: 'm6e' (serial reader), 'llrp' (network reader) or 'replay' (tag reads of a
+            recording).
         topic: Output topic.
         queue_depth: Publisher queue (reliable).
         antenna_frame: header.frame_id of published reads (m6e; replay keeps the recorded one).
@@ -52,10 +59,25 @@ class ReaderConfig:
         baud: First baud rate tried (m6e).
         region: Regulatory region (m6e), e.g. NA, EU, JP.
         power_dbm: Read power (dBm) (m6e).
-        antennas: Antenna ports searched, 1-based (m6e).
-        publish_period_s: Reads are published in batches this often (m6e) (s).
-        retry_backoff_s: First wait before reconnecting after an error (m6e) (s).
-        retry_backoff_max_s: Longest wait between reconnection attempts (m6e) (s).
+        antennas: Antenna ports searched, 1-based (m6e, llrp).
+        publish_period_s: Reads are published in batches this often (m6e, llrp) (s).
+        retry_backoff_s: First wait before reconnecting after an error (m6e, llrp) (s).
+        retry_backoff_max_s: Longest wait between reconnection attempts (m6e, llrp) (s).
+        host: Address of the LLRP reader, ``HOST`` or ``HOST:PORT`` (llrp).
+        llrp_port: LLRP TCP port when ``host`` names none (llrp).
+        tx_power_dbm: Transmit power (dBm), nearest in the reader's table; 0: its highest (llrp).
+        mode_identifier: Reader mode from its mode table; -1: the reader's default (llrp).
+        session: Gen2 session 0..3 (llrp).
+        tag_population: Expected tags in view (llrp).
+        hop_table_id: Hop table of a hopping reader; 0: the first it lists (llrp).
+        channels: Channel indices; empty: hop over the table (llrp, see docs/llrp.md).
+        phase_period: Period of the published phase (rad): pi folds the reader's 180-degree
+            ambiguity, 2 pi keeps the phase as reported (llrp).
+        clock: Read stamps: 'aligned' (reader clock mapped to the host's), 'reader' (its UTC
+            as is) or 'host' (receipt time) (llrp).
+        keepalive_ms: Keep-alive period asked of the reader; three missed ones count as a lost
+            link (llrp) (ms).
+        report_every_n_tags: The reader reports every this many reads (llrp).
     """
 
     source: str = 'm6e'
@@ -77,6 +99,18 @@ class ReaderConfig:
     publish_period_s: float = 0.05
     retry_backoff_s: float = 0.5
     retry_backoff_max_s: float = 10.0
+    host: str = ''
+    llrp_port: int = 5084
+    tx_power_dbm: float = 0.0
+    mode_identifier: int = -1
+    session: int = 2
+    tag_population: int = 4
+    hop_table_id: int = 0
+    channels: tuple[int, ...] = ()
+    phase_period: float = math.pi
+    clock: str = 'aligned'
+    keepalive_ms: int = 1000
+    report_every_n_tags: int = 1
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
@@ -85,10 +119,30 @@ class ReaderConfig:
         if self.source == 'replay' and not self.bag:
             msg = 'source replay needs the parameter bag (path of a recording)'
             raise ConfigError(msg)
+        if self.source == 'llrp':
+            self.llrp_settings()  # checks them
         if self.rate <= 0 or self.publish_period_s <= 0 or self.retry_backoff_s <= 0:
             msg = (f'rate, publish_period_s and retry_backoff_s must be > 0, got {self.rate}, '
                    f'{self.publish_period_s}, {self.retry_backoff_s}')
             raise ConfigError(msg)
+
+    def llrp_settings(self) -> Any:
+        """The :class:`~rf_annotate_core.llrp.LlrpSettings` of these parameters."""
+        from rf_annotate_core.llrp import LlrpSettings
+        from rf_annotate_core.llrp.client import split_address
+
+        if not self.host:
+            msg = "source llrp needs the parameter host (the reader's address)"
+            raise ConfigError(msg)
+        host, port = split_address(self.host, self.llrp_port)
+        return LlrpSettings(
+            host, port, antennas=self.antennas,
+            tx_power_dbm=self.tx_power_dbm if self.tx_power_dbm > 0 else None,
+            mode_identifier=self.mode_identifier if self.mode_identifier >= 0 else None,
+            session=self.session, tag_population=self.tag_population,
+            hop_table_id=self.hop_table_id or None, channels=self.channels,
+            phase_period=self.phase_period, clock=self.clock, keepalive_ms=self.keepalive_ms,
+            report_every_n_tags=self.report_every_n_tags)
 
 
 class RfidReader(Node):
@@ -106,8 +160,11 @@ class RfidReader(Node):
         self.published_msgs = 0
         self.published_reads = 0
         self._stop = threading.Event()
+        source: Any
         if self.cfg.source == 'replay':
-            source: Any = _Replay(self, Path(self.cfg.bag))
+            source = _Replay(self, Path(self.cfg.bag))
+        elif self.cfg.source == 'llrp':
+            source = _Llrp(self)
         else:
             source = _M6e(self)
         self._thread = threading.Thread(target=source.run, name=f'rfid-{self.cfg.source}',
@@ -294,6 +351,58 @@ class _M6e:
                 f'M6e on {self.node.cfg.port}: {s.tags} reads, {s.bad_crc} bad CRC, '
                 f'{s.reconnects} reconnects, {s.errors} errors')
             reader.close()
+
+
+class _Llrp:
+    """An LLRP reader, reconnected with back-off after every error (rf_annotate_core.llrp)."""
+
+    def __init__(self, node: RfidReader) -> None:
+        self.node = node
+        self.settings = node.cfg.llrp_settings()
+        self.where = f'LLRP reader at {self.settings.address}'
+        self.malformed = 0
+
+    def run(self) -> None:
+        from rf_annotate_core.llrp import LlrpReader, stream
+
+        node, cfg = self.node, self.node.cfg
+        log = node.get_logger()
+        reader = LlrpReader(self.settings)
+        try:
+            stream(self.settings, node._stop, self._publish, period_s=cfg.publish_period_s,
+                   on_connect=self._connected, on_error=self._failed, on_poll=self._count,
+                   backoff_s=cfg.retry_backoff_s, backoff_max_s=cfg.retry_backoff_max_s,
+                   reader=reader)
+        except RFAnnotateError as err:
+            log.error(f'{self.where}: {err}; the reader source stops (fix the parameters)')
+        except Exception as err:  # the thread must report, not vanish
+            log.error(f'{self.where}: stopped by {type(err).__name__}: {err}')
+        finally:
+            self._count(reader.stats)
+            s = reader.stats
+            log.info(f'{self.where}: {s.reads} reads in {s.reports} reports, {s.malformed} '
+                     f'malformed, {s.connections} connections, {s.silences} silent links, '
+                     f'clock offset {s.clock_offset_ns / 1e6:.3f} ms')
+
+    def _connected(self, info: Any) -> None:
+        self.node.get_logger().info(f'{self.where}: {info.describe()}, inventorying on '
+                                    f'antennas {list(self.settings.antennas)}')
+
+    def _failed(self, err: Exception, wait: float) -> None:
+        self.node.get_logger().error(f'{err}; retrying in {wait:.1f} s')
+
+    def _count(self, stats: Any) -> None:
+        while self.malformed < stats.malformed:
+            self.node.drops.drop(self.where, None, 'malformed report (lengths do not add up)')
+            self.malformed += 1
+
+    def _publish(self, batch: list[Any]) -> None:
+        from rf_annotate_core.llrp import to_tag_reads
+
+        reads = to_tag_reads(batch)
+        valid = reads.select(_valid(reads))
+        self.node.publish_reads(valid, int(reads.stamp_ns[-1]), self.node.cfg.antenna_frame,
+                                self.where, len(reads))
 
 
 def _valid(reads: TagReads) -> Any:

@@ -258,6 +258,61 @@ def test_reader_publishes_m6e_reads_and_survives_an_unplugged_reader(tmp_path):
     assert reads.messages[-1].header.frame_id == ANTENNA
 
 
+@ros_test
+def test_reader_publishes_llrp_reads_through_faults(tmp_path):
+    """The llrp source against the emulator over TCP: every read the reader sent arrives once,
+    with its EPC, antenna, RSSI, phase, frequency and stamp, through a dropped connection, a
+    reboot and malformed reports (dropped and counted)."""
+    from rf_annotate_core.llrp import LlrpEmulator
+
+    qos = _qos()
+    with LlrpEmulator(clock_offset_s=-3.0, clock_drift_ppm=40.0) as em, \
+            graph(tmp_path, 'reader_llrp') as g:
+        _O, _F, TagReadArray, *_ = _ros_types()
+        reads = g.collect(TagReadArray, '/rfid/tag_reads', qos.internal())
+        reader = g.start_node('rfid_reader', {'source': 'llrp', 'host': f'127.0.0.1:{em.port}',
+                                              'antennas': [1, 2], 'antenna_frame': ANTENNA,
+                                              'keepalive_ms': 300, 'retry_backoff_s': 0.2,
+                                              'retry_backoff_max_s': 0.5})
+        if not reads.wait_for(20, 30.0):
+            g.fail(f'{len(reads.messages)} tag read messages arrived from the emulated reader')
+        em.disconnect()
+        em.malform('cut')
+        em.malform('short_rssi')
+        time.sleep(1.5)
+        em.reboot(0.5)
+        time.sleep(2.0)
+        assert em.connections == 3
+        assert reader.alive
+        sent = list(em.sent)
+        reads.wait_quiet(0.3, 5.0)
+        log = g.stop(reader)
+    published = [r for m in reads.messages for r in m.reads]
+    assert len(em.malformed_sent) == 2
+    by_epc: dict[str, list] = {}
+    for r in published:
+        by_epc.setdefault(r.epc, []).append(r)
+    # reads published before the collector's subscription matched are not counted; a stamp
+    # may be late by a report's delay just after the clock estimate was reset (< 8 ms here;
+    # the same tag is read every 20 ms)
+    first = min(cv.stamp_to_ns(r.stamp) for r in published)
+    sent = [s for s in sent if s.host_ns > first + 10_000_000]
+    assert len(sent) > 500
+    matched = set()
+    for s in sent:
+        r = min(by_epc.get(s.epc, []), key=lambda r: abs(cv.stamp_to_ns(r.stamp) - s.host_ns))
+        assert abs(cv.stamp_to_ns(r.stamp) - s.host_ns) < 8_000_000, f'read {s} did not arrive'
+        matched.add(id(r))
+        assert (r.antenna, r.frequency) == (s.antenna, s.frequency_khz)
+        assert r.rssi == pytest.approx(s.rssi_cdbm / 100, abs=1e-4)
+        assert r.phase == pytest.approx((s.phase_steps * 2 * math.pi / 4096) % math.pi, abs=1e-5)
+        assert r.phase_period == pytest.approx(math.pi)
+    assert len(matched) == len(sent), 'two sent reads matched one published read'
+    assert all(m.header.frame_id == ANTENNA for m in reads.messages)
+    assert 'malformed report (lengths do not add up) x2' in log
+    assert 'retrying in' in log
+
+
 # --- instance_registrar and matcher ------------------------------------------------------------
 
 SHIPPED = REPO_ROOT / 'bags' / 'free'

@@ -18,9 +18,8 @@ from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any, Protocol
+from typing import Protocol
 
-import numpy as np
 import serial
 
 from rf_annotate_core.errors import ConfigError
@@ -648,16 +647,4 @@ def _opcode_is(opcode: int) -> Callable[[Reply], bool]:
 
 def to_tag_reads(reads: Sequence[M6eTagRead]) -> TagReads:
     """Column-wise :class:`~rf_annotate_core.types.TagReads` of driver reads, sorted by stamp."""
-    if not reads:
-        return TagReads.empty()
-    columns: dict[str, Any] = {
-        'stamp_ns': np.array([r.stamp_ns for r in reads], dtype=np.int64),
-        'epc': np.array([r.epc for r in reads], dtype=np.str_),
-        'antenna': np.array([r.antenna for r in reads], dtype=np.int64),
-        'rssi': np.array([r.rssi for r in reads], dtype=np.float64),
-        'phase': np.array([r.phase for r in reads], dtype=np.float64),
-        'phase_period': np.array([r.phase_period for r in reads], dtype=np.float64),
-        'frequency_khz': np.array([r.frequency for r in reads], dtype=np.int64),
-    }
-    order = np.argsort(columns['stamp_ns'], kind='stable')
-    return TagReads(**{name: column[order] for name, column in columns.items()})
+    return TagReads.of_reads(reads)

@@ -32,9 +32,11 @@ def generate_launch_description() -> LaunchDescription:
     arg = LaunchConfiguration
     arguments = [
         DeclareLaunchArgument('reader_source', default_value='m6e',
-                              description="rfid_reader source: 'm6e' or 'replay'"),
+                              description="rfid_reader source: 'm6e', 'llrp' or 'replay'"),
         DeclareLaunchArgument('port', default_value='/dev/ttyUSB0',
                               description='serial port of the M6e reader'),
+        DeclareLaunchArgument('host', default_value='',
+                              description='address of the LLRP reader, HOST or HOST:PORT'),
         DeclareLaunchArgument('bag', default_value='',
                               description='recording whose tag reads are replayed'),
         DeclareLaunchArgument('pose_type', default_value='odometry',
@@ -58,7 +60,7 @@ def generate_launch_description() -> LaunchDescription:
         Node(package=PACKAGE, executable='rfid_reader', name='rfid_reader', output='screen',
              parameters=[os.path.join(config, 'rfid_reader.yaml'),
                          {'source': arg('reader_source'), 'port': arg('port'),
-                          'bag': arg('bag')}]),
+                          'host': arg('host'), 'bag': arg('bag')}]),
         Node(package=PACKAGE, executable='camera_pose_bridge', name='camera_pose_bridge',
              output='screen',
              parameters=[os.path.join(config, 'camera_pose_bridge.yaml'),
