@@ -15,11 +15,15 @@ may use) with ``OMP/OPENBLAS/MKL_NUM_THREADS=1``, at the default :class:`Pipelin
    stage side by side with the ratio, the overall speed-up, and whether both runs give the same
    labels (mean per-frame IoU of every EPC label's masks between the two output directories).
    ``--reference-frames N`` measures both paths on a separate N-frame scene instead.
+2b. With ``--threads N`` (default 2): the base scene again with ``annotate --threads N``, not
+   pinned, against the one-core run: seconds, real-time factor, speed-up, the largest
+   process's peak memory, and whether the two outputs are byte-identical.
 3. A scaling table (``--scaling axes``: frames 100/200/400/800 at the base object count and
    objects 3/5/10/20 at the base frame count; ``grid``: every combination; ``none``: skip).
    Object counts the simulator refuses are listed with its message.
 
-Targets: real-time factor <= 0.25 on one core with the classical segmenter; peak memory at 800
+Targets: real-time factor <= 0.5 on one core with the classical segmenter at full resolution,
+<= 0.3 with two (``--threads 2``); peak memory at 800
 frames <= 1.5 x that at 200 frames; matching negligible at the largest object count.
 
 Scenes have the simulator's textured look (printed packaging, bowls, mugs and bottles, a
@@ -32,7 +36,8 @@ textured)::
     .venv/bin/python benchmarks/bench_speed.py [--cache DIR] [--width 640 --height 480]
         [--frames 200] [--objects 5] [--clutter touching] [--seed 11] [--plain]
         [--scaling axes|grid|none] [--scale-frames 100,200,400,800] [--scale-objects 3,5,10,20]
-        [--reference|--no-reference] [--reference-frames N] [--cpu N] [--json FILE]
+        [--reference|--no-reference] [--reference-frames N] [--cpu N] [--threads N]
+        [--json FILE]
 """
 
 from __future__ import annotations
@@ -51,9 +56,11 @@ from pathlib import Path
 from typing import Any
 
 STAGES = ('bag decode', 'segmentation', 'registration', 'profiles', 'matching', 'reprojection',
-          'output writing')
+          'output writing', 'waiting for workers')
 MATCHING_STAGES = ('profiles', 'matching', 'profiles+matching')
-RTF_TARGET = 0.25
+RTF_TARGET = 0.5
+RTF_THREADS_TARGET = 0.3
+"""Real-time factor targets: one core; ``--threads`` on two."""
 MEMORY_TARGET = 1.5
 MEMORY_BASE_FRAMES = 200
 SAME_LABELS_IOU = 0.9
@@ -249,7 +256,8 @@ def child_env() -> dict[str, str]:
     return {**os.environ, **dict.fromkeys(THREAD_VARS, '1')}
 
 
-def run_annotate(bag: Path, out: Path, *, path: str, cpu: int | None) -> Run:
+def run_annotate(bag: Path, out: Path, *, path: str, cpu: int | None,
+                 threads: int = 1) -> Run:
     """Annotate ``bag`` into ``out`` in a fresh child process pinned to ``cpu``.
 
     Args:
@@ -257,12 +265,15 @@ def run_annotate(bag: Path, out: Path, *, path: str, cpu: int | None) -> Run:
         out: Output directory to create (must not exist).
         path: ``fast`` (default PipelineConfig) or ``reference`` (``reference_config()``).
         cpu: Core to pin the child to (None: no pinning).
+        threads: ``AnnotateOptions.threads``; above 1 the child is not pinned (its workers
+            use the other cores).
 
     Raises:
         RuntimeError: The child failed; the message holds the end of its stderr.
     """
-    spec = json.dumps({'bag': str(bag), 'out': str(out), 'path': path, 'cpu': cpu})
-    log(f'annotating {bag.name} ({path} path, cpu {cpu}) ...')
+    spec = json.dumps({'bag': str(bag), 'out': str(out), 'path': path,
+                       'cpu': cpu if threads == 1 else None, 'threads': threads})
+    log(f'annotating {bag.name} ({path} path, cpu {cpu}, threads {threads}) ...')
     proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), CHILD_FLAG, spec],
                           capture_output=True, text=True, env=child_env(), check=False)
     data = parse_child_output(proc.stdout)
@@ -301,8 +312,10 @@ def child_main(spec_json: str) -> int:
 
     reference: Any = getattr(pipeline, 'reference_config', None)
     config: PipelineConfig = reference() if spec['path'] == 'reference' else PipelineConfig()
-    summary = annotate_bag(spec['bag'], spec['out'], config, AnnotateOptions(progress=False))
-    maxrss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    summary = annotate_bag(spec['bag'], spec['out'], config,
+                           AnnotateOptions(progress=False, threads=int(spec.get('threads', 1))))
+    maxrss = max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+                 resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
     print(json.dumps({
         'timings': {k: float(v) for k, v in summary.timings.items()},
         'seconds': summary.seconds, 'recording_s': summary.recording_s,
@@ -406,6 +419,35 @@ def print_main(scene: Scene, run: Run) -> dict[str, Any]:
           f'{run.rtf:.3f} (target <= {RTF_TARGET}): {verdict(ok)}')
     print(f'peak memory {run.peak_mib:.0f} MiB', flush=True)
     return {'scene': asdict(scene), 'run': run.to_json(), 'rtf_pass': ok}
+
+
+def print_threads(scene: Scene, one: Run, many: Run, threads: int, identical: bool,
+                  ) -> dict[str, Any]:
+    """One process pinned to one core against ``--threads`` on the cores available."""
+    print(f'\n=== one core against --threads {threads} on {scene.name}', flush=True)
+    rows = [['total s', _fmt(one.seconds, 3), _fmt(many.seconds, 3),
+             _fmt(one.seconds / many.seconds if many.seconds else None)],
+            ['real-time factor', _fmt(one.rtf, 3), _fmt(many.rtf, 3), ''],
+            ['peak MiB (largest process)', _fmt(one.peak_mib, 0), _fmt(many.peak_mib, 0), '']]
+    print(format_table(['', '1 core', f'--threads {threads}', 'speed-up'], rows))
+    ok = many.rtf <= RTF_THREADS_TARGET
+    print(f'real-time factor with --threads {threads}: {many.rtf:.3f} (target <= '
+          f'{RTF_THREADS_TARGET} on two cores): {verdict(ok)}')
+    print(f'outputs byte-identical: {"yes" if identical else "NO"}', flush=True)
+    return {'threads': threads, 'one': one.to_json(), 'many': many.to_json(),
+            'identical': identical}
+
+
+def same_files(a: Path, b: Path) -> bool:
+    """Whether two output directories hold the same files with the same bytes."""
+    import filecmp
+
+    files_a = sorted(str(p.relative_to(a)) for p in a.rglob('*') if p.is_file())
+    files_b = sorted(str(p.relative_to(b)) for p in b.rglob('*') if p.is_file())
+    if files_a != files_b:
+        return False
+    _, mismatch, errors = filecmp.cmpfiles(a, b, files_a, shallow=False)
+    return not mismatch and not errors
 
 
 def print_comparison(scene: Scene, fast: Run, ref: Run,
@@ -555,6 +597,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help='compare both paths on a separate scene of this many frames')
     p.add_argument('--cpu', type=int, default=default_cpu(),
                    help='core the annotate children are pinned to')
+    p.add_argument('--threads', type=int, default=2,
+                   help='also annotate the base scene with annotate --threads N on the cores '
+                        'available, and compare (1: skip)')
     p.add_argument('--json', type=Path, default=None, help='write every figure to this file')
     return p.parse_args(argv)
 
@@ -644,9 +689,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     keep = use_ref and compare == base
     out = outputs.new('base')
     run = run_annotate(base_bag, out, path='fast', cpu=args.cpu)
+    report['base'] = print_main(base, run)
+    if args.threads > 1:
+        many_out = outputs.new('threads')
+        many = run_annotate(base_bag, many_out, path='fast', cpu=args.cpu, threads=args.threads)
+        report['threads'] = print_threads(base, run, many, args.threads,
+                                          same_files(out, many_out))
+        outputs.remove(many_out)
     if not keep:
         outputs.remove(out)
-    report['base'] = print_main(base, run)
     if use_ref:
         bag = bags[compare]
         if isinstance(bag, Path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from collections.abc import Callable
@@ -16,8 +17,10 @@ from rf_annotate_core import output as out_mod
 from rf_annotate_core.bagio import Recording, SyncConfig, TopicConfig
 from rf_annotate_core.errors import BagError
 from rf_annotate_core.output import LabelMap, OutputDirectory
+from rf_annotate_core.parallel import FramePool, check_threads
 from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator, SceneResult
 from rf_annotate_core.salvage import Salvage
+from rf_annotate_core.types import RGBDFrame
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +39,11 @@ class AnnotateOptions:
         progress: Show a progress bar on stderr.
         strict: Refuse a recording that was not closed (no ``metadata.yaml``, an MCAP file
             cut short) instead of reading it up to its last complete chunk.
+        threads: Cores for one recording: with 2 or more (and a recording of at least
+            :data:`MIN_PARALLEL_FRAMES` frames), the frame-local work (segmentation,
+            back-projection, joints, thumbnails) and the report run in ``threads`` worker
+            processes ahead of the rest (``rf_annotate_core.parallel``); the outputs are the
+            same.
     """
 
     topics: TopicConfig = field(default_factory=TopicConfig)
@@ -46,7 +54,12 @@ class AnnotateOptions:
     report: bool = True
     progress: bool = True
     strict: bool = False
+    threads: int = 1
 
+
+MIN_PARALLEL_FRAMES = 40
+"""Shorter recordings are annotated in one process whatever ``threads`` says: starting the
+workers (about a second) would cost more than they save."""
 
 CLOSE_CALL = 0.6
 """Confidence below which the summary calls an assignment a close call."""
@@ -143,25 +156,47 @@ def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None
     options = options or AnnotateOptions()
     bag, out = Path(bag), Path(out)
     out_mod.check_output_dir(out)
+    check_threads(options.threads)
     t_start = time.perf_counter()
-    with Recording(bag, options.topics, options.sync, strict=options.strict) as rec:
+    with contextlib.ExitStack() as stack:
+        rec = stack.enter_context(Recording(bag, options.topics, options.sync,
+                                            strict=options.strict))
         t0 = time.perf_counter()
         annotator = SceneAnnotator(config)
         n_color = sum(c.msgcount for c in rec._connections(options.topics.color,
                                                            ('sensor_msgs/msg/Image',)))
+        pool = None
+        if options.threads > 1 and n_color >= MIN_PARALLEL_FRAMES:
+            pool = stack.enter_context(FramePool(config, options.threads))
+        waits: dict[str, float] = {}
         thumbs: dict[int, bytes] = {}
-        thumbs_s = 0.0
-        decode_s = time.perf_counter() - t0
-        t_loop = time.perf_counter()
-        for frame in _progress(rec.frames(), n_color, options.progress, bag.name):
-            t1 = time.perf_counter()
-            annotator.add_frame(frame)
-            t2 = time.perf_counter()
-            if options.overlays and frame.index % max(1, options.overlay_stride) == 0:
-                thumbs[frame.index] = out_mod.jpeg_bytes(frame.color)
-            thumbs_s += time.perf_counter() - t2
-            decode_s -= time.perf_counter() - t1
-        decode_s += time.perf_counter() - t_loop
+        stride = max(1, options.overlay_stride)
+
+        def wants_thumb(frame: RGBDFrame) -> bool:
+            return options.overlays and frame.index % stride == 0
+
+        frames = _progress(rec.frames(), n_color, options.progress, bag.name)
+        work_s = thumbs_s = 0.0
+        if pool is None:
+            for frame in frames:
+                t1 = time.perf_counter()
+                annotator.add_frame(frame)
+                t2 = time.perf_counter()
+                if wants_thumb(frame):
+                    thumbs[frame.index] = out_mod.jpeg_bytes(frame.color)
+                thumbs_s += time.perf_counter() - t2
+                work_s += time.perf_counter() - t1
+        else:
+            for done in pool.map(frames, wants_thumb):
+                t1 = time.perf_counter()
+                annotator.add_prepared(done.frame, done.work)
+                work_s += time.perf_counter() - t1
+                if done.thumb is not None:
+                    thumbs[done.frame.index] = done.thumb
+        decode_s = time.perf_counter() - t0 - work_s
+        if pool is not None:  # what the parent waited for is not decoding
+            decode_s -= pool.waited_s
+            waits['waiting for workers'] = pool.waited_s
         reads = rec.static_scene().reads
         annotator.add_reads(reads)  # read in the same pass as the frames
         if not annotator.records:
@@ -169,9 +204,10 @@ def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None
             raise BagError(msg)
         result = annotator.solve()
         t_write = time.perf_counter()
-        tags = write_output(out, bag, annotator, result, options, thumbs, salvage=rec.salvage)
+        tags = write_output(out, bag, annotator, result, options, thumbs, salvage=rec.salvage,
+                            pool=pool)
         timings = {'bag decode': decode_s, **annotator.timings,
-                   'output writing': time.perf_counter() - t_write + thumbs_s}
+                   'output writing': time.perf_counter() - t_write + thumbs_s, **waits}
         matched_ids = set(result.epc_of_track)
         return AnnotateSummary(
             bag=bag, out=out, frames=len(annotator.records), recording_s=_span_s(annotator),
@@ -205,7 +241,8 @@ SHEET_PICTURES = 12
 
 def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneResult,
                  options: AnnotateOptions, thumbs: dict[int, bytes] | None = None, *,
-                 salvage: Salvage | None = None) -> tuple[TagSummary, ...]:
+                 salvage: Salvage | None = None,
+                 pool: FramePool | None = None) -> tuple[TagSummary, ...]:
     """Write the output directory of one solved scene (whole or not at all).
 
     Args:
@@ -216,6 +253,7 @@ def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneR
         options: Label map, overlays, report.
         thumbs: JPEG colour frames by frame index, for the overlays.
         salvage: What was read of a recording that was not closed (None: a closed one).
+        pool: Worker processes: the report is drawn there while the frames are written.
     """
     thumbs = thumbs or {}
     read_epcs = annotator.reads.epc
@@ -231,6 +269,10 @@ def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneR
     overlaid = sorted(thumbs)
     on_sheet = set(overlaid[::max(1, len(overlaid) // SHEET_PICTURES)][:SHEET_PICTURES])
     with OutputDirectory(out) as od:
+        report = None
+        if options.report and pool is not None:
+            report = pool.submit(draw_report, od.path('report.png'),
+                                 **_report_inputs(annotator, result))
         for rec in annotator.records:
             seg = rec.labels()
             labels = annotator.labelled_mask(rec, result, seg)
@@ -266,8 +308,10 @@ def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneR
         tags = _tag_summaries(result, label_map, reads_per_epc)
         od.write_json('assignments.json', _assignments_json(bag, annotator, result, tags,
                                                             salvage))
-        if options.report:
-            _write_report(od.path('report.png'), annotator, result)
+        if report is not None:
+            report.result()
+        elif options.report:
+            draw_report(od.path('report.png'), **_report_inputs(annotator, result))
     return tags
 
 
@@ -350,16 +394,21 @@ def _round(v: float | None) -> float | None:
     return None if v is None else round(float(v), 4)
 
 
-def _write_report(path: Path, annotator: SceneAnnotator, result: SceneResult) -> None:
-    from rf_annotate_core.report import write_scene_report
-
+def _report_inputs(annotator: SceneAnnotator, result: SceneResult) -> dict[str, Any]:
+    """What the report draws: arrays and lists only (a worker process may draw it)."""
     m = result.match
     inputs = getattr(m, 'inputs', None)
-    stamps = np.array([r.stamp_ns for r in annotator.records], dtype=np.int64)
-    dsx = getattr(m, 'delta_s_x', getattr(inputs, 'delta_s_x', None))
-    dsy = getattr(m, 'delta_s_y', getattr(inputs, 'delta_s_y', None))
+    return {'frame_stamps_ns': np.array([r.stamp_ns for r in annotator.records], dtype=np.int64),
+            'delta_s_x': getattr(m, 'delta_s_x', getattr(inputs, 'delta_s_x', None)),
+            'delta_s_y': getattr(m, 'delta_s_y', getattr(inputs, 'delta_s_y', None)),
+            'w': m.weights, 'normalised': m.normalised_matrix, 'reward': m.reward_matrix,
+            'pairs': list(m.pairs),
+            'track_ids': [t.track_id for t in result.tracks], 'epcs': list(result.epcs)}
+
+
+def draw_report(path: Path, **inputs: Any) -> None:
+    """Draw ``report.png`` (see :func:`rf_annotate_core.report.write_scene_report`)."""
+    from rf_annotate_core.report import write_scene_report
+
     writer: Callable[..., Any] = write_scene_report
-    writer(path, frame_stamps_ns=stamps, delta_s_x=dsx, delta_s_y=dsy, w=m.weights,
-           normalised=m.normalised_matrix,
-           reward=m.reward_matrix, pairs=m.pairs, track_ids=[t.track_id for t in result.tracks],
-           epcs=list(result.epcs))
+    writer(path, **inputs)

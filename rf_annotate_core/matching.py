@@ -699,7 +699,8 @@ def build_match_inputs(*, antenna_positions: ArrayLike, frame_stamps_ns: ArrayLi
                        epcs: Sequence[str] | None = None,
                        frame_centroids: ArrayLike | None = None,
                        antenna_axes: ArrayLike | None = None,
-                       config: ProfileConfig | None = None) -> MatchInputs:
+                       config: ProfileConfig | None = None,
+                       delta_s_y: FloatArray | None = None) -> MatchInputs:
     """Compute the profiles and w(t) and bundle them with the raw inputs.
 
     The tracks come either as ``tracks`` (objects with ``track_id``, ``centroid`` and
@@ -719,6 +720,8 @@ def build_match_inputs(*, antenna_positions: ArrayLike, frame_stamps_ns: ArrayLi
         antenna_axes: Optional (T, 3) antenna boresight in the world frame per frame (any
             length; made unit).
         config: Profile parameters (sigma, unwrapping).
+        delta_s_y: The tags' differential profiles of an earlier call with the same reads,
+            tags, stamps and config (they do not depend on the tracks); None: computed here.
 
     Raises:
         ConfigError: A boresight of zero length or not finite.
@@ -729,7 +732,8 @@ def build_match_inputs(*, antenna_positions: ArrayLike, frame_stamps_ns: ArrayLi
     source = centroids if frame_centroids is None else frame_centroids
     delta_s_x = differential(instance_profiles(source, antenna))
     tags = tuple(reads.epcs if epcs is None else epcs)
-    delta_s_y = tag_differential_profiles(reads, list(tags), frame_stamps_ns, config)
+    if delta_s_y is None:
+        delta_s_y = tag_differential_profiles(reads, list(tags), frame_stamps_ns, config)
     return MatchInputs(
         delta_s_x=delta_s_x, delta_s_y=delta_s_y,
         weights=informative_weights(delta_s_x, config.sigma),

@@ -33,11 +33,13 @@ from rf_annotate_core.profiles import ProfileConfig
 from rf_annotate_core.registration import (
     FrameInstance,
     InstanceRegistrar,
+    PreparedInstances,
     RegistrationConfig,
     Track,
     cap_points,
     join_pieces,
     joined_counts,
+    prepare_instances,
 )
 from rf_annotate_core.reprojection import Reprojector, paint_labels
 from rf_annotate_core.segmentation import DEFAULT_SEGMENTER, Segmenter, make_segmenter
@@ -145,15 +147,39 @@ class FrameRecord:
                   instances: tuple[FrameInstance, ...], t_world_camera: FloatArray,
                   t_world_antenna: FloatArray) -> FrameRecord:
         """A record keeping the (H, W) segmentation ``labels`` compressed."""
-        seg = np.ascontiguousarray(labels, dtype=np.uint16)
-        return cls(index=index, stamp_ns=stamp_ns, shape=(int(seg.shape[0]), int(seg.shape[1])),
-                   labels_z=zlib.compress(seg.tobytes(), 1), instances=instances,
-                   t_world_camera=t_world_camera, t_world_antenna=t_world_antenna)
+        labels_z, shape = compress_labels(labels)
+        return cls(index=index, stamp_ns=stamp_ns, shape=shape, labels_z=labels_z,
+                   instances=instances, t_world_camera=t_world_camera,
+                   t_world_antenna=t_world_antenna)
 
     def labels(self) -> NDArray[np.uint16]:
         """The (H, W) segmentation label image."""
         raw = np.frombuffer(zlib.decompress(self.labels_z), dtype=np.uint16)
         return raw.reshape(self.shape)
+
+
+def compress_labels(labels: NDArray[np.integer]) -> tuple[bytes, tuple[int, int]]:
+    """An (H, W) segmentation as a :class:`FrameRecord` keeps it: uint16, zlib level 1."""
+    seg = np.ascontiguousarray(labels, dtype=np.uint16)
+    return zlib.compress(seg.tobytes(), 1), (int(seg.shape[0]), int(seg.shape[1]))
+
+
+@dataclass(frozen=True)
+class PreparedFrame:
+    """The frame-local work of one frame (:meth:`SceneAnnotator.prepare`), small to pass
+    between processes.
+
+    Attributes:
+        labels_z: Its segmentation, uint16, zlib-compressed (as :class:`FrameRecord` keeps it).
+        shape: (H, W) of the segmentation.
+        registration: Its instances and joints.
+        seconds: Time spent segmenting and back-projecting (s).
+    """
+
+    labels_z: bytes
+    shape: tuple[int, int]
+    registration: PreparedInstances
+    seconds: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -228,13 +254,17 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
     tracks = tuple(tracks)
     epcs = tuple(reads.epcs)
 
+    tag_profiles: list[FloatArray] = []  # the tags' profiles do not change with the tracks
+
     def solve(candidates: tuple[Track, ...]) -> tuple[MatchResult, MatchResult]:
         """The matching of ``candidates``, before and after dropping uncertain pairs."""
         t0 = time.perf_counter()
         inputs = build_match_inputs(tracks=list(candidates), reads=reads, epcs=list(epcs),
                                     frame_stamps_ns=frame_stamps_ns,
                                     antenna_positions=antenna_positions,
-                                    config=config.profiles, antenna_axes=antenna_axes)
+                                    config=config.profiles, antenna_axes=antenna_axes,
+                                    delta_s_y=tag_profiles[0] if tag_profiles else None)
+        tag_profiles[:1] = [inputs.delta_s_y]
         t1 = time.perf_counter()
         found = match_informative(chosen, inputs, config.match)
         if timings is not None:
@@ -287,14 +317,31 @@ class SceneAnnotator:
     def add_frame(self, frame: RGBDFrame, labels: NDArray[np.integer] | None = None,
                   ) -> FrameRecord:
         """Segment (unless ``labels`` are given) and register one frame."""
+        return self.add_prepared(frame, self.prepare(frame, labels, joints_now=False))
+
+    def prepare(self, frame: RGBDFrame, labels: NDArray[np.integer] | None = None, *,
+                joints_now: bool = True) -> PreparedFrame:
+        """What the frame alone decides: its segmentation (unless ``labels`` are given), its
+        instances and joints. Any process may do this ahead of :meth:`add_prepared`, in any
+        order; the result does not depend on the frames before.
+        """
         t0 = time.perf_counter()
         seg = self.segmenter.segment(frame) if labels is None else np.asarray(labels)
         t1 = time.perf_counter()
-        matched = self.registrar.add_frame(frame, seg)
-        self.timings['segmentation'] += t1 - t0
-        self.timings['registration'] += time.perf_counter() - t1
-        record = FrameRecord.of_labels(
-            seg, index=len(self.records), stamp_ns=frame.stamp_ns,
+        prepared = prepare_instances(frame, seg, self.config.registration, joints_now=joints_now)
+        labels_z, shape = compress_labels(seg)
+        return PreparedFrame(labels_z=labels_z, shape=shape, registration=prepared,
+                             seconds=(t1 - t0, time.perf_counter() - t1))
+
+    def add_prepared(self, frame: RGBDFrame, prepared: PreparedFrame) -> FrameRecord:
+        """Register a frame whose :meth:`prepare` is done (frames in order)."""
+        t0 = time.perf_counter()
+        matched = self.registrar.add_frame(frame, None, prepared.registration)
+        self.timings['segmentation'] += prepared.seconds[0]
+        self.timings['registration'] += prepared.seconds[1] + time.perf_counter() - t0
+        record = FrameRecord(
+            index=len(self.records), stamp_ns=frame.stamp_ns, shape=prepared.shape,
+            labels_z=prepared.labels_z,
             instances=self.thinned(frame.index, [inst for inst, _cid in matched]),
             t_world_camera=frame.t_world_camera, t_world_antenna=frame.t_world_antenna)
         self.records.append(record)

@@ -30,7 +30,8 @@ candidate.
 
 from __future__ import annotations
 
-from collections.abc import Collection, Mapping, Sequence
+import functools
+from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TypeAlias
 
@@ -396,6 +397,40 @@ _PRUNE = True
 show that the answers do not change)."""
 
 
+@dataclass(frozen=True)
+class PreparedInstances:
+    """What registration needs of one frame that the frame alone decides.
+
+    Attributes:
+        instances: Its instances (:func:`backproject_instances`).
+        joints: Returns the label pairs whose segments are joined on one smooth convex
+            surface (:func:`~rf_annotate_core.joints.frame_joints`), when pieces are joined.
+    """
+
+    instances: tuple[FrameInstance, ...]
+    joints: Callable[[], Iterable[tuple[int, int]]]
+
+
+def prepare_instances(frame: RGBDFrame, labels: NDArray[np.integer], config: RegistrationConfig,
+                      *, joints_now: bool = True) -> PreparedInstances:
+    """The frame-local half of registration, which any process may do ahead of the rest.
+
+    Args:
+        frame: The RGB-D frame with its pose.
+        labels: Its segmentation.
+        config: Registration parameters.
+        joints_now: Work out the joints here (a worker) rather than when they are needed.
+    """
+    instances = tuple(backproject_instances(frame, labels, config))
+    if not config.join_pieces or len(instances) < 2:
+        return PreparedInstances(instances, tuple)
+    if not joints_now:
+        return PreparedInstances(instances, functools.partial(
+            frame_joints, frame.depth, frame.intrinsics, labels))
+    pairs = tuple(frame_joints(frame.depth, frame.intrinsics, labels))
+    return PreparedInstances(instances, functools.partial(tuple, pairs))
+
+
 def backproject_instances(frame: RGBDFrame, labels: NDArray[np.integer],
                           config: RegistrationConfig) -> list[FrameInstance]:
     """Frame instances of a segmented frame, in world coordinates (the instances of P_t).
@@ -488,7 +523,7 @@ class InstanceRegistrar:
         self._next_id = 1
         self._rng = np.random.default_rng(self.config.seed)
         self._pending: tuple[list[FrameInstance], list[int], list[_View]] | None = None
-        self._pending_joints: tuple[RGBDFrame, NDArray[np.integer]] | None = None
+        self._pending_joints: tuple[int, Callable[[], Iterable[tuple[int, int]]]] | None = None
         self._joints: dict[tuple[int, int], set[int]] = {}
 
     @property
@@ -496,22 +531,25 @@ class InstanceRegistrar:
         """Instance candidates (X-hat) held now."""
         return len(self._candidates)
 
-    def add_frame(self, frame: RGBDFrame, labels: NDArray[np.integer],
-                  ) -> list[tuple[FrameInstance, int]]:
+    def add_frame(self, frame: RGBDFrame, labels: NDArray[np.integer] | None,
+                  prepared: PreparedInstances | None = None) -> list[tuple[FrameInstance, int]]:
         """Register the instances of one segmented frame.
 
         Args:
             frame: The RGB-D frame with its camera pose.
-            labels: (H, W) segmentation of ``frame`` (0 background).
+            labels: (H, W) segmentation of ``frame`` (0 background); None with ``prepared``.
+            prepared: Its instances and joints, worked out beforehand (see
+                :func:`prepare_instances`); None: worked out here from ``labels``.
 
         Returns:
             Each frame instance with the candidate id it was matched to or started.
         """
-        matched = self.match_frame(frame, labels)
+        matched = self.match_frame(frame, labels, prepared)
         self.commit()
         return matched
 
-    def match_frame(self, frame: RGBDFrame, labels: NDArray[np.integer],
+    def match_frame(self, frame: RGBDFrame, labels: NDArray[np.integer] | None,
+                    prepared: PreparedInstances | None = None,
                     ) -> list[tuple[FrameInstance, int]]:
         """The first half of :meth:`add_frame`: which candidate each instance belongs to.
 
@@ -520,14 +558,19 @@ class InstanceRegistrar:
         a hurry (the ROS registrar) can pass the answer on before it.
         """
         self.commit()
-        instances = backproject_instances(frame, labels, self.config)
+        if prepared is None:
+            if labels is None:
+                raise ValueError('match_frame needs labels or prepared instances')
+            prepared = prepare_instances(frame, labels, self.config, joints_now=False)
+        instances = list(prepared.instances)
         views = [self._view(c, frame) for c in self._candidates]
         assigned = self._match(instances, views)
         for k, inst in enumerate(instances):
             if assigned[k] < 0:
                 assigned[k] = self._start(inst)
         self._pending = (instances, assigned, views)
-        self._pending_joints = (frame, labels) if self.config.join_pieces else None
+        self._pending_joints = (frame.index, prepared.joints) if self.config.join_pieces \
+            else None
         return list(zip(instances, assigned))
 
     def commit(self) -> None:
@@ -542,12 +585,12 @@ class InstanceRegistrar:
         pending, self._pending_joints = self._pending_joints, None
         if pending is None or len(instances) < 2:
             return
-        frame, labels = pending
+        index, joints = pending
         candidate = {inst.label: cid for inst, cid in zip(instances, assigned)}
-        for la, lb in frame_joints(frame.depth, frame.intrinsics, labels):
+        for la, lb in joints():
             ca, cb = candidate.get(la), candidate.get(lb)
             if ca is not None and cb is not None and ca != cb:
-                self._joints.setdefault((min(ca, cb), max(ca, cb)), set()).add(frame.index)
+                self._joints.setdefault((min(ca, cb), max(ca, cb)), set()).add(index)
 
     def joints(self) -> Joints:
         """The frames where each pair of candidates' segments was joined, so far."""
@@ -589,7 +632,8 @@ class InstanceRegistrar:
         assigned = [-1] * n
         if n == 0 or m == 0:
             return assigned
-        scores = [self._scores(inst, views) for inst in instances]
+        boxes = self._boxes()
+        scores = [self._scores(inst, views, boxes) for inst in instances]
         forward = np.array([sc[0] for sc in scores])
         reverse = np.array([sc[1] for sc in scores])
         inlier = np.array([sc[2] for sc in scores])
@@ -609,9 +653,10 @@ class InstanceRegistrar:
                 assigned[i] = self._candidates[j].track_id
         return assigned
 
-    def _scores(self, inst: FrameInstance, views: list[_View],
+    def _scores(self, inst: FrameInstance, views: list[_View], boxes: _Boxes | None = None,
                 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Closeness of one instance to every candidate.
+        """Closeness of one instance to every candidate (``boxes``: theirs in this frame,
+        shared by the frame's instances; None: made here).
 
         Returns:
             forward: (m,) trimmed Chamfer distance instance -> candidate, over the instance
@@ -630,13 +675,13 @@ class InstanceRegistrar:
         useful = min(cfg.min_inlier_fraction, cfg.min_part_inlier_fraction)
         pts = cap_points(inst.points_world, cfg.chamfer_samples, self._rng)
         lo, hi = inst.points_world.min(axis=0), inst.points_world.max(axis=0)
-        established = np.array([self._established(c) for c in self._candidates], dtype=bool)
+        boxes = boxes or self._boxes()
+        established = boxes.established
         dist = np.full((m, pts.shape[0]), bound)
         near = np.zeros(m, dtype=bool)
         blockers = []
-        for j, cand in enumerate(self._candidates):
-            if box_gap(lo, hi, cand.lo, cand.hi) > bound:
-                continue
+        for j in np.flatnonzero(boxes.gaps(lo, hi) <= bound).tolist():
+            cand = self._candidates[j]
             # only points in the candidate's box grown by r can lie on it (inlier <= share)
             reach = np.all((pts >= cand.lo - r) & (pts <= cand.hi + r), axis=1)
             if not _PRUNE or np.count_nonzero(reach) >= useful * pts.shape[0]:
@@ -675,6 +720,10 @@ class InstanceRegistrar:
                 reverse[j] = (_trimmed_mean(d, cfg.chamfer_trim),
                               float(np.mean(d < cfg.inlier_distance_m)))
         return forward, reverse, inlier, conflict
+
+    def _boxes(self) -> _Boxes:
+        established = np.array([self._established(c) for c in self._candidates], dtype=bool)
+        return _Boxes.of(self._candidates, established)
 
     def _established(self, cand: _Candidate) -> bool:
         cfg = self.config
@@ -828,6 +877,30 @@ def box_gap(lo_a: FloatArray, hi_a: FloatArray, lo_b: FloatArray, hi_b: FloatArr
     """Distance between two axis-aligned boxes (0 when they overlap)."""
     gap = np.maximum(0.0, np.maximum(lo_a - hi_b, lo_b - hi_a))
     return float(np.linalg.norm(gap))
+
+
+@dataclass(frozen=True)
+class _Boxes:
+    """The candidates' boxes and establishment in one frame, for every instance's scores."""
+
+    lo: FloatArray
+    hi: FloatArray
+    established: NDArray[np.bool_]
+
+    @classmethod
+    def of(cls, candidates: Sequence[_Candidate], established: NDArray[np.bool_]) -> _Boxes:
+        return cls(np.array([c.lo for c in candidates]).reshape(-1, 3),
+                   np.array([c.hi for c in candidates]).reshape(-1, 3), established)
+
+    def gaps(self, lo: FloatArray, hi: FloatArray) -> FloatArray:
+        """(m,) :func:`box_gap` from the box (lo, hi) to every candidate's box."""
+        return box_gaps(lo, hi, self.lo, self.hi)
+
+
+def box_gaps(lo: FloatArray, hi: FloatArray, los: FloatArray, his: FloatArray) -> FloatArray:
+    """(m,) :func:`box_gap` from the box (lo, hi) to each of m boxes (los[i], his[i])."""
+    gap = np.maximum(0.0, np.maximum(lo[None, :] - his, los - hi[None, :]))
+    return np.sqrt(np.einsum('ij,ij->i', gap, gap))
 
 
 def _snapshot(c: _Candidate) -> Track:

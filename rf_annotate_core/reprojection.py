@@ -20,7 +20,7 @@ from rf_annotate_core.registration import (
     FrameInstance,
     SpatialIndex,
     Track,
-    box_gap,
+    box_gaps,
     trimmed_chamfer,
 )
 from rf_annotate_core.types import FloatArray
@@ -47,7 +47,8 @@ class Reprojector:
         self.max_distance_m = max_distance_m
         self.trim = trim
         self._tracks = [t for t in tracks if t.points.size]
-        self._boxes = [(t.points.min(axis=0), t.points.max(axis=0)) for t in self._tracks]
+        self._lo = np.array([t.points.min(axis=0) for t in self._tracks]).reshape(-1, 3)
+        self._hi = np.array([t.points.max(axis=0) for t in self._tracks]).reshape(-1, 3)
         self._trees = [index(t.points) for t in self._tracks]
 
     def assign(self, instances: list[FrameInstance]) -> dict[int, int]:
@@ -58,8 +59,9 @@ class Reprojector:
             best, best_id = self.max_distance_m, 0
             if inst.points_world.size:
                 lo, hi = inst.points_world.min(axis=0), inst.points_world.max(axis=0)
-                for track, tree, (tlo, thi) in zip(self._tracks, self._trees, self._boxes):
-                    if box_gap(lo, hi, tlo, thi) >= best:
+                gaps = box_gaps(lo, hi, self._lo, self._hi).tolist()
+                for track, tree, gap in zip(self._tracks, self._trees, gaps):
+                    if gap >= best:
                         continue
                     d = trimmed_chamfer(inst.points_world, tree, self.trim,
                                         2 * self.max_distance_m)

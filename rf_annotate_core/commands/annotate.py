@@ -26,6 +26,12 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of one recording's annotation (segmenter, matcher, outputs, topics), shared
     by ``annotate`` and ``batch``; :func:`pipeline_settings` reads them back."""
     parser.add_argument('--labels', type=Path, help='label map: JSON/YAML {EPC or prefix: class}')
+    parser.add_argument('--threads', type=int, default=None, metavar='N',
+                        help='cores for one recording: with 2 or more, segmentation and the '
+                             'other per-frame work run in N worker processes ahead of the '
+                             'registration (same outputs); default: the cores available for '
+                             'one recording (--out), 1 per recording for several or with '
+                             '--segmenter onnx')
     parser.add_argument('--segmenter', default=None,
                         help='segmenter name (default: the pipeline default; classical, surface, '
                              'onnx)')
@@ -122,10 +128,11 @@ def key_values(items: list[str], flag: str) -> dict[str, Any]:
     return out
 
 
-def _options(args: argparse.Namespace, progress: bool) -> Any:
+def _options(args: argparse.Namespace, progress: bool, threads: int) -> Any:
     from rf_annotate_core.annotate import AnnotateOptions
     from rf_annotate_core.bagio import SyncConfig
     from rf_annotate_core.output import LabelMap
+    from rf_annotate_core.parallel import check_threads
 
     topics = topic_config(args)
     if args.sync_tolerance_ms < 0 or args.overlay_stride < 1:
@@ -135,20 +142,28 @@ def _options(args: argparse.Namespace, progress: bool) -> Any:
         topics=topics, sync=SyncConfig(tolerance_ns=int(args.sync_tolerance_ms * 1e6)),
         label_map=LabelMap.load(args.labels) if args.labels else None,
         overlays=not args.no_overlays, overlay_stride=args.overlay_stride,
-        report=not args.no_report, progress=progress, strict=args.strict)
+        report=not args.no_report, progress=progress, strict=args.strict,
+        threads=check_threads(threads if args.threads is None else args.threads))
 
 
-def pipeline_settings(args: argparse.Namespace, *, progress: bool) -> tuple[Any, Any]:
+def pipeline_settings(args: argparse.Namespace, *, progress: bool,
+                      threads: int = 1) -> tuple[Any, Any]:
     """The :class:`~rf_annotate_core.pipeline.PipelineConfig` and
     :class:`~rf_annotate_core.annotate.AnnotateOptions` of :func:`add_pipeline_arguments`'s
-    options; ``progress`` says whether one recording shows its own progress bar."""
-    return _config(args), _options(args, progress)
+    options; ``progress`` says whether one recording shows its own progress bar, ``threads``
+    is the default of ``--threads``."""
+    return _config(args), _options(args, progress, threads)
 
 
 def run(args: argparse.Namespace) -> int:
     """Annotate each bag; with several, report a failing bag and finish the others."""
+    from rf_annotate_core.parallel import available_cores
+
     one = args.out is not None
-    config, options = pipeline_settings(args, progress=one and not args.no_progress)
+    # an ONNX segmenter runs its own threads (or a GPU) in one session: one process by default
+    cores = available_cores() if one and args.segmenter != 'onnx' else 1
+    config, options = pipeline_settings(args, progress=one and not args.no_progress,
+                                        threads=cores)
     if one:
         if len(args.bags) != 1:
             msg = f'--out takes one bag, got {len(args.bags)}; use --out-root DIR for many'

@@ -1,0 +1,90 @@
+"""One recording over several processes (``annotate --threads``): the same outputs, byte for
+byte, as one process; errors in a worker reach the caller as they would without workers; the
+frames in flight stay bounded."""
+
+from __future__ import annotations
+
+import filecmp
+from pathlib import Path
+
+import pytest
+from conftest import BAGS
+
+from rf_annotate_core import annotate as annotate_mod
+from rf_annotate_core.annotate import AnnotateOptions, annotate_bag
+from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.parallel import FramePool, check_threads
+from rf_annotate_core.pipeline import PipelineConfig
+
+
+def _tree(root: Path) -> list[str]:
+    return sorted(str(p.relative_to(root)) for p in root.rglob('*') if p.is_file())
+
+
+def test_two_processes_write_the_same_bytes_as_one(tmp_path):
+    bag = BAGS / 'touching'
+    opts = {'progress': False, 'overlay_stride': 10}
+    one = annotate_bag(bag, tmp_path / 'one', options=AnnotateOptions(threads=1, **opts))
+    two = annotate_bag(bag, tmp_path / 'two', options=AnnotateOptions(threads=2, **opts))
+    files = _tree(tmp_path / 'one')
+    assert files == _tree(tmp_path / 'two')
+    assert 'report.png' in files
+    assert any(f.startswith('overlays/') for f in files)
+    _, mismatch, errors = filecmp.cmpfiles(tmp_path / 'one', tmp_path / 'two', files,
+                                           shallow=False)
+    assert (mismatch, errors) == ([], [])
+    assert one.frames == two.frames >= annotate_mod.MIN_PARALLEL_FRAMES
+    assert set(two.timings) == {*one.timings, 'waiting for workers'}
+
+
+def test_an_error_in_a_worker_is_the_callers_error_and_leaves_no_output(tmp_path):
+    config = PipelineConfig(segmenter_options={'no_such_option': 1})
+    messages = []
+    for threads in (1, 2):
+        out = tmp_path / f'out{threads}'
+        with pytest.raises(ConfigError, match='Unknown classical segmenter options') as info:
+            annotate_bag(BAGS / 'free', out, config,
+                         AnnotateOptions(progress=False, threads=threads))
+        assert not out.exists()
+        messages.append(str(info.value))
+    assert messages[0] == messages[1]
+
+
+def test_a_short_recording_is_annotated_in_one_process(tmp_path, monkeypatch):
+    from bagtools import write_bag
+
+    def no_pool(*_a, **_k):
+        raise AssertionError('a pool was started for a short recording')
+
+    monkeypatch.setattr(annotate_mod, 'FramePool', no_pool)
+    bag = write_bag(tmp_path / 'short', frames=annotate_mod.MIN_PARALLEL_FRAMES - 1)
+    summary = annotate_bag(bag, tmp_path / 'out', options=AnnotateOptions(progress=False,
+                                                                           threads=4))
+    assert summary.frames == annotate_mod.MIN_PARALLEL_FRAMES - 1
+
+
+def test_frames_in_flight_stay_bounded():
+    from rf_annotate_core.bagio import Recording
+
+    taken = 0
+    with Recording(BAGS / 'free') as rec:
+        frames = list(rec.frames())[:12]
+
+    def source():
+        nonlocal taken
+        for f in frames:
+            taken += 1
+            yield f
+
+    with FramePool(PipelineConfig(), 1) as pool:
+        out = []
+        for done in pool.map(source(), lambda f: f.index % 5 == 0):
+            assert taken - len(out) <= 2 * pool.workers + 1
+            out.append(done)
+    assert [d.frame.index for d in out] == [f.index for f in frames]
+    assert [d.thumb is not None for d in out] == [f.index % 5 == 0 for f in frames]
+
+
+def test_threads_below_one_are_refused():
+    with pytest.raises(ConfigError, match='at least 1, got 0'):
+        check_threads(0)
