@@ -21,10 +21,14 @@ may use) with ``OMP/OPENBLAS/MKL_NUM_THREADS=1``, at the default :class:`Pipelin
 3. A scaling table (``--scaling axes``: frames 100/200/400/800 at the base object count and
    objects 3/5/10/20 at the base frame count; ``grid``: every combination; ``none``: skip).
    Object counts the simulator refuses are listed with its message.
+4. Matching's share of the processing at the largest object count measured, for every
+   matcher of ``--matchers`` (default all four; the default matcher's run is the one above,
+   each other matcher annotates the same recording again on the same core).
 
 Targets: real-time factor <= 0.5 on one core with the classical segmenter at full resolution,
 <= 0.3 with two (``--threads 2``); peak memory at 800
-frames <= 1.5 x that at 200 frames; matching negligible at the largest object count.
+frames <= 1.5 x that at 200 frames; matching (profiles + matching) below 5 % of the
+processing at the largest object count, for every matcher.
 
 Scenes have the simulator's textured look (printed packaging, bowls, mugs and bottles, a
 furnished room, depth faults; cached as ``...-textured``) unless ``--plain`` asks for the
@@ -37,12 +41,13 @@ textured)::
         [--frames 200] [--objects 5] [--clutter touching] [--seed 11] [--plain]
         [--scaling axes|grid|none] [--scale-frames 100,200,400,800] [--scale-objects 3,5,10,20]
         [--reference|--no-reference] [--reference-frames N] [--cpu N] [--threads N]
-        [--json FILE]
+        [--matchers coherent,paper,paper-unweighted,robust] [--json FILE]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shutil
@@ -62,6 +67,9 @@ RTF_TARGET = 0.5
 RTF_THREADS_TARGET = 0.3
 """Real-time factor targets: one core; ``--threads`` on two."""
 MEMORY_TARGET = 1.5
+MATCHING_TARGET = 0.05
+"""Largest share of the processing that profiles and matching may take, every matcher."""
+MATCHERS = ('coherent', 'paper', 'paper-unweighted', 'robust')
 MEMORY_BASE_FRAMES = 200
 SAME_LABELS_IOU = 0.9
 """Smallest mean per-frame IoU of an EPC's masks for two runs to count as giving the same labels."""
@@ -257,7 +265,7 @@ def child_env() -> dict[str, str]:
 
 
 def run_annotate(bag: Path, out: Path, *, path: str, cpu: int | None,
-                 threads: int = 1) -> Run:
+                 threads: int = 1, matcher: str | None = None) -> Run:
     """Annotate ``bag`` into ``out`` in a fresh child process pinned to ``cpu``.
 
     Args:
@@ -267,13 +275,16 @@ def run_annotate(bag: Path, out: Path, *, path: str, cpu: int | None,
         cpu: Core to pin the child to (None: no pinning).
         threads: ``AnnotateOptions.threads``; above 1 the child is not pinned (its workers
             use the other cores).
+        matcher: ``PipelineConfig.matcher`` (None: the default).
 
     Raises:
         RuntimeError: The child failed; the message holds the end of its stderr.
     """
     spec = json.dumps({'bag': str(bag), 'out': str(out), 'path': path,
-                       'cpu': cpu if threads == 1 else None, 'threads': threads})
-    log(f'annotating {bag.name} ({path} path, cpu {cpu}, threads {threads}) ...')
+                       'cpu': cpu if threads == 1 else None, 'threads': threads,
+                       'matcher': matcher})
+    log(f'annotating {bag.name} ({path} path, cpu {cpu}, threads {threads}'
+        f'{f", matcher {matcher}" if matcher else ""}) ...')
     proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), CHILD_FLAG, spec],
                           capture_output=True, text=True, env=child_env(), check=False)
     data = parse_child_output(proc.stdout)
@@ -312,6 +323,8 @@ def child_main(spec_json: str) -> int:
 
     reference: Any = getattr(pipeline, 'reference_config', None)
     config: PipelineConfig = reference() if spec['path'] == 'reference' else PipelineConfig()
+    if spec.get('matcher'):
+        config = dataclasses.replace(config, matcher=str(spec['matcher']))
     summary = annotate_bag(spec['bag'], spec['out'], config,
                            AnnotateOptions(progress=False, threads=int(spec.get('threads', 1))))
     maxrss = max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
@@ -563,8 +576,36 @@ def _matching_line(base: Scene, results: dict[Scene, Run | str]) -> dict[str, An
     r = runs[k]
     share = r.matching_s / r.seconds if r.seconds else float('nan')
     print(f'matching at {k} objects (largest measured): {r.matching_s:.3f} s = '
-          f'{100 * share:.1f} % of processing (target: negligible)', flush=True)
+          f'{100 * share:.1f} % of processing (target < {100 * MATCHING_TARGET:.0f} %)',
+          flush=True)
     return {'matching_objects': k, 'matching_s': r.matching_s, 'matching_share': share}
+
+
+def largest_scene(base: Scene, scenes: Iterable[Scene]) -> Scene:
+    """The scene with the most objects at the base scene's frame count (the base on a tie)."""
+    same = [base, *(s for s in scenes if s.frames == base.frames)]
+    return max(same, key=lambda s: s.objects)
+
+
+def print_matchers(scene: Scene, runs: dict[str, Run | str]) -> dict[str, Any]:
+    """Matching's share of the processing of one recording, per matcher."""
+    print(f'\n=== matching share per matcher on {scene.name} (one core each, target < '
+          f'{100 * MATCHING_TARGET:.0f} %)', flush=True)
+    rows, report = [], {}
+    for name, run in runs.items():
+        if not isinstance(run, Run):
+            rows.append([name, '-', '-', '-', run])
+            report[name] = {'error': run}
+            continue
+        share = run.matching_s / run.seconds if run.seconds else float('nan')
+        ok = share < MATCHING_TARGET
+        rows.append([name, _fmt(run.seconds, 2), _fmt(run.matching_s, 3),
+                     _fmt(100 * share, 1), verdict(ok)])
+        report[name] = {'seconds': run.seconds, 'matching_s': run.matching_s,
+                        'matching_share': share, 'pass': ok}
+    print(format_table(['matcher', 'processing s', 'profiles+matching s', '%', 'target'], rows),
+          flush=True)
+    return report
 
 
 def _ints(text: str) -> list[int]:
@@ -600,8 +641,38 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--threads', type=int, default=2,
                    help='also annotate the base scene with annotate --threads N on the cores '
                         'available, and compare (1: skip)')
+    p.add_argument('--matchers', type=_names, default=list(MATCHERS),
+                   help='matchers whose share of the processing is measured at the largest '
+                        'object count (comma-separated; empty: skip)')
     p.add_argument('--json', type=Path, default=None, help='write every figure to this file')
     return p.parse_args(argv)
+
+
+def _names(text: str) -> list[str]:
+    return [n.strip() for n in text.split(',') if n.strip()]
+
+
+def _matchers(args: argparse.Namespace, scene: Scene, default_run: Run | str,
+              bags: dict[Scene, Path | str], outputs: _Outputs) -> dict[str, Any]:
+    from rf_annotate_core.pipeline import PipelineConfig
+
+    default = PipelineConfig().matcher
+    runs: dict[str, Run | str] = {}
+    bag = bags.get(scene)
+    for name in args.matchers:
+        if name == default:
+            runs[name] = default_run
+        elif not isinstance(bag, Path):
+            runs[name] = f'no recording: {bag}'
+        else:
+            out = outputs.new(f'matcher-{name}')
+            try:
+                runs[name] = run_annotate(bag, out, path='fast', cpu=args.cpu, matcher=name)
+            except RuntimeError as err:
+                runs[name] = f'annotate failed: {str(err).splitlines()[-1]}'
+            finally:
+                outputs.remove(out)
+    return print_matchers(scene, runs)
 
 
 def _simulate_all(scenes: Iterable[Scene], cache: Path) -> dict[Scene, Path | str]:
@@ -649,8 +720,8 @@ def _scaling_run(bag: Path, outputs: _Outputs, cpu: int | None) -> Run | str:
 
 
 def _scaling(args: argparse.Namespace, base: Scene, base_run: Run, scenes: Sequence[Scene],
-             bags: dict[Scene, Path | str], outputs: _Outputs) -> dict[str, Any]:
-    results: dict[Scene, Run | str] = {}
+             bags: dict[Scene, Path | str], outputs: _Outputs,
+             results: dict[Scene, Run | str]) -> dict[str, Any]:
     for scene in scenes:
         bag = bags[scene]
         if scene == base:
@@ -705,8 +776,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                                               (run, out) if keep else None)
         else:
             print(f'reference comparison skipped: {bag}')
+    results: dict[Scene, Run | str] = {base: run}
     if scaling:
-        report['scaling'] = _scaling(args, base, run, scaling, bags, outputs)
+        report['scaling'] = _scaling(args, base, run, scaling, bags, outputs, results)
+    if args.matchers:
+        largest = largest_scene(base, results)
+        report['matchers'] = _matchers(args, largest, results[largest], bags, outputs)
     if args.json is not None:
         args.json.write_text(json.dumps(report, indent=1) + '\n')
         print(f'\nfigures written to {args.json}')

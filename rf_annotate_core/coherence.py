@@ -64,7 +64,10 @@ temperature allows for).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -96,6 +99,10 @@ _KAPPA_RANGE = (2.0, 400.0)
 _KAPPA_START = 25.0
 _COARSE_KEPT = 4
 _ROBUST_PASSES = 2
+# reads x points per block of the likelihood: its dozen (reads, points) float32 temporaries
+# then stay in a core's cache (4x faster than 400k at 20 tags; every point's LL is computed
+# on its own, so the block size does not change a bit of it)
+_BLOCK_READ_POINTS = 40_000
 
 
 @dataclass(frozen=True)
@@ -274,6 +281,8 @@ class TagEvidence:
     n_windows: int = 0
     _references: dict[tuple[float, float, int], FloatArray] = field(
         default_factory=dict, compare=False, repr=False)
+    memo: dict[tuple[Any, ...], Any] = field(default_factory=dict, compare=False, repr=False)
+    """Likelihoods and refinements already computed for this tag (see :func:`fit_tag`)."""
 
     @property
     def n_reads(self) -> int:
@@ -286,6 +295,16 @@ class TagEvidence:
         if self.n_windows > 0:
             return self.window, self.n_windows
         return self.segment, self.n_segments
+
+    @cached_property
+    def segment_runs(self) -> tuple[IntArray, IntArray]:
+        """First read and read count of each stretch (computed once)."""
+        return _run_bounds(self.segment)
+
+    @cached_property
+    def window_runs(self) -> tuple[IntArray, IntArray]:
+        """First read and read count of each window (computed once)."""
+        return _run_bounds(self.windows[0])
 
     def stretch_reference(self, kappa: float, eps: float, slopes: int) -> FloatArray:
         """(W,) LL of each window under its best linear phase trend (memoised per model)."""
@@ -413,17 +432,17 @@ def orientation_log_likelihood(ev: TagEvidence, points: FloatArray, normals: Flo
 
 def _segments(stamps_ns: IntArray, freq: IntArray, config: CoherenceConfig) -> IntArray:
     """Stretch index per read: same channel, no gap > max_gap_s, at most segment_s long."""
-    n = stamps_ns.size
-    seg = np.zeros(n, dtype=np.int64)
+    stamps, channel = stamps_ns.tolist(), freq.tolist()  # plain ints: a fast loop
+    seg = [0] * len(stamps)
     current, start = 0, 0
-    for i in range(1, n):
-        dt = (stamps_ns[i] - stamps_ns[i - 1]) * 1e-9
-        if (freq[i] != freq[i - 1] or dt > config.max_gap_s
-                or (stamps_ns[i] - stamps_ns[start]) * 1e-9 > config.segment_s):
+    for i in range(1, len(stamps)):
+        dt = (stamps[i] - stamps[i - 1]) * 1e-9
+        if (channel[i] != channel[i - 1] or dt > config.max_gap_s
+                or (stamps[i] - stamps[start]) * 1e-9 > config.segment_s):
             current += 1
             start = i
         seg[i] = current
-    return seg
+    return np.array(seg, dtype=np.int64)
 
 
 def _at_reads(inputs: MatchInputs, per_frame: NDArray[np.floating], stamps_ns: IntArray, *,
@@ -534,13 +553,19 @@ def _run_starts(groups: IntArray) -> IntArray:
     return np.flatnonzero(np.r_[True, groups[1:] != groups[:-1]])
 
 
-def _stretch_mean(values: NDArray[np.complex128], seg: IntArray, n_seg: int,
+def _run_bounds(groups: IntArray) -> tuple[IntArray, IntArray]:
+    """First read and length of each run of equal values of a non-decreasing index."""
+    starts = _run_starts(groups)
+    return starts, np.diff(np.r_[starts, len(groups)])
+
+
+def _stretch_mean(values: NDArray[np.complex128], starts: IntArray,
                   weights: FloatArray) -> NDArray[np.complex128]:
     """Unit mean direction per stretch of (N, P) phasors weighted by (N, P) weights.
 
-    Stretches are contiguous runs of reads (``seg`` is non-decreasing).
+    Stretches are contiguous runs of reads beginning at ``starts``.
     """
-    sums = np.add.reduceat(values * weights, _run_starts(seg), axis=0)
+    sums = np.add.reduceat(values * weights, starts, axis=0)
     mag = np.abs(sums)
     return np.divide(sums, mag, out=np.ones_like(sums), where=mag > 1e-12)
 
@@ -559,7 +584,7 @@ def _residuals(ev: TagEvidence, points: FloatArray, kappa: float, eps: float,
     z = np.exp(1j * (ev.angle[:, None] - ev.turns[:, None] * dist))
     w = np.ones(z.shape)
     for _ in range(_ROBUST_PASSES):
-        mu = _stretch_mean(z, ev.segment, ev.n_segments, w)
+        mu = _stretch_mean(z, ev.segment_runs[0], w)
         res = z * np.conj(mu[ev.segment])
         _, w = _read_terms(np.real(res), kappa, eps)
     return res, w
@@ -574,7 +599,7 @@ def log_likelihood(ev: TagEvidence, points: FloatArray, kappa: float,
         return np.zeros(len(pts))
     level = cap_level(ev, kappa, config)
     out = np.empty(len(pts))
-    chunk = max(1, 400_000 // max(ev.n_reads, 1))
+    chunk = max(1, _BLOCK_READ_POINTS // max(ev.n_reads, 1))
     for a in range(0, len(pts), chunk):
         out[a:a + chunk] = _log_likelihood_block(ev, pts[a:a + chunk], kappa,
                                                  config.outlier_share, level)
@@ -593,16 +618,30 @@ def _log_likelihood_block(ev: TagEvidence, points: FloatArray, kappa: float, eps
                           level: FloatArray | None) -> FloatArray:
     """(P,) LL at points (P, 3): :func:`_residuals` in real arithmetic (the hot path).
 
-    Distances come from one matrix product; each window's LL is capped softly at ``level``.
+    Every point's LL is computed on its own, element by element (no matrix product, no
+    reduction across points), so that it does not depend on the other points of the block:
+    a point's LL is the same to the last bit whether it is evaluated alone or among
+    thousands, which lets :func:`fit_tag` batch and reuse evaluations freely. Each window's LL
+    is capped softly at ``level``.
     """
-    ant = ev.antenna
-    d2 = (np.einsum('ij,ij->i', ant, ant)[:, None] + np.einsum('ij,ij->i', points, points)[None]
-          - 2.0 * ant @ points.T)
-    phase = ev.angle[:, None] - ev.turns[:, None] * np.sqrt(np.maximum(d2, 0.0))
+    phase = ev.angle[:, None] - ev.turns[:, None] * _distances(ev.antenna, points)
     per_window = _window_log_likelihood(ev, phase, kappa, eps)
     if level is not None:
         per_window = np.logaddexp(per_window, level[:, None])
-    return np.asarray(per_window.sum(axis=0), dtype=np.float64)
+    # summed per point along a contiguous row: the same order for any number of points
+    return np.asarray(np.ascontiguousarray(per_window.T).sum(axis=1), dtype=np.float64)
+
+
+def _distances(antenna: FloatArray, points: FloatArray) -> FloatArray:
+    """(N, P) distances between antenna positions (N, 3) and points (P, 3), element by
+    element (the same bits for a point whatever else is in ``points``)."""
+    d = antenna[:, 0, None] - points[None, :, 0]
+    d2 = d * d
+    for axis in (1, 2):
+        np.subtract(antenna[:, axis, None], points[None, :, axis], out=d)
+        d *= d
+        d2 += d
+    return np.sqrt(d2, out=d2)
 
 
 def _window_log_likelihood(ev: TagEvidence, phase: FloatArray, kappa: float, eps: float,
@@ -615,25 +654,26 @@ def _window_log_likelihood(ev: TagEvidence, phase: FloatArray, kappa: float, eps
     # single precision from here: phases of ~100 rad keep ~1e-5 rad, far below the read noise
     phase32 = phase.astype(np.float32)
     c, s = np.cos(phase32), np.sin(phase32)
-    window = ev.windows[0]
-    starts = _run_starts(window if own_offsets else ev.segment)
-    counts = np.diff(np.r_[starts, len(ev.segment)])
-    w: NDArray[np.float32] | None = None
-    cos_r = c
+    starts, counts = ev.window_runs if own_offsets else ev.segment_runs
+    cos_r, buf = c, phase32  # the phases are not needed again: their array is a buffer
     for k in range(_ROBUST_PASSES):
-        sc = np.add.reduceat(c if w is None else c * w, starts, axis=0)
-        ss = np.add.reduceat(s if w is None else s * w, starts, axis=0)
+        if k == 0:
+            sc, ss = np.add.reduceat(c, starts, axis=0), np.add.reduceat(s, starts, axis=0)
+        else:  # weighted by the inlier posteriors of the pass before (in cos_r's array)
+            sc = np.add.reduceat(np.multiply(c, cos_r, out=buf), starts, axis=0)
+            ss = np.add.reduceat(np.multiply(s, cos_r, out=buf), starts, axis=0)
         mag = np.hypot(sc, ss)
         ok = mag > 1e-6
         safe = np.where(ok, mag, np.float32(1.0))
-        mc = np.repeat(np.where(ok, sc / safe, np.float32(1.0)), counts, axis=0)
+        cos_r = np.repeat(np.where(ok, sc / safe, np.float32(1.0)), counts, axis=0)
         ms = np.repeat(np.where(ok, ss / safe, np.float32(0.0)), counts, axis=0)
-        cos_r = c * mc + s * ms
+        cos_r *= c  # c * mc + s * ms, each product and the sum rounded as written out
+        ms *= s
+        cos_r += ms
         if k + 1 < _ROBUST_PASSES:
-            w = _inlier_share(cos_r, kappa, eps)
-    terms = _read_log_terms(cos_r, kappa, eps)
-    return np.asarray(np.add.reduceat(terms, _run_starts(window), axis=0, dtype=np.float64),
-                      np.float64)
+            _inlier_share_inplace(cos_r, kappa, eps, ms)
+    terms = _read_log_terms_inplace(cos_r, kappa, eps)
+    return np.add.reduceat(terms.astype(np.float64), ev.window_runs[0], axis=0)
 
 
 def _linear_reference(ev: TagEvidence, kappa: float, eps: float, slopes: int) -> FloatArray:
@@ -644,7 +684,7 @@ def _linear_reference(ev: TagEvidence, kappa: float, eps: float, slopes: int) ->
         return np.zeros(0)
     frac = np.linspace(-1.0, 1.0, slopes)
     best = np.full(n_win, -np.inf)
-    chunk = max(1, 400_000 // max(ev.n_reads, 1))
+    chunk = max(1, _BLOCK_READ_POINTS // max(ev.n_reads, 1))
     ramp = (ev.max_rate[window] * ev.time_s)[:, None]
     for a in range(0, slopes, chunk):
         phase = ev.angle[:, None] - ramp * frac[None, a:a + chunk]
@@ -674,14 +714,49 @@ def _read_log_terms(cos_r: NDArray[np.float32], kappa: float, eps: float,
     return np.log(vm)
 
 
+def _vm_terms_inplace(x: NDArray[np.float32], kappa: float, eps: float) -> np.float32:
+    """:func:`_vm_terms` overwriting ``x`` (cos r) with the von Mises term; the uniform's."""
+    x -= np.float32(1.0)
+    x *= np.float32(kappa)
+    np.exp(x, out=x)
+    x *= np.float32((1.0 - eps) / (2.0 * np.pi * i0e(kappa)))
+    return np.float32(eps / (2.0 * np.pi))
+
+
+def _inlier_share_inplace(x: NDArray[np.float32], kappa: float, eps: float,
+                          buf: NDArray[np.float32]) -> None:
+    """:func:`_inlier_share` overwriting ``x`` (cos r); ``buf``: scratch of its shape."""
+    uniform = _vm_terms_inplace(x, kappa, eps)
+    np.add(x, uniform, out=buf)
+    np.divide(x, buf, out=x)
+
+
+def _read_log_terms_inplace(x: NDArray[np.float32], kappa: float, eps: float,
+                            ) -> NDArray[np.float32]:
+    """:func:`_read_log_terms` overwriting ``x`` (cos r); returns it."""
+    x += _vm_terms_inplace(x, kappa, eps)
+    return np.log(x, out=x)
+
+
 def coherence_at(ev: TagEvidence, point: FloatArray, kappa: float,
                  config: CoherenceConfig) -> float:
     """Robust mean cos of the offset-free residual at one position (1 = perfectly coherent)."""
+    return float(coherences_at(ev, np.asarray(point, np.float64).reshape(1, 3), kappa,
+                               config)[0])
+
+
+def coherences_at(ev: TagEvidence, points: FloatArray, kappa: float,
+                  config: CoherenceConfig) -> FloatArray:
+    """:func:`coherence_at` at each of ``points`` (P, 3) at once (each as on its own)."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
     if ev.n_reads == 0:
-        return 0.0
-    res, w = _residuals(ev, np.asarray(point, np.float64).reshape(1, 3), kappa,
-                        config.outlier_share)
-    return float((w[:, 0] * np.real(res[:, 0])).sum() / max(w.sum(), 1e-12))
+        return np.zeros(len(pts))
+    res, w = _residuals(ev, pts, kappa, config.outlier_share)
+    out = np.empty(len(pts))
+    for n in range(len(pts)):  # each sum over one contiguous column, as for a lone point
+        wn = np.ascontiguousarray(w[:, n])
+        out[n] = (wn * np.ascontiguousarray(np.real(res[:, n]))).sum() / max(wn.sum(), 1e-12)
+    return out
 
 
 def estimate_kappa(ev: TagEvidence, point: FloatArray, config: CoherenceConfig) -> float:
@@ -702,41 +777,78 @@ def refine_position(ev: TagEvidence, start: FloatArray, kappa: float,
     Returns:
         The position (3,) (m) and its Fisher information (3, 3) (1/m^2).
     """
-    p = np.asarray(start, dtype=np.float64).copy()
-    info = np.zeros((3, 3))
+    p, info = refine_positions(ev, np.asarray(start, np.float64).reshape(1, 3), kappa, config)
+    return p[0], info[0]
+
+
+def refine_positions(ev: TagEvidence, starts: FloatArray, kappa: float,
+                     config: CoherenceConfig) -> tuple[FloatArray, FloatArray]:
+    """:func:`refine_position` from each of ``starts`` (S, 3) at once.
+
+    The starts are refined side by side, each as it would be on its own (the same arithmetic
+    per start: the residuals and their sums per stretch and window are computed column by
+    column, the 3x3 systems one start at a time), so that a tag's fitted tracks and free
+    starts cost one pass over its reads per iteration instead of one each.
+
+    Returns:
+        (S, 3) positions (m) and (S, 3, 3) Fisher informations (1/m^2).
+    """
+    p = np.array(starts, dtype=np.float64).reshape(-1, 3)
+    info = np.zeros((len(p), 3, 3))
+    active = np.arange(len(p))
     for it in range(config.refine_iterations + 1):
-        diff = p[None, :] - ev.antenna
-        dist = np.linalg.norm(diff, axis=1)
-        g = ev.turns[:, None] * diff / np.maximum(dist, 1e-6)[:, None]
-        res, w = _residuals(ev, p[None, :], kappa, config.outlier_share)
-        r, w = np.angle(res[:, 0]), w[:, 0] * _window_inlier(ev, res[:, 0], kappa, config)
-        wsum = np.maximum(np.bincount(ev.segment, w, ev.n_segments), 1e-12)
-        gbar = np.stack([np.bincount(ev.segment, w * g[:, a], ev.n_segments) for a in range(3)],
-                        axis=1) / wsum[:, None]
+        if not active.size:
+            break
+        q = p[active]
+        diff = q[None, :, :] - ev.antenna[:, None, :]                       # (N, S, 3)
+        dist = np.linalg.norm(diff, axis=2)
+        g = ev.turns[:, None, None] * diff / np.maximum(dist, 1e-6)[:, :, None]
+        res, w = _residuals(ev, q, kappa, config.outlier_share)
+        r, w = np.angle(res), w * _window_inlier(ev, res, kappa, config)
+        wsum = np.maximum(_bin_sums(ev.segment, w, ev.n_segments), 1e-12)   # (n_seg, S)
+        gbar = _bin_sums(ev.segment, w[:, :, None] * g, ev.n_segments) / wsum[:, :, None]
         gc = g - gbar[ev.segment]
-        info = kappa * (gc * w[:, None]).T @ gc
-        if it == config.refine_iterations:
-            break
-        grad = kappa * (w * np.sin(r)) @ gc
-        step = np.linalg.solve(info + 1e-6 * np.trace(info) * np.eye(3) + 1e-9 * np.eye(3), grad)
-        size = float(np.linalg.norm(step))
-        if size > config.max_step_m:
-            step *= config.max_step_m / size
-        p = p + step
-        if size < 1e-5:
-            break
+        keep = []
+        for col, i in enumerate(active.tolist()):
+            gi, wi = np.ascontiguousarray(gc[:, col]), np.ascontiguousarray(w[:, col])
+            info[i] = kappa * (gi * wi[:, None]).T @ gi
+            if it == config.refine_iterations:
+                continue
+            grad = kappa * (wi * np.sin(r[:, col])) @ gi
+            step = np.linalg.solve(info[i] + 1e-6 * np.trace(info[i]) * np.eye(3)
+                                   + 1e-9 * np.eye(3), grad)
+            size = float(np.linalg.norm(step))
+            if size > config.max_step_m:
+                step *= config.max_step_m / size
+            p[i] = p[i] + step
+            if size >= 1e-5:
+                keep.append(i)
+        active = np.asarray(keep, dtype=np.int64)
     return p, info
+
+
+def _bin_sums(index: IntArray, values: FloatArray, n: int) -> FloatArray:
+    """(n, ...) sums of ``values`` (N, ...) over the reads of each index value, column by
+    column as ``np.bincount(index, column, n)`` sums them (in read order, from zero)."""
+    if values.ndim == 1:
+        return np.asarray(np.bincount(index, values, n), dtype=np.float64)
+    cols = int(np.prod(values.shape[1:]))
+    flat = (index[:, None] * cols + np.arange(cols)[None, :]).ravel()
+    sums = np.bincount(flat, values.reshape(-1), n * cols)
+    return np.asarray(sums, dtype=np.float64).reshape(n, *values.shape[1:])
 
 
 def _window_inlier(ev: TagEvidence, res: NDArray[np.complex128], kappa: float,
                     config: CoherenceConfig) -> FloatArray:
-    """(N,) posterior that each read's window is not corrupted, given residuals (N,)."""
+    """Posterior that each read's window is not corrupted, given residuals (N,) or (N, S)."""
     level = cap_level(ev, kappa, config)
     if level is None:
-        return np.ones(ev.n_reads)
+        return np.ones(res.shape)
     terms, _ = _read_terms(np.real(res), kappa, config.outlier_share)
     window, n_win = ev.windows
-    own = np.bincount(window, terms, n_win)
+    own = _bin_sums(window, terms, n_win)
+    if level.ndim < own.ndim:
+        level = level.reshape(-1, *([1] * (own.ndim - 1)))
     post = 0.5 * (1.0 + np.tanh(0.5 * (own - level)))
     return np.asarray(post[window], dtype=np.float64)
 
@@ -768,10 +880,7 @@ def _tracks_to_fit(ev: TagEvidence, candidates: list[FloatArray],
     if config.full_tracks == 0 or k <= config.full_tracks:
         return list(range(k))
     few = [_spread(c, config.rank_candidates) for c in candidates]
-    ll = log_likelihood(ev, np.vstack(few), _KAPPA_START, config)
-    owner = np.concatenate([np.full(len(c), i) for i, c in enumerate(few)])
-    best = np.full(k, -np.inf)
-    np.maximum.at(best, owner, ll)
+    best = np.array([ll.max() for ll in set_log_likelihoods(ev, few, _KAPPA_START, config)])
     return sorted(np.argsort(-best, kind='stable')[: config.full_tracks].tolist())
 
 
@@ -791,6 +900,10 @@ def fit_tag(ev: TagEvidence, surfaces: list[TrackSurface], candidates: list[Floa
             config: CoherenceConfig, grid: FloatArray | None = None) -> TagFit | None:
     """Free position, concentration and each track's best LL for one tag (None: no reads).
 
+    Every likelihood and refinement is kept on ``ev`` (see :func:`set_log_likelihoods`), so
+    fitting the same tag again to tracks of which only some changed (the solve after pieces
+    are joined) computes only what involves the changed ones, with the same result.
+
     Args:
         ev: The tag's reads.
         surfaces: K track clouds with normals, see :func:`track_surface`.
@@ -802,48 +915,90 @@ def fit_tag(ev: TagEvidence, surfaces: list[TrackSurface], candidates: list[Floa
     if ev.n_reads == 0 or k == 0:
         return None
     fitted = _tracks_to_fit(ev, candidates, config)
-    all_cands = np.vstack([candidates[i] for i in fitted])
-    owner = np.concatenate([np.full(len(candidates[i]), i) for i in fitted])
-    ll0 = log_likelihood(ev, all_cands, _KAPPA_START, config)
-    kappa = estimate_kappa(ev, all_cands[int(np.argmax(ll0))], config)
-    optima = {}
-    for i in fitted:
-        start = all_cands[int(np.argmax(np.where(owner == i, ll0, -np.inf)))]
-        p, info = refine_position(ev, start, kappa, config)
-        optima[i] = (float(log_likelihood(ev, p[None, :], kappa, config)[0]), p, info)
-    free = list(optima.values())
+    ll0 = dict(zip(fitted, set_log_likelihoods(ev, [candidates[i] for i in fitted],
+                                               _KAPPA_START, config)))
+    top_i = max(fitted, key=lambda i: float(ll0[i].max()))  # the first of equals, as argmax
+    kappa = estimate_kappa(ev, candidates[top_i][int(np.argmax(ll0[top_i]))], config)
+    starts = [candidates[i][int(np.argmax(ll0[i]))] for i in fitted]
     if grid is not None and len(grid):
-        ll_grid = log_likelihood(ev, grid, kappa, config)
-        for g in np.argsort(-ll_grid)[: config.free_starts]:
-            p, info = refine_position(ev, grid[g], kappa, config)
-            free.append((float(log_likelihood(ev, p[None, :], kappa, config)[0]), p, info))
+        ll_grid = set_log_likelihoods(ev, [grid], kappa, config)[0]
+        starts += [grid[g] for g in np.argsort(-ll_grid)[: config.free_starts]]
+    ends, infos = _refined(ev, np.array(starts), kappa, config)
+    ll_ends = set_log_likelihoods(ev, [end[None, :] for end in ends], kappa, config)
+    free = [(float(ll[0]), end, info) for ll, end, info in zip(ll_ends, ends, infos)]
+    optima = dict(zip(fitted, free))
     best_ll, best_p, best_info = max(free, key=lambda o: o[0])
     track_ll = np.full(k, -np.inf)
     track_pos = np.zeros((k, 3))
-    for i in range(k):
-        if i not in optima:  # ranked out: its few ranking candidates at the tag's kappa
-            few = _spread(candidates[i], config.rank_candidates)
-            ll_few = log_likelihood(ev, few, kappa, config)
-            b = int(np.argmax(ll_few))
-            track_ll[i], track_pos[i] = ll_few[b], few[b]
-            continue
-        mine = np.flatnonzero(owner == i)
-        mine = mine[1:] if surfaces[i].tree is not None else mine
-        points = [all_cands[mine[np.argsort(-ll0[mine])[:_COARSE_KEPT]]]]
-        if surfaces[i].tree is not None:
-            points += [_near_points(surfaces[i].points, o[1], o[2], config)
-                       for o in (optima[i], (best_ll, best_p, best_info))]
-        near = np.vstack(points)
-        ll_near = log_likelihood(ev, near, kappa, config)
-        normals = surfaces[i].normals_at(near)
+    # ranked out: its few ranking candidates at the tag's kappa
+    others = [i for i in range(k) if i not in optima]
+    few = [_spread(candidates[i], config.rank_candidates) for i in others]
+    for i, pts, ll in zip(others, few, set_log_likelihoods(ev, few, kappa, config)):
+        b = int(np.argmax(ll))
+        track_ll[i], track_pos[i] = ll[b], pts[b]
+    near = [_near_set(ev, surfaces[i], candidates[i], ll0[i], (optima[i], (best_p, best_info)),
+                      config) for i in fitted]
+    for i, pts, ll in zip(fitted, near, set_log_likelihoods(ev, near, kappa, config)):
+        normals = surfaces[i].normals_at(pts)
         if normals is not None:
-            ll_near = ll_near + orientation_log_likelihood(ev, near, normals, config)
-        b = int(np.argmax(ll_near))
-        track_ll[i], track_pos[i] = ll_near[b], near[b]
+            ll = ll + orientation_log_likelihood(ev, pts, normals, config)
+        b = int(np.argmax(ll))
+        track_ll[i], track_pos[i] = ll[b], pts[b]
     top = int(np.argmax(track_ll))
     if track_ll[top] > best_ll:
         best_ll, best_p = float(track_ll[top]), track_pos[top]
     return TagFit(best_p, best_ll, kappa, best_info, track_ll, track_pos, ev.n_reads)
+
+
+def _near_set(ev: TagEvidence, surface: TrackSurface, cands: FloatArray, ll0: FloatArray,
+              optima: tuple[tuple[Any, ...], ...], config: CoherenceConfig) -> FloatArray:
+    """Where a fitted track's best LL is sought: its best coarse candidates (the centroid
+    left out when it has a cloud) and the cloud points nearest each of ``optima``
+    ((..., position, information) each)."""
+    mine = np.arange(1, len(cands)) if surface.tree is not None else np.arange(len(cands))
+    points = [cands[mine[np.argsort(-ll0[mine])[:_COARSE_KEPT]]]]
+    if surface.tree is not None:
+        points += [_near_points(surface.points, o[-2], o[-1], config) for o in optima]
+    return np.vstack(points)
+
+
+def set_log_likelihoods(ev: TagEvidence, sets: Sequence[FloatArray], kappa: float,
+                        config: CoherenceConfig) -> list[FloatArray]:
+    """:func:`log_likelihood` of each point set (P_s, 3), each computed once per tag, set and
+    read model and kept on ``ev``; the sets not yet known are evaluated in one call.
+
+    A point's LL does not depend on the other points it is evaluated with
+    (:func:`_log_likelihood_block`), so a kept value is the value a new call would give.
+    """
+    model = (float(kappa), config.outlier_share, config.stretch_cap, config.reference_slopes)
+    keys = [('ll', *model, len(pts), pts.tobytes()) for pts in sets]
+    memo = ev.memo
+    missing = [n for n, key in enumerate(keys) if key not in memo]
+    if missing:
+        ll = log_likelihood(ev, np.vstack([sets[n] for n in missing]), kappa, config)
+        ends = np.cumsum([len(sets[n]) for n in missing]).tolist()
+        for n, lo, hi in zip(missing, [0, *ends[:-1]], ends):
+            memo[keys[n]] = ll[lo:hi]
+    return [memo[key] for key in keys]
+
+
+def _refined(ev: TagEvidence, starts: FloatArray, kappa: float, config: CoherenceConfig,
+             ) -> tuple[FloatArray, FloatArray]:
+    """:func:`refine_positions` with each start refined once per tag and model (kept on
+    ``ev``; the starts are refined independently, so a kept result is what a new call
+    would give)."""
+    model = (float(kappa), config.outlier_share, config.stretch_cap, config.reference_slopes,
+             config.refine_iterations, config.max_step_m)
+    keys = [('refine', *model, start.tobytes()) for start in starts]
+    memo = ev.memo
+    missing = [n for n, key in enumerate(keys) if key not in memo]
+    if missing:
+        ends, infos = refine_positions(ev, starts[missing], kappa, config)
+        for n, end, info in zip(missing, ends, infos):
+            memo[keys[n]] = (end, info)
+    kept = [memo[key] for key in keys]
+    return (np.array([e for e, _ in kept]).reshape(-1, 3),
+            np.array([i for _, i in kept]).reshape(-1, 3, 3))
 
 
 # --- assignment ------------------------------------------------------------------------------
@@ -954,6 +1109,54 @@ def pair_confidence(llr: FloatArray, allowed: NDArray[np.bool_],
     return float(1.0 / (1.0 + math.exp(-min(max(delta, -700.0), 700.0))))
 
 
+def _pair_terms(ev: TagEvidence, fit: TagFit, centroids: FloatArray, look: FloatArray,
+                config: CoherenceConfig) -> tuple[FloatArray, FloatArray]:
+    """(K,) facing terms and (K,) coherences of a tag at its place on each track, each
+    computed once per tag, place and track (kept on ``ev``: a later solve with a track
+    unchanged reuses its pair's)."""
+    bore = ev.facing is not None and ev.facing.boresight is not None  # then look is not used
+    model = ('pair', config.facing, config.outlier_share, float(fit.kappa),
+             None if bore else look.tobytes())
+    keys = [(*model, p.tobytes(), c.tobytes())
+            for p, c in zip(fit.track_position, centroids)]
+    missing = [i for i, key in enumerate(keys) if key not in ev.memo]
+    if missing:
+        coh = coherences_at(ev, fit.track_position[missing], fit.kappa, config)
+        for i, value in zip(missing, coh.tolist()):
+            ev.memo[keys[i]] = (facing_penalty(ev.facing, fit.track_position[i], centroids[i],
+                                               look, config.facing), value)
+    kept = [ev.memo[key] for key in keys]
+    return np.array([f for f, _ in kept]), np.array([c for _, c in kept])
+
+
+def _tag_evidence(inputs: MatchInputs, tag_index: int, config: CoherenceConfig) -> TagEvidence:
+    """:func:`prepare_tag`, kept in ``inputs.memo`` (with what it has computed since) under
+    the tag's reads, the frames and the antenna, so a later solve of the scene reuses it."""
+    reads = inputs.reads.select(inputs.reads.epc == inputs.epcs[tag_index])
+    axes = inputs.antenna_axes
+    key = ('coherent.tag', config, inputs.epcs[tag_index],
+           *(np.ascontiguousarray(getattr(reads, f)).tobytes()
+             for f in ('stamp_ns', 'antenna', 'rssi', 'phase', 'phase_period', 'frequency_khz')),
+           np.asarray(inputs.frame_stamps_ns, np.int64).tobytes(),
+           np.asarray(inputs.antenna_positions, np.float64).tobytes(),
+           None if axes is None else np.asarray(axes, np.float64).tobytes())
+    if key not in inputs.memo:
+        inputs.memo[key] = prepare_tag(inputs, tag_index, config)
+    return inputs.memo[key]  # type: ignore[no-any-return]
+
+
+def _track_geometry(memo: dict[Any, Any], cloud: FloatArray, centroid: FloatArray,
+                    config: CoherenceConfig) -> tuple[TrackSurface, FloatArray]:
+    """:func:`track_surface` and :func:`candidate_points` of a track, kept in ``memo`` under
+    its cloud and centroid (a track the joining of pieces left alone is not redone)."""
+    c = np.asarray(centroid, np.float64).reshape(3)
+    key = ('coherent.track', config.normal_neighbours, config.candidate_voxel_m,
+           config.max_candidates, cloud.shape, cloud.tobytes(), c.tobytes())
+    if key not in memo:
+        memo[key] = (track_surface(cloud, c, config), candidate_points(cloud, c, config))
+    return memo[key]  # type: ignore[no-any-return]
+
+
 @dataclass(frozen=True)
 class CoherentMatcher:
     """Matcher ``coherent``: phase likelihood against track geometry (see module docs)."""
@@ -969,25 +1172,21 @@ class CoherentMatcher:
         n_reads = np.zeros(m)
         fits: list[TagFit | None] = []
         clouds = [np.asarray(c, np.float64).reshape(-1, 3) for c in inputs.track_points]
-        surfaces = [track_surface(clouds[i], inputs.track_centroids[i], self.config)
-                    for i in range(k)]
-        cands = [candidate_points(clouds[i], inputs.track_centroids[i], self.config)
-                 for i in range(k)]
+        kept = [_track_geometry(inputs.memo, clouds[i], inputs.track_centroids[i], self.config)
+                for i in range(k)]
+        surfaces, cands = [g[0] for g in kept], [g[1] for g in kept]
         grid = search_grid(clouds, inputs.track_centroids, self.config)
         centroids = np.asarray(inputs.track_centroids, np.float64).reshape(-1, 3)
         look = centroids.mean(axis=0) if k else np.zeros(3)
         facing = np.zeros((k, m))
         for j in range(m):
-            ev = prepare_tag(inputs, j, self.config)
+            ev = _tag_evidence(inputs, j, self.config)
             n_reads[j] = ev.n_reads
             fit = fit_tag(ev, surfaces, cands, self.config, grid) if k else None
             fits.append(fit)
             if fit is None:
                 continue
-            for i in range(k):
-                facing[i, j] = facing_penalty(ev.facing, fit.track_position[i], centroids[i],
-                                              look, self.config.facing)
-                coh[i, j] = coherence_at(ev, fit.track_position[i], fit.kappa, self.config)
+            facing[:, j], coh[:, j] = _pair_terms(ev, fit, centroids, look, self.config)
             llr[:, j] = fit.llr + facing[:, j]
             hidden = hidden_face_track(fit, surfaces, llr[:, j], self.config)
             if hidden is not None:
@@ -1043,10 +1242,10 @@ class CoherentMatcher:
 __all__ = [
     'REASON_BELOW', 'REASON_NO_TRACK', 'CoherenceConfig', 'CoherenceScores', 'CoherentMatcher',
     'TagEvidence', 'TagFit', 'TrackSurface', 'assign_with_none', 'candidate_points',
-    'cap_level', 'coherence_at', 'estimate_kappa', 'fit_tag', 'hidden_face_track',
-    'inside_prism', 'log_likelihood', 'none_scores',
-    'orientation_log_likelihood', 'pair_confidence', 'prepare_tag', 'refine_position',
-    'search_grid', 'track_surface',
+    'cap_level', 'coherence_at', 'coherences_at', 'estimate_kappa', 'fit_tag', 'hidden_face_track',
+    'inside_prism', 'log_likelihood', 'none_scores', 'orientation_log_likelihood',
+    'pair_confidence', 'prepare_tag', 'refine_position', 'refine_positions', 'search_grid',
+    'track_surface',
 ]
 
 register_matcher(CoherentMatcher())

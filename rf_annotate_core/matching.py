@@ -130,6 +130,10 @@ class MatchInputs:
         track_ids: The K track ids, in row order of ``delta_s_x``.
         antenna_axes: (T, 3) unit boresight of the antenna in the world frame per frame, or
             None where unknown (a matcher then assumes the antenna aims at the tracks).
+        memo: Work a matcher keeps between solves of one scene: every solve given the same
+            dict must have the same reads, EPCs, frames and antenna (the tracks may differ),
+            as :func:`~rf_annotate_core.pipeline.match_scene`'s solves before and after
+            pieces are joined do. A fresh dict (the default) keeps nothing.
     """
 
     delta_s_x: FloatArray
@@ -143,6 +147,7 @@ class MatchInputs:
     epcs: tuple[str, ...]
     track_ids: tuple[int, ...]
     antenna_axes: FloatArray | None = None
+    memo: dict[Any, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         k, m = len(self.track_ids), len(self.epcs)
@@ -700,7 +705,8 @@ def build_match_inputs(*, antenna_positions: ArrayLike, frame_stamps_ns: ArrayLi
                        frame_centroids: ArrayLike | None = None,
                        antenna_axes: ArrayLike | None = None,
                        config: ProfileConfig | None = None,
-                       delta_s_y: FloatArray | None = None) -> MatchInputs:
+                       delta_s_y: FloatArray | None = None,
+                       memo: dict[Any, Any] | None = None) -> MatchInputs:
     """Compute the profiles and w(t) and bundle them with the raw inputs.
 
     The tracks come either as ``tracks`` (objects with ``track_id``, ``centroid`` and
@@ -722,6 +728,8 @@ def build_match_inputs(*, antenna_positions: ArrayLike, frame_stamps_ns: ArrayLi
         config: Profile parameters (sigma, unwrapping).
         delta_s_y: The tags' differential profiles of an earlier call with the same reads,
             tags, stamps and config (they do not depend on the tracks); None: computed here.
+        memo: The matcher's memo of an earlier call with the same reads, tags, frames and
+            antenna (see :class:`MatchInputs`); None: a fresh one.
 
     Raises:
         ConfigError: A boresight of zero length or not finite.
@@ -740,7 +748,8 @@ def build_match_inputs(*, antenna_positions: ArrayLike, frame_stamps_ns: ArrayLi
         frame_stamps_ns=np.asarray(frame_stamps_ns, dtype=np.int64),
         track_centroids=centroids,
         track_points=clouds, antenna_positions=antenna, reads=reads, epcs=tags,
-        track_ids=ids, antenna_axes=None if antenna_axes is None else _unit_rows(antenna_axes))
+        track_ids=ids, antenna_axes=None if antenna_axes is None else _unit_rows(antenna_axes),
+        memo={} if memo is None else memo)
 
 
 def _unit_rows(axes: ArrayLike) -> FloatArray:

@@ -255,6 +255,7 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
     epcs = tuple(reads.epcs)
 
     tag_profiles: list[FloatArray] = []  # the tags' profiles do not change with the tracks
+    memo: dict[Any, Any] = {}  # nor does the matcher's per-tag work (see MatchInputs.memo)
 
     def solve(candidates: tuple[Track, ...]) -> tuple[MatchResult, MatchResult]:
         """The matching of ``candidates``, before and after dropping uncertain pairs."""
@@ -263,7 +264,8 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
                                     frame_stamps_ns=frame_stamps_ns,
                                     antenna_positions=antenna_positions,
                                     config=config.profiles, antenna_axes=antenna_axes,
-                                    delta_s_y=tag_profiles[0] if tag_profiles else None)
+                                    delta_s_y=tag_profiles[0] if tag_profiles else None,
+                                    memo=memo)
         tag_profiles[:1] = [inputs.delta_s_y]
         t1 = time.perf_counter()
         found = match_informative(chosen, inputs, config.match)
@@ -406,7 +408,7 @@ class SceneAnnotator:
             if self.config.registration.join_pieces:
                 joined = joined_counts(tracks, self.registrar.joints())
         tracks = tuple(tracks)
-        self.timings['profiles'] += time.perf_counter() - t0  # the final merges, as before
+        self.timings['registration'] += time.perf_counter() - t0  # the final merges
         stamps, antenna = self.frame_geometry()
         result = match_scene(self.config, tracks, self.reads, stamps, antenna,
                              matcher=self._matcher if matcher is None else matcher,

@@ -8,6 +8,7 @@ from functools import cache
 import numpy as np
 import pytest
 
+import rf_annotate_core.coherence as coherence
 from rf_annotate_core.coherence import (
     REASON_NO_TRACK,
     CoherenceConfig,
@@ -18,6 +19,8 @@ from rf_annotate_core.coherence import (
     none_scores,
     pair_confidence,
     prepare_tag,
+    refine_position,
+    refine_positions,
     search_grid,
 )
 from rf_annotate_core.errors import ConfigError
@@ -335,3 +338,74 @@ def test_a_dwell_bent_by_multipath_costs_the_true_position_at_most_the_cap():
         drop[name] = before - after
     assert drop['uncapped'] > 3 * capped.stretch_cap
     assert 0.5 * capped.stretch_cap < drop['capped'] < capped.stretch_cap + 0.5
+
+
+# --- the fit's reuse of its work (speed without changing the answer) -------------------------
+
+def test_a_points_likelihood_does_not_depend_on_the_points_evaluated_with_it():
+    inputs = scene(TRACKS, [on_face(TRACKS[1])], seed=21)
+    config = CoherenceConfig()
+    ev = prepare_tag(inputs, 0, config)
+    rng = np.random.default_rng(4)
+    points = TRACKS[1] + rng.uniform(-0.2, 0.2, (300, 3))
+    together = log_likelihood(ev, points, 30.0, config)
+    alone = np.array([log_likelihood(ev, p[None], 30.0, config)[0] for p in points[:40]])
+    in_sevens = np.concatenate([log_likelihood(ev, points[a:a + 7], 30.0, config)
+                                for a in range(0, 300, 7)])
+    # element by element arithmetic only: equal up to rounding (1e-12 relative), not merely close
+    np.testing.assert_allclose(alone, together[:40], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(in_sevens, together, rtol=1e-12, atol=0)
+    assert np.ptp(together) > 10.0  # the points differ: the comparison is not of constants
+
+
+def test_refining_starts_together_gives_each_start_its_own_refinement():
+    inputs = scene(TRACKS, [on_face(TRACKS[0], 0.01)], seed=22)
+    config = CoherenceConfig()
+    ev = prepare_tag(inputs, 0, config)
+    starts = np.vstack([TRACKS + np.array([0.02, -0.04, 0.0]), on_face(TRACKS[0]) + 0.003])
+    ends, infos = refine_positions(ev, starts, 30.0, config)
+    for start, end, info in zip(starts, ends, infos):
+        one_end, one_info = refine_position(ev, start, 30.0, config)
+        np.testing.assert_allclose(end, one_end, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(info, one_info, rtol=1e-9, atol=1e-9)
+    moved = np.linalg.norm(ends - starts, axis=1)
+    assert moved.max() > 5e-3  # the starts were refined, not handed back
+    # an ascent: no end is less likely than its start
+    assert np.all(log_likelihood(ev, ends, 30.0, config)
+                  >= log_likelihood(ev, starts, 30.0, config) - 1e-9)
+
+
+def test_a_second_solve_with_the_memo_redoes_only_the_changed_track():
+    tags = np.array([on_face(TRACKS[0], 0.01), on_face(TRACKS[2], 0.0, -0.01)])
+    first = scene(TRACKS, tags, seed=23)
+    matcher = CoherentMatcher()
+    fresh = matcher.scores(first)
+    counted = []
+    original = log_likelihood
+
+    def counting(ev, points, kappa, config):
+        counted.append(len(points))
+        return original(ev, points, kappa, config)
+
+    memo: dict = {}
+    again = dataclasses.replace(first, memo=memo)
+    matcher.scores(again)
+    # the middle track changes (another cloud), the other two stay as they were
+    moved = [cube_cloud(TRACKS[1] + [0.0, 0.01, 0.0], seed=7) if i == 1 else c
+             for i, c in enumerate(first.track_points)]
+    changed = dataclasses.replace(first, track_points=tuple(moved), memo=memo)
+    coherence.log_likelihood = counting
+    try:
+        kept = matcher.scores(changed)
+        with_memo = sum(counted)
+        counted.clear()
+        full = matcher.scores(dataclasses.replace(changed, memo={}))
+        without = sum(counted)
+    finally:
+        coherence.log_likelihood = original
+    np.testing.assert_allclose(kept.llr, full.llr, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(kept.coherence, full.coherence, rtol=1e-12, atol=1e-12)
+    assert np.isfinite(fresh.llr).all()
+    # evaluated again: the changed track's candidates and what depends on the fit, not the
+    # grid of free starts nor the other tracks' candidates
+    assert 0 < with_memo < 0.25 * without

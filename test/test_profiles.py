@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -215,3 +217,40 @@ def test_frame_stamps_must_increase():
     reads, _, _ = two_channel_reads(np.pi)
     with pytest.raises(ConfigError, match='strictly increasing'):
         tag_differential_profiles(reads, [EPC], np.array([T0, T0]))
+
+
+def _unwrap_with_numpy(wrapped: np.ndarray, period: float, reach: int) -> np.ndarray:
+    """The unwrapping rule written with np.median and np.round (the reference)."""
+    out = wrapped.astype(np.float64).copy()
+    for i in range(1, out.size):
+        ref = float(np.median(out[max(0, i - reach):i]))
+        out[i] = wrapped[i] + period * np.round((ref - wrapped[i]) / period)
+    return out
+
+
+@pytest.mark.parametrize('reach', [1, 2, 3, 4])
+def test_robust_unwrap_follows_the_median_rule_for_every_reach(reach):
+    rng = np.random.default_rng(40 + reach)
+    period = 0.166
+    true = np.cumsum(rng.normal(0.0, 0.03, 400))
+    true[rng.random(400) < 0.05] += rng.normal(0.0, 0.2, 1).item()
+    wrapped = np.mod(true, period)
+    got = robust_unwrap(wrapped, period, reach=reach)
+    assert_allclose(got, _unwrap_with_numpy(wrapped, period, reach), rtol=0, atol=1e-12)
+    assert np.ptp(got) > 3 * period  # it did unwrap across many periods
+
+
+def test_neighbour_median_is_numpys_nanmedian_of_the_neighbours():
+    from rf_annotate_core.profiles import _neighbour_median
+
+    rng = np.random.default_rng(5)
+    for n, reach in ((1, 3), (2, 3), (5, 2), (9, 3), (60, 3), (61, 4)):
+        values = rng.normal(size=n)
+        padded = np.concatenate([np.full(reach, np.nan), values, np.full(reach, np.nan)])
+        shifts = [k for k in range(-reach, reach + 1) if k != 0]
+        stack = np.stack([padded[reach + k:reach + k + n] for k in shifts])
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore', RuntimeWarning)  # all-NaN columns (n = 1)
+            want = np.nanmedian(stack, axis=0)
+        assert_allclose(_neighbour_median(values, reach), want, rtol=0, atol=1e-15,
+                        equal_nan=True)
