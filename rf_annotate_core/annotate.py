@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import itertools
 import logging
+import os
+import pickle
+import tempfile
 import time
-from collections.abc import Callable
+import zlib
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,7 +23,9 @@ from rf_annotate_core.bagio import Recording, SyncConfig, TopicConfig
 from rf_annotate_core.errors import BagError
 from rf_annotate_core.output import LabelMap, OutputDirectory
 from rf_annotate_core.parallel import FramePool, check_threads
-from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator, SceneResult
+from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator, SceneResult, reprojector
+from rf_annotate_core.registration import FrameInstance, Track
+from rf_annotate_core.reprojection import Reprojector, paint_labels
 from rf_annotate_core.salvage import Salvage
 from rf_annotate_core.types import RGBDFrame
 
@@ -202,7 +209,8 @@ def annotate_bag(bag: str | Path, out: str | Path, config: PipelineConfig | None
         if not annotator.records:
             msg = f'{bag}: no usable frames'
             raise BagError(msg)
-        result = annotator.solve()
+        # with workers, each frame's reprojection is done in a worker with its outputs
+        result = annotator.solve(reproject=pool is None)
         t_write = time.perf_counter()
         tags = write_output(out, bag, annotator, result, options, thumbs, salvage=rec.salvage,
                             pool=pool)
@@ -253,7 +261,9 @@ def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneR
         options: Label map, overlays, report.
         thumbs: JPEG colour frames by frame index, for the overlays.
         salvage: What was read of a recording that was not closed (None: a closed one).
-        pool: Worker processes: the report is drawn there while the frames are written.
+        pool: Worker processes: the report is drawn there and the frames' outputs are
+            written there. Where ``result`` has no ``frame_tracks`` (solved without
+            reprojection), each frame is reprojected there too (with ``pool``) or here.
     """
     thumbs = thumbs or {}
     read_epcs = annotator.reads.epc
@@ -261,39 +271,34 @@ def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneR
     category_names = sorted({label_map.category_of(e) for e in result.epcs})
     category_id = {name: i + 1 for i, name in enumerate(category_names)}
     reads_per_epc = dict(zip(*np.unique(read_epcs, return_counts=True)))
-    track_of_epc = {epc: tid for tid, epc in result.epc_of_track.items()}
-    names = _overlay_names(label_map, result)
+    scene = SceneLabels.of(result, label_map, category_id)
     images: list[dict[str, Any]] = []
     annotations: list[dict[str, Any]] = []
     sheet: list[NDArray[np.uint8]] = []
     overlaid = sorted(thumbs)
     on_sheet = set(overlaid[::max(1, len(overlaid) // SHEET_PICTURES)][:SHEET_PICTURES])
-    with OutputDirectory(out) as od:
+    with contextlib.ExitStack() as stack, OutputDirectory(out) as od:
         report = None
         if options.report and pool is not None:
             report = pool.submit(draw_report, od.path('report.png'),
                                  **_report_inputs(annotator, result))
-        for rec in annotator.records:
-            seg = rec.labels()
-            labels = annotator.labelled_mask(rec, result, seg)
-            name = f'{rec.index:06d}.png'
-            out_mod.write_png16(od.path(out_mod.MASKS, name), labels)
-            out_mod.write_png16(od.path(out_mod.TRACK_MASKS, name),
-                                annotator.track_mask(rec, result, seg))
-            h, w = rec.shape
-            images.append({'id': rec.index + 1, 'file_name': f'{out_mod.MASKS}/{name}',
-                           'width': w, 'height': h, 'stamp_ns': int(rec.stamp_ns)})
-            annotations.extend(_annotations(rec.index + 1, labels, result, category_id,
-                                            label_map, track_of_epc, len(annotations)))
-            if rec.index in thumbs:
-                pic = out_mod.overlay_image(out_mod.from_jpeg(thumbs.pop(rec.index)), labels,
-                                            names, len(result.epcs))
-                from PIL import Image
-
-                Image.fromarray(pic).save(od.path(out_mod.OVERLAYS, f'{rec.index:06d}.jpg'),
-                                          quality=90)
-                if rec.index in on_sheet:  # keep only the contact sheet's few pictures
-                    sheet.append(out_mod.thumbnail(pic))
+        tracks_file = None
+        if not result.frame_tracks and annotator.records:
+            tracks_file = stack.enter_context(_tracks_file(annotator.config, result.tracks))
+        jobs = (FrameJob(rec.index, rec.stamp_ns, rec.shape, rec.labels_z,
+                         result.frame_tracks[rec.index] if tracks_file is None else None,
+                         thumbs.pop(rec.index, None), rec.index in on_sheet, od.path(),
+                         rec.instances if tracks_file is not None else (), tracks_file)
+                for rec in annotator.records)
+        done = (map(write_frame, jobs, itertools.repeat(scene)) if pool is None
+                else pool.ordered(write_frame, jobs, scene))
+        for image, anns, pic in done:
+            for ann in anns:  # numbered from 1 in each frame: from 1 over the scene here
+                ann['id'] += len(annotations)
+            images.append(image)
+            annotations.extend(anns)
+            if pic is not None:
+                sheet.append(pic)
         if sheet:
             from PIL import Image
 
@@ -315,20 +320,130 @@ def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneR
     return tags
 
 
-def _annotations(image_id: int, labels: NDArray[np.uint16], result: SceneResult,
-                 category_id: dict[str, int], label_map: LabelMap, track_of_epc: dict[str, int],
-                 first_id: int) -> list[dict[str, Any]]:
+@dataclass(frozen=True)
+class SceneLabels:
+    """What each frame's outputs need of the solved scene (small enough to send to a worker
+    with every frame).
+
+    Attributes:
+        epcs: The scene's EPCs; label ``k`` is ``epcs[k - 1]``.
+        label_of_track: Track id -> EPC label of the tracks that carry one.
+        track_of_epc: EPC -> its track id.
+        category_of_epc: EPC -> its COCO category id.
+        score_of_track: Track id -> its assignment confidence, rounded as written.
+        names: EPC label -> the name written on the overlays.
+    """
+
+    epcs: tuple[str, ...]
+    label_of_track: dict[int, int]
+    track_of_epc: dict[str, int]
+    category_of_epc: dict[str, int]
+    score_of_track: dict[int, float]
+    names: dict[int, str]
+
+    @classmethod
+    def of(cls, result: SceneResult, label_map: LabelMap,
+           category_id: dict[str, int]) -> SceneLabels:
+        """The labels of ``result`` under ``label_map``'s categories (ids ``category_id``)."""
+        return cls(tuple(result.epcs), dict(result.label_of_track),
+                   {epc: tid for tid, epc in result.epc_of_track.items()},
+                   {e: category_id[label_map.category_of(e)] for e in result.epcs},
+                   {t: round(c, 4) for t, c in result.confidence_of_track.items()},
+                   _overlay_names(label_map, result))
+
+
+@dataclass(frozen=True)
+class FrameJob:
+    """One frame's outputs to write: its record's labels and track map (None: reproject its
+    ``instances`` onto the tracks of ``tracks_file``), its overlay's JPEG (None: no
+    overlay), whether the overlay goes on the contact sheet, the output folder."""
+
+    index: int
+    stamp_ns: int
+    shape: tuple[int, int]
+    labels_z: bytes
+    frame_tracks: dict[int, int] | None
+    thumb: bytes | None
+    on_sheet: bool
+    out: Path
+    instances: tuple[FrameInstance, ...] = ()
+    tracks_file: Path | None = None
+
+
+@contextlib.contextmanager
+def _tracks_file(config: PipelineConfig, tracks: Sequence[Track]) -> Iterator[Path]:
+    """A temporary file holding the pipeline's settings and the final tracks, from which each
+    worker builds the reprojection once (removed afterwards)."""
+    fd, name = tempfile.mkstemp(prefix='rf-annotate-tracks-', suffix='.pickle')
+    try:
+        with os.fdopen(fd, 'wb') as f:
+            pickle.dump((config, tuple(tracks)), f, protocol=pickle.HIGHEST_PROTOCOL)
+        yield Path(name)
+    finally:
+        global _REPROJECTOR
+        if _REPROJECTOR is not None and _REPROJECTOR[0] == Path(name):
+            _REPROJECTOR = None  # reprojected here (no workers): let its trees go
+        Path(name).unlink(missing_ok=True)
+
+
+_REPROJECTOR: tuple[Path, Reprojector] | None = None
+"""The reprojection of this process's last tracks file (a worker builds it once)."""
+
+
+def _frame_tracks(job: FrameJob) -> dict[int, int]:
+    """The job's instance label -> track id map, reprojected here when it has none."""
+    global _REPROJECTOR
+    if job.frame_tracks is not None:
+        return job.frame_tracks
+    if job.tracks_file is None:
+        raise ValueError(f'frame {job.index}: neither a track map nor a tracks file')
+    if _REPROJECTOR is None or _REPROJECTOR[0] != job.tracks_file:
+        with job.tracks_file.open('rb') as f:
+            config, tracks = pickle.load(f)
+        _REPROJECTOR = (job.tracks_file, reprojector(config, tracks))
+    return _REPROJECTOR[1].assign(list(job.instances))
+
+
+def write_frame(job: FrameJob, scene: SceneLabels,
+                ) -> tuple[dict[str, Any], list[dict[str, Any]], NDArray[np.uint8] | None]:
+    """Write one frame's label PNGs and overlay; its COCO image, its annotations (ids from 1)
+    and its contact-sheet thumbnail (None: not on the sheet). Runs in a worker with
+    ``--threads``; the same function in the parent otherwise, so the files are the same."""
+    frame_tracks = _frame_tracks(job)
+    seg = np.frombuffer(zlib.decompress(job.labels_z), dtype=np.uint16).reshape(job.shape)
+    labels = paint_labels(seg, {inst: scene.label_of_track.get(tid, 0)
+                                for inst, tid in frame_tracks.items()})
+    name = f'{job.index:06d}.png'
+    out_mod.write_png16(job.out / out_mod.MASKS / name, labels)
+    out_mod.write_png16(job.out / out_mod.TRACK_MASKS / name, paint_labels(seg, frame_tracks))
+    h, w = job.shape
+    image = {'id': job.index + 1, 'file_name': f'{out_mod.MASKS}/{name}', 'width': w,
+             'height': h, 'stamp_ns': int(job.stamp_ns)}
+    anns = _annotations(job.index + 1, labels, scene)
+    pic = None
+    if job.thumb is not None:
+        from PIL import Image
+
+        pic = out_mod.overlay_image(out_mod.from_jpeg(job.thumb), labels, scene.names,
+                                    len(scene.epcs))
+        Image.fromarray(pic).save(job.out / out_mod.OVERLAYS / f'{job.index:06d}.jpg',
+                                  quality=90)
+    return image, anns, out_mod.thumbnail(pic) if pic is not None and job.on_sheet else None
+
+
+def _annotations(image_id: int, labels: NDArray[np.uint16], scene: SceneLabels,
+                 ) -> list[dict[str, Any]]:
     anns: list[dict[str, Any]] = []
     labels_t = np.ascontiguousarray(labels.T)  # masks come out column-major, as RLE wants
     for value, area, bbox in out_mod.label_boxes(labels):
-        epc = result.epcs[value - 1]
+        epc = scene.epcs[value - 1]
         mask = (labels_t == value).T
-        tid = track_of_epc[epc]
-        anns.append({'id': first_id + len(anns) + 1, 'image_id': image_id,
-                     'category_id': category_id[label_map.category_of(epc)],
+        tid = scene.track_of_epc[epc]
+        anns.append({'id': len(anns) + 1, 'image_id': image_id,
+                     'category_id': scene.category_of_epc[epc],
                      'segmentation': out_mod.encode_rle(mask), 'area': area,
                      'bbox': bbox, 'iscrowd': 0, 'epc': epc,
-                     'track_id': int(tid), 'score': round(result.confidence_of_track[tid], 4),
+                     'track_id': int(tid), 'score': scene.score_of_track[tid],
                      'label': int(value)})
     return anns
 

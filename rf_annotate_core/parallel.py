@@ -7,8 +7,9 @@ parent decodes the recording and registers the frames in order, as they come bac
 functions on the same frames, so the outputs are the same as with one process, byte for byte.
 At most ``2 x workers + 1`` frames are in flight, so memory stays flat whatever the length.
 
-The pool also draws the report (matplotlib, about two seconds) while the parent writes the
-frames' outputs.
+After the solve the pool also draws the report (matplotlib, about two seconds) and reprojects
+and writes the frames' outputs (:meth:`FramePool.ordered` of
+:func:`rf_annotate_core.annotate.write_frame`).
 """
 
 from __future__ import annotations
@@ -21,13 +22,14 @@ from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any
+from typing import Any, TypeVar
 
 from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.pipeline import PipelineConfig, PreparedFrame, SceneAnnotator
 from rf_annotate_core.types import RGBDFrame
 
 _WORKER: SceneAnnotator | None = None
+T = TypeVar('T')
 
 
 def available_cores() -> int:
@@ -131,6 +133,18 @@ class FramePool:
     def submit(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Future[Any]:
         """Run a picklable function in a worker (the report)."""
         return self._pool.submit(fn, *args, **kwargs)
+
+    def ordered(self, fn: Callable[..., T], items: Iterable[Any], *args: Any) -> Iterator[T]:
+        """``fn(item, *args)`` of each item in the workers, in the items' order, with at most
+        ``2 x workers + 1`` in flight (the frames' outputs)."""
+        window = 2 * self.workers + 1
+        pending: deque[Future[T]] = deque()
+        for item in items:
+            pending.append(self._pool.submit(fn, item, *args))
+            if len(pending) >= window:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
 
     def close(self, *, cancel: bool = False) -> None:
         """Stop the workers (``cancel``: drop what has not started)."""

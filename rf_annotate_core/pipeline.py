@@ -286,6 +286,12 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
     return SceneResult(tracks, epcs, match, epc_of_track, conf, (), name, options)
 
 
+def reprojector(config: PipelineConfig, tracks: Sequence[Track]) -> Reprojector:
+    """The reprojection (paper III-D) onto ``tracks`` with ``config``'s settings."""
+    return Reprojector(list(tracks), max_distance_m=config.reproject_max_distance_m,
+                       index=config.registration.index)
+
+
 class SceneAnnotator:
     """Streaming RF-Annotate pipeline for one scene (see module docs)."""
 
@@ -424,8 +430,7 @@ class SceneAnnotator:
 
     def reprojector(self, tracks: Sequence[Track]) -> Reprojector:
         """The reprojection (paper III-D) onto ``tracks`` with this pipeline's settings."""
-        return Reprojector(list(tracks), max_distance_m=self.config.reproject_max_distance_m,
-                           index=self.config.registration.index)
+        return reprojector(self.config, tracks)
 
     def track_mask(self, record: FrameRecord, result: SceneResult,
                    seg: NDArray[np.uint16] | None = None) -> NDArray[np.uint16]:

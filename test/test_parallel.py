@@ -5,12 +5,14 @@ frames in flight stay bounded."""
 from __future__ import annotations
 
 import filecmp
+import tempfile
 from pathlib import Path
 
 import pytest
 from conftest import BAGS
 
 from rf_annotate_core import annotate as annotate_mod
+from rf_annotate_core import pipeline as pipeline_mod
 from rf_annotate_core.annotate import AnnotateOptions, annotate_bag
 from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.parallel import FramePool, check_threads
@@ -24,6 +26,7 @@ def _tree(root: Path) -> list[str]:
 def test_two_processes_write_the_same_bytes_as_one(tmp_path):
     bag = BAGS / 'touching'
     opts = {'progress': False, 'overlay_stride': 10}
+    before = set(Path(tempfile.gettempdir()).glob('rf-annotate-tracks-*'))
     one = annotate_bag(bag, tmp_path / 'one', options=AnnotateOptions(threads=1, **opts))
     two = annotate_bag(bag, tmp_path / 'two', options=AnnotateOptions(threads=2, **opts))
     files = _tree(tmp_path / 'one')
@@ -34,7 +37,35 @@ def test_two_processes_write_the_same_bytes_as_one(tmp_path):
                                            shallow=False)
     assert (mismatch, errors) == ([], [])
     assert one.frames == two.frames >= annotate_mod.MIN_PARALLEL_FRAMES
-    assert set(two.timings) == {*one.timings, 'waiting for workers'}
+    # with workers, each frame is reprojected in a worker with its outputs (output writing)
+    assert set(two.timings) == {*one.timings, 'waiting for workers'} - {'reprojection'}
+    assert set(Path(tempfile.gettempdir()).glob('rf-annotate-tracks-*')) == before  # removed
+
+
+def test_frames_are_reprojected_in_the_workers_as_in_the_parent(tmp_path, monkeypatch):
+    bag = BAGS / 'free'
+    opts = AnnotateOptions(progress=False, threads=2, report=False, overlays=False)
+    one = annotate_bag(bag, tmp_path / 'one', options=AnnotateOptions(
+        progress=False, threads=1, report=False, overlays=False))
+    parent_reprojections = []
+    original = annotate_mod.reprojector
+
+    def counted(config, tracks):
+        parent_reprojections.append(len(tracks))
+        return original(config, tracks)
+
+    monkeypatch.setattr(annotate_mod, 'reprojector', counted)
+    monkeypatch.setattr(pipeline_mod, 'reprojector', counted)  # SceneAnnotator.solve's
+    annotate_bag(bag, tmp_path / 'two', options=opts)
+    assert parent_reprojections == []  # built in the worker processes, not here
+    for sub in ('masks', 'track_masks'):
+        files = _tree(tmp_path / 'one' / sub)
+        assert files
+        assert files == _tree(tmp_path / 'two' / sub)
+        _, mismatch, errors = filecmp.cmpfiles(tmp_path / 'one' / sub, tmp_path / 'two' / sub,
+                                               files, shallow=False)
+        assert (mismatch, errors) == ([], [])
+    assert one.timings['reprojection'] > 0
 
 
 def test_an_error_in_a_worker_is_the_callers_error_and_leaves_no_output(tmp_path):
