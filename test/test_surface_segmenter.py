@@ -173,3 +173,25 @@ def test_pixel_sizes_scale_with_the_rows_and_a_frame_without_a_plane_gives_no_in
     assert labels.shape == (48, 64)
     assert labels.dtype == np.int32
     assert labels.max() == 0
+
+
+def _found(labels: np.ndarray, ids: np.ndarray, oid: int) -> float:
+    """Share of object ``oid``'s pixels under its best instance."""
+    return float(_cover(labels, ids, oid)[1:].max(initial=0.0))
+
+
+def test_a_small_low_scrap_is_dropped_and_a_large_low_tray_kept(segmenter):
+    # 240 rows: the scrap (a 5 x 3.5 x 2 cm box, about 250 px) stays under 0.5 % of the
+    # image and 4 cm over the table; the tray (24 x 16 x 3 cm) is as low but large
+    box = _object(1, 'cuboid', (0.1, 0.08, 0.12), (-0.12, 0.0), seed=10)
+    scrap = _object(2, 'cuboid', (0.05, 0.035, 0.02), (0.14, 0.05), seed=11)
+    tray = _object(3, 'cuboid', (0.24, 0.16, 0.03), (0.05, -0.22), seed=12)
+    keep_all = make_segmenter('surface', scrap_fraction=0.0)
+    for frame, ids in _views([box, scrap, tray], [250, 290], distance=0.8):
+        assert 0 < np.count_nonzero(ids == 2) < 0.005 * ids.size, f'view {frame.index}'
+        labels = segmenter.segment(frame)
+        assert _whole(labels, ids, 1), f'view {frame.index}: box {_cover(labels, ids, 1)}'
+        assert _found(labels, ids, 3) >= WHOLE, f'view {frame.index}: tray'
+        assert _found(labels, ids, 2) <= PIECE, f'view {frame.index}: the scrap was kept'
+        # the same frame without the rule: the scrap is an instance of its own
+        assert _found(keep_all.segment(frame), ids, 2) >= 0.5, f'view {frame.index}'

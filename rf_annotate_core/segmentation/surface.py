@@ -21,7 +21,8 @@ patches do (LCCP, Stein et al. 2014), on a depth image of up to ``max_rows`` row
    what stands on a top face inside one object is cut off there;
 6. noise (low bumps, flying-pixel strips, specks), things larger than any tabletop object and
    things off the table's outline are dropped; holes are filled and cut pixels, pixels
-   without depth and the thin band above the plane are grown back.
+   without depth and the thin band above the plane are grown back; what is then still small
+   and low (a drifting patch of the support, the bevel of its edge) is dropped.
 
 ``docs/segmentation.md`` has the measurements and what was tried.
 """
@@ -98,6 +99,11 @@ class SurfaceConfig:
             background (walls, furniture).
         min_object_height_m: Patches whose median height above the plane is lower are not
             objects (bumps of depth noise, flying pixels at the support's edges).
+        scrap_fraction: Objects of at most this share of the image whose valid pixels stay
+            (90th percentile) under ``scrap_height_m`` above the plane are dropped at the end
+            (the support where its plane fit drifts, the bevel of its edge); 0 keeps them (and
+            with them small flat things such as a matchbox lying down).
+        scrap_height_m: See ``scrap_fraction``.
         min_object_extent_m: Objects whose 3-D extent (the diagonal between the 10th and 90th
             percentiles of their points) is under this are specks of noise, not objects.
         min_thickness_px: Objects with no pixel this far inside their outline are strips of
@@ -178,6 +184,8 @@ class SurfaceConfig:
     stack_margin_m: float = 0.01
     stack_share: float = 0.7
     min_object_height_m: float = 0.01
+    scrap_fraction: float = 0.005
+    scrap_height_m: float = 0.04
     level_tilt_deg: float = 20.0
     seam_min_px: int = 3
     inside_share: float = 0.6
@@ -243,10 +251,11 @@ class SurfaceSegmenter:
         return out
 
 
-def _min_sizes(cfg: SurfaceConfig, pixels: int) -> tuple[int, int]:
-    """Fewest pixels of a patch and of an object in an image of ``pixels`` pixels."""
+def _min_sizes(cfg: SurfaceConfig, pixels: int) -> tuple[int, int, int]:
+    """Fewest pixels of a patch and of an object, and most of a scrap (see
+    :func:`_drop_scraps`), in an image of ``pixels`` pixels."""
     return (max(1, round(cfg.min_patch_fraction * pixels)),
-            max(1, round(cfg.min_area_fraction * pixels)))
+            max(1, round(cfg.min_area_fraction * pixels)), round(cfg.scrap_fraction * pixels))
 
 
 def _prepare(frame: RGBDFrame, cfg: SurfaceConfig,
@@ -311,7 +320,7 @@ class _Scene:
 
 
 def _segment_scene(s: _Scene, cfg: SurfaceConfig, min_patch: int, min_area: int,
-                   trace: dict[str, Any] | None = None) -> LabelImage:
+                   max_scrap: int = 0, trace: dict[str, Any] | None = None) -> LabelImage:
     """Objects of a prepared scene (module docs); ``trace`` collects the stages."""
     zs = smoothed_depth(s.z, s.above, cfg.normal_window_px)
     pts = s.rays.points(zs)
@@ -339,11 +348,34 @@ def _segment_scene(s: _Scene, cfg: SurfaceConfig, min_patch: int, min_area: int,
     objects = _drop_off_table(objects, s, cfg)
     objects = _fill_holes(objects, s.valid)
     grow = (s.above | s.near_plane | ~s.valid) & (objects == 0)
-    out = relabel(regrow(objects, grow, s.z, s.valid, s.color, cfg))
+    out = relabel(_drop_scraps(regrow(objects, grow, s.z, s.valid, s.color, cfg), s, cfg,
+                               max_scrap))
     if trace is not None:
         trace.update(scene=s, pts=pts, normals=normals, cut=cut, patches=patches,
                      kept=objects, objects=out)
     return out
+
+
+def _drop_scraps(labels: LabelImage, s: _Scene, cfg: SurfaceConfig,
+                 max_pixels: int) -> LabelImage:
+    """Remove small objects that stay low over the support: at most ``max_pixels`` pixels
+    (``scrap_fraction`` of the image) with 90 % of their valid pixels less than
+    ``scrap_height_m`` above the plane (a bump of the support where the plane fit drifts, a
+    bevel at the table's edge)."""
+    n = int(labels.max())
+    if n == 0 or max_pixels <= 0:
+        return labels
+    area = np.bincount(labels.ravel(), minlength=n + 1)
+    small = area <= max_pixels
+    small[0] = False
+    if not small.any():
+        return labels
+    p90 = np.full(n + 1, np.nan)
+    q = _label_quantile(np.where(s.valid, labels, 0), s.height, 0.9)
+    p90[:q.size] = q
+    drop = small & (p90 < cfg.scrap_height_m)  # NaN (no valid pixel): kept
+    drop[0] = False
+    return np.where(drop[labels], 0, labels).astype(np.int32)
 
 
 def _extents(labels: LabelImage, s: _Scene, trim: float = 10.0,
