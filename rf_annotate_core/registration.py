@@ -680,14 +680,16 @@ class InstanceRegistrar:
         dist = np.full((m, pts.shape[0]), bound)
         near = np.zeros(m, dtype=bool)
         blockers = []
-        for j in np.flatnonzero(boxes.gaps(lo, hi) <= bound).tolist():
-            cand = self._candidates[j]
-            # only points in the candidate's box grown by r can lie on it (inlier <= share)
-            reach = np.all((pts >= cand.lo - r) & (pts <= cand.hi + r), axis=1)
-            if not _PRUNE or np.count_nonzero(reach) >= useful * pts.shape[0]:
+        close = np.flatnonzero(boxes.gaps(lo, hi) <= bound)
+        # only points in a candidate's box grown by r can lie on it (inlier <= share)
+        reaches = np.all((pts[None] >= (boxes.lo[close] - r)[:, None])
+                         & (pts[None] <= (boxes.hi[close] + r)[:, None]), axis=2)
+        counts = np.count_nonzero(reaches, axis=1).tolist()
+        for j, reach, count in zip(close.tolist(), reaches, counts):
+            if not _PRUNE or count >= useful * pts.shape[0]:
                 near[j] = True
-                dist[j] = nearest_distances(pts, cand.tree, bound)
-            elif established[j] and reach.any():
+                dist[j] = nearest_distances(pts, self._candidates[j].tree, bound)
+            elif established[j] and count:
                 blockers.append((j, reach))
         if blockers and near.any():
             # a candidate that cannot match still counts against the near ones, at the points
