@@ -379,39 +379,66 @@ def candidate_points(points: NDArray[np.floating], centroid: NDArray[np.floating
 class TrackSurface:
     """A track's cloud with outward unit normals, for orientation-aware hypotheses.
 
+    The normals are fitted where they are asked for (:meth:`normals_at`), each cloud point's
+    once: a tag needs them only near its place on the tracks it fits fully.
+
     Attributes:
         points: (n, 3) cloud (m).
-        normals: (n, 3) outward unit normals (oriented away from the centroid).
         tree: Nearest-neighbour index of ``points`` (None for an empty cloud).
+        centroid: (3,) the point the normals face away from (m).
+        neighbours: Cloud points of each local plane fit.
     """
 
     points: FloatArray
-    normals: FloatArray
     tree: cKDTree | None
+    centroid: FloatArray = field(default_factory=lambda: np.zeros(3))
+    neighbours: int = 12
+    _normals: FloatArray = field(default_factory=lambda: np.zeros((0, 3)), repr=False,
+                                 compare=False)
+    _known: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool), repr=False,
+                                      compare=False)
+
+    def __post_init__(self) -> None:
+        if len(self._known) != len(self.points):
+            object.__setattr__(self, '_normals', np.zeros((len(self.points), 3)))
+            object.__setattr__(self, '_known', np.zeros(len(self.points), dtype=bool))
 
     def normals_at(self, points: FloatArray) -> FloatArray | None:
         """(P, 3) normal of the nearest cloud point of each of ``points`` (None: no cloud)."""
         if self.tree is None:
             return None
         _, idx = self.tree.query(np.asarray(points, np.float64).reshape(-1, 3))
-        return np.asarray(self.normals[np.asarray(idx, dtype=np.int64)], dtype=np.float64)
+        idx = np.asarray(idx, dtype=np.int64)
+        need = np.unique(idx[~self._known[idx]])
+        if need.size:
+            self._normals[need] = _outward_normals(self.points, self.tree, need,
+                                                   self.centroid, self.neighbours)
+            self._known[need] = True
+        return np.asarray(self._normals[idx], dtype=np.float64)
+
+
+def _outward_normals(cloud: FloatArray, tree: cKDTree, which: IntArray, centroid: FloatArray,
+                     neighbours: int) -> FloatArray:
+    """(len(which), 3) unit normals of the local plane fits at cloud points ``which``,
+    oriented away from ``centroid``."""
+    _, idx = tree.query(cloud[which], k=min(neighbours, len(cloud)))
+    nb = cloud[np.asarray(idx, dtype=np.int64).reshape(len(which), -1)]
+    centred = nb - nb.mean(axis=1, keepdims=True)
+    _, vecs = np.linalg.eigh(np.einsum('nki,nkj->nij', centred, centred))
+    normals = vecs[:, :, 0]
+    outward = np.einsum('ni,ni->n', normals, cloud[which] - centroid.reshape(1, 3))
+    return np.asarray(np.where(outward[:, None] < 0, -normals, normals), dtype=np.float64)
 
 
 def track_surface(points: NDArray[np.floating], centroid: NDArray[np.floating],
                   config: CoherenceConfig) -> TrackSurface:
-    """Normals of a cloud by local plane fits, oriented outwards from ``centroid``."""
+    """A cloud's surface whose normals (local plane fits, oriented outwards from
+    ``centroid``) are fitted where asked for."""
     cloud = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    c = np.asarray(centroid, dtype=np.float64).reshape(3)
     if len(cloud) < 3:
-        return TrackSurface(cloud, np.zeros_like(cloud), None)
-    tree = cKDTree(cloud)
-    _, idx = tree.query(cloud, k=min(config.normal_neighbours, len(cloud)))
-    nb = cloud[np.asarray(idx, dtype=np.int64)]
-    centred = nb - nb.mean(axis=1, keepdims=True)
-    _, vecs = np.linalg.eigh(np.einsum('nki,nkj->nij', centred, centred))
-    normals = vecs[:, :, 0]
-    outward = np.einsum('ni,ni->n', normals, cloud - np.asarray(centroid).reshape(1, 3))
-    normals = np.where(outward[:, None] < 0, -normals, normals)
-    return TrackSurface(cloud, normals, tree)
+        return TrackSurface(cloud, None, c, config.normal_neighbours)
+    return TrackSurface(cloud, cKDTree(cloud), c, config.normal_neighbours)
 
 
 def orientation_log_likelihood(ev: TagEvidence, points: FloatArray, normals: FloatArray,
