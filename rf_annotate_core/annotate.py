@@ -25,7 +25,7 @@ from rf_annotate_core.output import LabelMap, OutputDirectory
 from rf_annotate_core.parallel import FramePool, check_threads
 from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator, SceneResult, reprojector
 from rf_annotate_core.registration import FrameInstance, Track
-from rf_annotate_core.reprojection import Reprojector, paint_labels
+from rf_annotate_core.reprojection import Reprojector, paint_epc_labels, paint_labels
 from rf_annotate_core.salvage import Salvage
 from rf_annotate_core.types import RGBDFrame
 
@@ -411,8 +411,7 @@ def write_frame(job: FrameJob, scene: SceneLabels,
     ``--threads``; the same function in the parent otherwise, so the files are the same."""
     frame_tracks = _frame_tracks(job)
     seg = np.frombuffer(zlib.decompress(job.labels_z), dtype=np.uint16).reshape(job.shape)
-    labels = paint_labels(seg, {inst: scene.label_of_track.get(tid, 0)
-                                for inst, tid in frame_tracks.items()})
+    labels = paint_epc_labels(seg, frame_tracks, scene.label_of_track)
     name = f'{job.index:06d}.png'
     out_mod.write_png16(job.out / out_mod.MASKS / name, labels)
     out_mod.write_png16(job.out / out_mod.TRACK_MASKS / name, paint_labels(seg, frame_tracks))

@@ -29,7 +29,7 @@ from rf_annotate_core.matching import (
     drop_uncertain,
     match_informative,
 )
-from rf_annotate_core.profiles import ProfileConfig
+from rf_annotate_core.profiles import ProfileConfig, tag_differential_profiles
 from rf_annotate_core.registration import (
     FrameInstance,
     InstanceRegistrar,
@@ -41,7 +41,7 @@ from rf_annotate_core.registration import (
     joined_counts,
     prepare_instances,
 )
-from rf_annotate_core.reprojection import Reprojector, paint_labels
+from rf_annotate_core.reprojection import Reprojector, paint_epc_labels
 from rf_annotate_core.segmentation import DEFAULT_SEGMENTER, Segmenter, make_segmenter
 from rf_annotate_core.types import FloatArray, RGBDFrame, TagReads
 
@@ -254,8 +254,13 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
     tracks = tuple(tracks)
     epcs = tuple(reads.epcs)
 
-    tag_profiles: list[FloatArray] = []  # the tags' profiles do not change with the tracks
-    memo: dict[Any, Any] = {}  # nor does the matcher's per-tag work (see MatchInputs.memo)
+    # the tags' profiles do not change with the tracks, nor does the matcher's per-tag work
+    # (see MatchInputs.memo): both are shared by the solves before and after joining
+    t0 = time.perf_counter()
+    tag_profiles = tag_differential_profiles(reads, list(epcs), frame_stamps_ns, config.profiles)
+    if timings is not None:
+        timings['profiles'] = timings.get('profiles', 0.0) + time.perf_counter() - t0
+    memo: dict[Any, Any] = {}
 
     def solve(candidates: tuple[Track, ...]) -> tuple[MatchResult, MatchResult]:
         """The matching of ``candidates``, before and after dropping uncertain pairs."""
@@ -264,9 +269,7 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
                                     frame_stamps_ns=frame_stamps_ns,
                                     antenna_positions=antenna_positions,
                                     config=config.profiles, antenna_axes=antenna_axes,
-                                    delta_s_y=tag_profiles[0] if tag_profiles else None,
-                                    memo=memo)
-        tag_profiles[:1] = [inputs.delta_s_y]
+                                    delta_s_y=tag_profiles, memo=memo)
         t1 = time.perf_counter()
         found = match_informative(chosen, inputs, config.match)
         if timings is not None:
@@ -432,17 +435,9 @@ class SceneAnnotator:
         """The reprojection (paper III-D) onto ``tracks`` with this pipeline's settings."""
         return reprojector(self.config, tracks)
 
-    def track_mask(self, record: FrameRecord, result: SceneResult,
-                   seg: NDArray[np.uint16] | None = None) -> NDArray[np.uint16]:
-        """(H, W) track ids of one frame (0 = no track); ``seg``: its labels, if decoded."""
-        seg = record.labels() if seg is None else seg
-        return paint_labels(seg, result.frame_tracks[record.index])
-
     def labelled_mask(self, record: FrameRecord, result: SceneResult,
                       seg: NDArray[np.uint16] | None = None) -> NDArray[np.uint16]:
         """(H, W) EPC labels of one frame (0 = unlabelled); ``seg``: its labels, if decoded."""
-        label_of_track = result.label_of_track
-        mapping = {inst: label_of_track.get(tid, 0)
-                   for inst, tid in result.frame_tracks[record.index].items()}
-        return paint_labels(record.labels() if seg is None else seg, mapping)
+        return paint_epc_labels(record.labels() if seg is None else seg,
+                                result.frame_tracks[record.index], result.label_of_track)
 

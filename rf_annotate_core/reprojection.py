@@ -93,6 +93,15 @@ def assign_instances_to_tracks(instances: list[FrameInstance], tracks: list[Trac
                        index=index).assign(instances)
 
 
+def paint_epc_labels(seg_labels: NDArray[np.integer], track_of_label: Mapping[int, int],
+                     label_of_track: Mapping[int, int]) -> NDArray[np.uint16]:
+    """(H, W) EPC labels of a frame (0 = unlabelled): each segment painted with the label of
+    its track (``track_of_label``: segmentation id -> track id; ``label_of_track``: track id
+    -> EPC label, tracks without a tag absent)."""
+    return paint_labels(seg_labels, {inst: label_of_track.get(tid, 0)
+                                     for inst, tid in track_of_label.items()})
+
+
 def paint_labels(seg_labels: NDArray[np.integer], label_to_value: Mapping[int, int],
                  ) -> NDArray[np.uint16]:
     """Replace segmentation ids by output values with one lookup table.

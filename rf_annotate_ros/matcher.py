@@ -32,7 +32,7 @@ from rf_annotate_core.pipeline import (
     match_scene,
 )
 from rf_annotate_core.registration import FrameInstance, Track
-from rf_annotate_core.reprojection import Reprojector, paint_labels
+from rf_annotate_core.reprojection import Reprojector, paint_epc_labels
 from rf_annotate_ros import qos
 from rf_annotate_ros._node_utils import (
     BackgroundWorker,
@@ -335,9 +335,7 @@ class MatcherNode(Node):
             if self._reprojector is None or self._reprojector[0] is not result:
                 self._reprojector = (result, self.annotator.reprojector(result.tracks))
             tracks_of = self._reprojector[1].assign(list(instances))
-        label_of_track = result.label_of_track
-        return paint_labels(seg, {inst: label_of_track.get(tid, 0)
-                                  for inst, tid in tracks_of.items()})
+        return paint_epc_labels(seg, tracks_of, result.label_of_track)
 
     def _publish_frame(self, index: int, instances: tuple[FrameInstance, ...],
                        seg: NDArray[np.uint16], pub_mask: Any, pub_instances: Any, *,
