@@ -720,29 +720,9 @@ def _linear_reference(ev: TagEvidence, kappa: float, eps: float, slopes: int) ->
     return best
 
 
-def _vm_terms(cos_r: NDArray[np.float32], kappa: float, eps: float,
-              ) -> tuple[NDArray[np.float32], np.float32]:
-    vm = np.exp(np.float32(kappa) * (cos_r - np.float32(1.0)))
-    vm *= np.float32((1.0 - eps) / (2.0 * np.pi * i0e(kappa)))
-    return vm, np.float32(eps / (2.0 * np.pi))
-
-
-def _inlier_share(cos_r: NDArray[np.float32], kappa: float, eps: float) -> NDArray[np.float32]:
-    """Inlier posterior of each read (single precision), as :func:`_read_terms`."""
-    vm, uniform = _vm_terms(cos_r, kappa, eps)
-    return vm / (vm + uniform)
-
-
-def _read_log_terms(cos_r: NDArray[np.float32], kappa: float, eps: float,
-                    ) -> NDArray[np.float32]:
-    """Per read log-likelihood (single precision), as :func:`_read_terms`."""
-    vm, uniform = _vm_terms(cos_r, kappa, eps)
-    vm += uniform
-    return np.log(vm)
-
-
 def _vm_terms_inplace(x: NDArray[np.float32], kappa: float, eps: float) -> np.float32:
-    """:func:`_vm_terms` overwriting ``x`` (cos r) with the von Mises term; the uniform's."""
+    """The von Mises term of each read (single precision) over ``x`` (cos r); returns the
+    uniform term."""
     x -= np.float32(1.0)
     x *= np.float32(kappa)
     np.exp(x, out=x)
@@ -752,7 +732,8 @@ def _vm_terms_inplace(x: NDArray[np.float32], kappa: float, eps: float) -> np.fl
 
 def _inlier_share_inplace(x: NDArray[np.float32], kappa: float, eps: float,
                           buf: NDArray[np.float32]) -> None:
-    """:func:`_inlier_share` overwriting ``x`` (cos r); ``buf``: scratch of its shape."""
+    """Inlier posterior of each read (single precision), as :func:`_read_terms`, over ``x``
+    (cos r); ``buf``: scratch of its shape."""
     uniform = _vm_terms_inplace(x, kappa, eps)
     np.add(x, uniform, out=buf)
     np.divide(x, buf, out=x)
@@ -760,7 +741,8 @@ def _inlier_share_inplace(x: NDArray[np.float32], kappa: float, eps: float,
 
 def _read_log_terms_inplace(x: NDArray[np.float32], kappa: float, eps: float,
                             ) -> NDArray[np.float32]:
-    """:func:`_read_log_terms` overwriting ``x`` (cos r); returns it."""
+    """Per read log-likelihood (single precision), as :func:`_read_terms`, over ``x`` (cos r);
+    returns it."""
     x += _vm_terms_inplace(x, kappa, eps)
     return np.log(x, out=x)
 
