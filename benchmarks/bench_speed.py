@@ -665,13 +665,8 @@ def _matchers(args: argparse.Namespace, scene: Scene, default_run: Run | str,
         elif not isinstance(bag, Path):
             runs[name] = f'no recording: {bag}'
         else:
-            out = outputs.new(f'matcher-{name}')
-            try:
-                runs[name] = run_annotate(bag, out, path='fast', cpu=args.cpu, matcher=name)
-            except RuntimeError as err:
-                runs[name] = f'annotate failed: {str(err).splitlines()[-1]}'
-            finally:
-                outputs.remove(out)
+            runs[name] = _scaling_run(bag, outputs, args.cpu, tag=f'matcher-{name}',
+                                      matcher=name)
     return print_matchers(scene, runs)
 
 
@@ -708,10 +703,12 @@ def _comparison(args: argparse.Namespace, scene: Scene, bag: Path, outputs: _Out
         outputs.remove(ref_out)
 
 
-def _scaling_run(bag: Path, outputs: _Outputs, cpu: int | None) -> Run | str:
-    out = outputs.new('scale')
+def _scaling_run(bag: Path, outputs: _Outputs, cpu: int | None, *, tag: str = 'scale',
+                 matcher: str | None = None) -> Run | str:
+    """One fast-path annotate of ``bag`` (output removed after), or why it failed."""
+    out = outputs.new(tag)
     try:
-        return run_annotate(bag, out, path='fast', cpu=cpu)
+        return run_annotate(bag, out, path='fast', cpu=cpu, matcher=matcher)
     except RuntimeError as err:
         log(str(err))
         return f'annotate failed: {str(err).splitlines()[-1]}'
