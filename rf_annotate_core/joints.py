@@ -62,6 +62,22 @@ def _border_pairs(labels: NDArray[np.int64], axis: int, band: int,
     return tuple(x[ok] for x in (r, c, rq, cq, rp2, cp2, rq2, cq2))
 
 
+def _labelled_box(z: NDArray[np.float32], lab: NDArray[np.int64], k: CameraIntrinsics,
+                  band: int) -> tuple[NDArray[np.float32], NDArray[np.int64], CameraIntrinsics]:
+    """The part of the image around its labelled pixels that the test reads: every point and
+    normal it uses lies ``band`` pixels inside a segment, and those read the depth within
+    ``NORMAL_STEP_PX + SMOOTH_PX // 2`` pixels (the rest of the frame is not smoothed)."""
+    rows = np.flatnonzero(lab.any(axis=1))
+    if rows.size == 0:
+        return z[:0, :0], lab[:0, :0], k
+    cols = np.flatnonzero(lab.any(axis=0))
+    pad = band + NORMAL_STEP_PX + SMOOTH_PX // 2 + 2
+    r0, r1 = max(0, int(rows[0]) - pad), min(z.shape[0], int(rows[-1]) + pad + 1)
+    c0, c1 = max(0, int(cols[0]) - pad), min(z.shape[1], int(cols[-1]) + pad + 1)
+    crop = CameraIntrinsics(k.fx, k.fy, k.cx - c0, k.cy - r0, c1 - c0, r1 - r0)
+    return z[r0:r1, c0:c1], lab[r0:r1, c0:c1], crop
+
+
 def frame_joints(depth: NDArray[np.floating], intrinsics: CameraIntrinsics,
                  labels: NDArray[np.integer], params: JointParams | None = None,
                  ) -> list[tuple[int, int]]:
@@ -83,6 +99,9 @@ def frame_joints(depth: NDArray[np.floating], intrinsics: CameraIntrinsics,
         k = intrinsics
         intrinsics = CameraIntrinsics(k.fx / step, k.fy / step, (k.cx - o) / step,
                                       (k.cy - o) / step, z.shape[1], z.shape[0])
+    z, lab, intrinsics = _labelled_box(z, lab, intrinsics, p.band_px)
+    if z.size == 0:
+        return []
     valid = z > 0
     rays = Rays.of(intrinsics, z.shape)
     zs = smoothed_depth(z, valid, SMOOTH_PX)

@@ -208,8 +208,15 @@ class RegistrationConfig:
         return max(self.pixel_stride, -(-int(rows) // self.max_sample_rows))
 
     def index(self, points: FloatArray) -> SpatialIndex:
-        """Nearest-neighbour index of a cloud (KD-tree, or exhaustive with ``brute_force``)."""
-        return BruteForceIndex(points) if self.brute_force else cKDTree(points)
+        """Nearest-neighbour index of a cloud (KD-tree, or exhaustive with ``brute_force``).
+
+        The tree splits at sliding midpoints instead of medians and keeps no node boxes:
+        built in about half the time (candidates' trees are rebuilt every frame they are
+        seen), queried as fast; only distances are read from it, which do not depend on the
+        tree's layout."""
+        if self.brute_force:
+            return BruteForceIndex(points)
+        return cKDTree(points, balanced_tree=False, compact_nodes=False)
 
     def __post_init__(self) -> None:
         positive = ('depth_cutoff_m', 'voxel_size_m', 'max_points_per_instance',

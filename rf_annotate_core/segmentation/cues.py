@@ -63,7 +63,11 @@ class Rays:
 
     def points(self, z: NDArray[np.float32]) -> NDArray[np.float32]:
         """(3, h, w) camera-frame points of a depth image."""
-        return np.stack([self.ru * z, self.rv * z, z])
+        out = np.empty((3, *z.shape), dtype=np.result_type(self.ru, z))
+        np.multiply(self.ru, z, out=out[0])
+        np.multiply(self.rv, z, out=out[1])
+        out[2] = z
+        return out
 
     def height(self, z: NDArray[np.float32], plane: Plane) -> NDArray[np.float32]:
         n = plane.normal.astype(np.float32)
@@ -84,9 +88,12 @@ def smoothed_depth(z: NDArray[np.float32], mask: NDArray[np.bool_], window: int,
                     ) -> NDArray[np.float32]:
     """Box-filtered depth over ``mask`` only (normalised convolution), so noise averages out."""
     m = mask.astype(np.float32)
-    weight = ndimage.uniform_filter(m, size=window, mode='nearest')
     total = ndimage.uniform_filter(z * m, size=window, mode='nearest')
-    return np.where(weight > 0, total / np.maximum(weight, np.float32(1e-6)), z)
+    weight = ndimage.uniform_filter(m, size=window, mode='nearest', output=m)
+    empty = weight <= 0
+    total /= np.maximum(weight, np.float32(1e-6), out=weight)
+    np.copyto(total, z, where=empty)
+    return total
 
 
 def surface_normals(z: NDArray[np.float32], rays: Rays, step: int) -> NDArray[np.float32]:
@@ -101,8 +108,17 @@ def surface_normals(z: NDArray[np.float32], rays: Rays, step: int) -> NDArray[np
     a[:, step:-step] = (z[:, 2 * step:] - z[:, :-2 * step]) * np.float32(rays.fx / (2 * step))
     b[step:-step] = (z[2 * step:] - z[:-2 * step]) * np.float32(rays.fy / (2 * step))
     c = -(rays.ru * a + rays.rv * b + z)
-    inv = np.float32(1.0) / np.maximum(np.sqrt(a * a + b * b + c * c), np.float32(1e-12))
-    return np.stack([a * inv, b * inv, c * inv])
+    norm = a * a
+    norm += b * b
+    norm += c * c
+    np.sqrt(norm, out=norm)
+    np.maximum(norm, np.float32(1e-12), out=norm)
+    inv = np.divide(np.float32(1.0), norm, out=norm)
+    out = np.empty((3, *z.shape), dtype=inv.dtype)
+    np.multiply(a, inv, out=out[0])
+    np.multiply(b, inv, out=out[1])
+    np.multiply(c, inv, out=out[2])
+    return out
 
 
 def pairs(a: NDArray[Any], step: int, axis: int) -> tuple[NDArray[Any], NDArray[Any]]:
@@ -125,7 +141,8 @@ def depth_edges(z: NDArray[np.float32], mask: NDArray[np.bool_], cfg: EdgeParams
         zp, zq = pairs(z, 1, axis)
         mp, mq = pairs(mask, 1, axis)
         both = mp & mq
-        step = np.where(both, zq - zp, np.float32(0.0))
+        step = np.subtract(zq, zp)
+        np.copyto(step, np.float32(0.0), where=~both)
         slope_sum = np.zeros_like(step)
         slope_n = np.zeros_like(step)
         before_s, after_s = pairs(step, 1, axis)
@@ -136,10 +153,18 @@ def depth_edges(z: NDArray[np.float32], mask: NDArray[np.bool_], cfg: EdgeParams
         na += before_b
         sb += after_s
         nb += after_b
-        slope = slope_sum / np.maximum(slope_n, np.float32(1.0))
-        zm = np.maximum(zp, zq)
-        limit = cfg.depth_edge_m + cfg.depth_edge_per_m2 * zm * zm
-        jump = both & (np.abs(step - slope) > limit)
+        # in place, in the order of limit = edge + per_m2 * zm * zm and |step - slope| > limit
+        slope = np.divide(slope_sum, np.maximum(slope_n, np.float32(1.0), out=slope_n),
+                          out=slope_sum)
+        limit = np.maximum(zp, zq)
+        zm = limit.copy()
+        limit *= np.float32(cfg.depth_edge_per_m2)
+        limit *= zm
+        limit += np.float32(cfg.depth_edge_m)
+        np.subtract(step, slope, out=slope)
+        np.abs(slope, out=slope)
+        jump = slope > limit
+        jump &= both
         cp, cq = pairs(cut, 1, axis)
         cp |= jump
         cq |= jump
@@ -147,7 +172,12 @@ def depth_edges(z: NDArray[np.float32], mask: NDArray[np.bool_], cfg: EdgeParams
 
 
 def dot(a: NDArray[np.float32], b: NDArray[np.float32]) -> NDArray[np.float32]:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    """Per-pixel dot product of two (3, ...) vector images: a0 b0 + a1 b1 + a2 b2, in that
+    order."""
+    out = a[0] * b[0]
+    out += a[1] * b[1]
+    out += a[2] * b[2]
+    return out
 
 
 def crease_edges(pts: NDArray[np.float32], normals: NDArray[np.float32],
@@ -176,11 +206,15 @@ def colour_edges(color: NDArray[np.uint8], normals: NDArray[np.float32],
     moves it more. Comparing p - 1 with p + 1 sees the whole jump of an edge blurred over two
     pixels.
     """
+    # in place where a temporary would be the same size (the arithmetic, and so every bit, as
+    # written out: total = r + g + b + 3, chroma = rgb / total, ...)
     rgb = np.moveaxis(color, -1, 0).astype(np.float32)
-    total = rgb[0] + rgb[1] + rgb[2] + np.float32(3.0)
-    chroma = rgb / total
+    total = rgb[0] + rgb[1]
+    total += rgb[2]
+    total += np.float32(3.0)
+    chroma = np.divide(rgb, total, out=rgb)
     log_i = np.log(total + np.float32(30.0))
-    noise = np.float32(cfg.chroma_noise) / total
+    noise = np.divide(np.float32(cfg.chroma_noise), total, out=total)
     cut = np.zeros(mask.shape, dtype=bool)
     cos_same = np.float32(np.cos(np.deg2rad(cfg.flat_angle_deg)))
     for axis in (-2, -1):
@@ -188,13 +222,22 @@ def colour_edges(color: NDArray[np.uint8], normals: NDArray[np.float32],
         np_, nq_ = pairs(noise, 2, axis)
         lp, lq = pairs(log_i, 2, axis)
         mp, mq = pairs(mask, 2, axis)
-        diff = np.abs(cp_ - cq_)
-        dchroma = np.maximum(np.maximum(diff[0], diff[1]), diff[2])
-        edge = dchroma > np.maximum(np_, nq_) + np.float32(cfg.chroma_edge)
+        diff = np.subtract(cp_, cq_)
+        np.abs(diff, out=diff)
+        dchroma = np.maximum(diff[0], diff[1], out=diff[0])
+        np.maximum(dchroma, diff[2], out=dchroma)
+        limit = np.maximum(np_, nq_)
+        limit += np.float32(cfg.chroma_edge)
+        edge = dchroma > limit
+        dlog = np.subtract(lp, lq, out=limit)
+        np.abs(dlog, out=dlog)
         flat = middle(flat_across(normals, cfg.crease_step_px, axis, cos_same), axis)
-        edge |= flat & (np.abs(lp - lq) > cfg.intensity_edge)
+        flat &= dlog > cfg.intensity_edge
+        edge |= flat
+        edge &= mp
+        edge &= mq
         centre = middle(cut, axis)
-        centre |= mp & mq & edge
+        centre |= edge
     return cut
 
 
@@ -227,9 +270,9 @@ def drop_small(labels: LabelImage, min_area: int) -> LabelImage:
     if labels.max() == 0:
         return labels
     area = np.bincount(labels.ravel())
-    keep = area >= min_area
-    keep[0] = False
-    return np.where(keep[labels], labels, 0).astype(np.int32)
+    lut = np.where(area >= min_area, np.arange(area.size, dtype=np.int32), np.int32(0))
+    lut[0] = 0
+    return lut[labels]
 
 
 def drop_large(labels: LabelImage, z: NDArray[np.float32], rays: Rays, max_extent: float,
@@ -265,9 +308,10 @@ def regrow(seeds: LabelImage, grow: NDArray[np.bool_], z: NDArray[np.float32],
     # flat indices throughout: 2-D nonzero and (row, column) gathers cost about 4x as much
     at = np.flatnonzero(grow & (dist <= cfg.regrow_radius_px))
     src = iy.reshape(-1)[at] * seeds.shape[1] + ix.reshape(-1)[at]
-    rgb = color.reshape(-1, color.shape[-1])
-    diff = np.abs(rgb[at].astype(np.int16) - rgb[src].astype(np.int16)).max(axis=-1)
-    ok = diff <= cfg.regrow_colour_tolerance
+    ok = np.ones(at.size, dtype=bool)
+    for ch in range(color.shape[-1]):  # one channel at a time: gathers of bytes, not triples
+        plane = color[..., ch].reshape(-1)
+        ok &= np.abs(plane[at].astype(np.int16) - plane[src]) <= cfg.regrow_colour_tolerance
     zf = z.reshape(-1)
     ok &= ~valid.reshape(-1)[at] | (np.abs(zf[at] - zf[src]) <= cfg.regrow_depth_m)
     out = seeds.copy()
@@ -280,7 +324,7 @@ def relabel(labels: LabelImage) -> LabelImage:
     present = np.bincount(labels.ravel()) > 0
     present[0] = False
     lut = np.cumsum(present, dtype=np.int32) * present
-    return lut[labels].astype(np.int32)
+    return lut[labels].astype(np.int32, copy=False)
 
 
 def split_standing(seeds: LabelImage, pts: NDArray[np.float32], normals: NDArray[np.float32],
