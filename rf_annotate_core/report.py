@@ -176,9 +176,12 @@ def write_scene_report(path_png: str | Path, *, frame_stamps_ns: ArrayLike,
     t_edges = (stamps - (stamps[0] if stamps.size else 0)).astype(np.float64) / 1e9
     t_mid = (t_edges[:-1] + t_edges[1:]) / 2
 
-    fig = Figure(figsize=(15.0, 8.5), dpi=DPI, layout='constrained')
+    fig = Figure(figsize=(15.0, 8.5), dpi=DPI)
     FigureCanvasAgg(fig)
-    grid = fig.add_gridspec(2, 2, width_ratios=(2.1, 1.0))
+    # fixed margins (every label has a bounded length: short EPCs, track numbers), which
+    # spares matplotlib's layout engine a dry run of the whole drawing
+    grid = fig.add_gridspec(2, 2, width_ratios=(2.1, 1.0), left=0.07, right=0.935,
+                            bottom=0.105, top=0.93, wspace=0.16, hspace=0.14)
     ax_x = fig.add_subplot(grid[0, 0])
     ax_y = fig.add_subplot(grid[1, 0], sharex=ax_x, sharey=ax_x)
     for ax in (ax_x, ax_y):
