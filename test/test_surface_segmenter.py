@@ -113,6 +113,15 @@ def test_two_touching_boxes_of_different_print_meeting_at_a_concave_seam_are_two
         assert _two_apart(segmenter.segment(frame), ids), f'view {frame.index}'
 
 
+def test_a_can_just_in_front_of_a_taller_can_is_two(segmenter):
+    # 3 cm apart in depth: at the near can's outline the cut pixels of the far can's surface
+    # lie beside a scrap of the near can, and must not make a seam between the two
+    back = _object(1, 'cylinder', (0.045, 0.22), (0.0, 0.0), seed=11)
+    front = _object(2, 'cylinder', (0.035, 0.11), (0.045 + 0.03 + 0.035, 0.02), seed=12)
+    for frame, ids in _views([back, front], [0, -20], distance=0.8, elevation_deg=30):
+        assert _two_apart(segmenter.segment(frame), ids), f'view {frame.index}'
+
+
 def _box_on_box() -> list[SimObject]:
     lower = _object(1, 'cuboid', (0.2, 0.16, 0.1), (0.0, 0.0), seed=6)
     upper = _object(2, 'cuboid', (0.1, 0.08, 0.08), (0.01, 0.0), base=TABLE_Z + 0.1, yaw=0.4,
@@ -129,8 +138,6 @@ def test_a_box_standing_on_a_box_is_two(segmenter):
     assert _two_apart(segmenter.segment(frame), ids)
 
 
-@pytest.mark.xfail(strict=True, reason="seen square on, the upper box's front face and the "
-                   "lower box's top meet in a crease too faint at 240 rows: one instance")
 def test_a_box_standing_on_a_box_seen_square_on_is_two(segmenter):
     [(frame, ids)] = _views(_box_on_box(), [0])
     assert _two_apart(segmenter.segment(frame), ids)

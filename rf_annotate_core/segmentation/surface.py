@@ -704,13 +704,22 @@ def _seams(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     """Neighbouring patches and what the pixel pairs across their seam say.
 
     Every surface pixel (cut ones included) takes the patch of the nearest patch pixel within
-    a few pixels; two 4-neighbours of different patches are a pair across the seam between
-    those patches: depth-continuous or a jump. The continuous pairs' bands either side tell
+    a few pixels whose depth it continues (within a continuous step for each pixel between
+    them); two 4-neighbours of different patches are a pair across the seam between those
+    patches: depth-continuous or a jump. The continuous pairs' bands either side tell
     whether the seam is concave (:class:`_Seam`).
     """
     dist, (iy, ix) = ndimage.distance_transform_cdt(patches == 0, metric='chessboard',
                                                     return_indices=True)
-    owner = np.where(s.above & (dist <= cfg.crease_step_px + 1), patches[iy, ix], 0)
+    # a pixel takes its nearest patch only where its depth agrees with that patch's pixel
+    # within a continuous step per pixel between them: the cut pixels of the surface behind
+    # an occluding edge do not become the front patch's (which would make the pairs between
+    # them and the patch behind continuous, a seam that is not there)
+    z_near = s.z[iy, ix]
+    zm = np.maximum(s.z, z_near)
+    agree = (np.abs(s.z - z_near) <= np.maximum(dist, 1)
+             * (cfg.seam_step_m + cfg.seam_step_per_m2 * zm * zm))
+    owner = np.where(s.above & (dist <= cfg.crease_step_px + 1) & agree, patches[iy, ix], 0)
     h, w = patches.shape
     flat_owner = owner.reshape(-1)
     zf = s.z.reshape(-1)
