@@ -89,7 +89,7 @@ def smoothed_depth(z: NDArray[np.float32], mask: NDArray[np.bool_], window: int,
     """Box-filtered depth over ``mask`` only (normalised convolution), so noise averages out."""
     m = mask.astype(np.float32)
     total = ndimage.uniform_filter(z * m, size=window, mode='nearest')
-    weight = ndimage.uniform_filter(m, size=window, mode='nearest', output=m)
+    weight = ndimage.uniform_filter(m, size=window, mode='nearest')
     empty = weight <= 0
     total /= np.maximum(weight, np.float32(1e-6), out=weight)
     np.copyto(total, z, where=empty)
