@@ -416,15 +416,16 @@ def _drop_thin(labels: LabelImage, min_thickness_px: float) -> LabelImage:
     strips of flying pixels along an object's edge, not objects."""
     if labels.max() == 0 or min_thickness_px <= 0:
         return labels
-    inner = ndimage.distance_transform_edt(labels > 0)
-    # labels touching each other share an outline only where they are both present; the
-    # distance to any other label is the distance to the outline of each one
+    # the outline: both pixels of every pair of 4-neighbours with different labels (label 0
+    # included), so labels touching each other each end at their common outline; the
+    # background pixel nearest a labelled pixel neighbours a labelled pixel, so it lies on
+    # the outline and the distance to the outline is also the distance to the background
     edge = np.zeros(labels.shape, dtype=bool)
     edge[:-1] |= labels[:-1] != labels[1:]
     edge[1:] |= labels[:-1] != labels[1:]
     edge[:, :-1] |= labels[:, :-1] != labels[:, 1:]
     edge[:, 1:] |= labels[:, :-1] != labels[:, 1:]
-    inner = np.minimum(inner, ndimage.distance_transform_edt(~edge))
+    inner = ndimage.distance_transform_edt(~edge)
     n = int(labels.max()) + 1
     thick = np.zeros(n)
     np.maximum.at(thick, labels.reshape(-1), inner.reshape(-1))
@@ -478,8 +479,13 @@ def _label_quantile(labels: LabelImage, values: NDArray[np.floating], q: float,
     if inside.size == 0:
         return out
     vals = np.asarray(values).reshape(-1)[inside]
-    order = np.lexsort((vals, lab[inside]))
-    sorted_lab = lab[inside][order]
+    # sorted by value (any order among equal values: the quantile is a value), then stably
+    # by label, which NumPy does as a radix sort on 16-bit labels: the order of lexsort's
+    # (label, value) at a tenth of its cost
+    by_value = np.argsort(vals)
+    labs = lab[inside].astype(np.uint16 if n < 1 << 16 else np.int64)
+    order = by_value[np.argsort(labs[by_value], kind='stable')]
+    sorted_lab = labs[order]
     starts = np.searchsorted(sorted_lab, np.arange(1, n + 1))
     ends = np.searchsorted(sorted_lab, np.arange(1, n + 1), side='right')
     present = ends > starts
@@ -907,15 +913,14 @@ def _drop_off_table(objects: LabelImage, s: _Scene, cfg: SurfaceConfig,
     if table.size < 10:
         return objects
     table = table[::max(1, table.size // max_points)]
-    flat_pts = s.rays.points(s.z).reshape(3, -1)
     try:
-        hull = ConvexHull((axes @ flat_pts[:, table]).T)
+        hull = ConvexHull((axes @ _points_at(s, table)).T)
     except QhullError:
         return objects
     lab = objects.reshape(-1)
     at = np.flatnonzero(lab)
     at = at[::max(1, at.size // (4 * max_points))]
-    uv = (axes @ flat_pts[:, at]).T
+    uv = (axes @ _points_at(s, at)).T
     inside = np.all(uv @ hull.equations[:, :2].T + hull.equations[:, 2] <= cfg.table_margin_m,
                     axis=1)
     n = int(objects.max()) + 1
@@ -925,6 +930,14 @@ def _drop_off_table(objects: LabelImage, s: _Scene, cfg: SurfaceConfig,
     keep = (share >= 0.5) | cut_off  # an object the image cuts off may stand beyond the view
     keep[0] = False
     return np.where(keep[objects], objects, 0).astype(np.int32)
+
+
+def _points_at(s: _Scene, at: NDArray[np.int64]) -> NDArray[np.float32]:
+    """(3, n) camera-frame points of the pixels at flat indices ``at`` (the values of
+    ``s.rays.points(s.z)`` there, without back-projecting the rest)."""
+    rows, cols = np.divmod(at, s.z.shape[1])
+    z = s.z.reshape(-1)[at]
+    return np.stack([s.rays.ru[0, cols] * z, s.rays.rv[rows, 0] * z, z])
 
 
 def _make_surface(**options: object) -> SurfaceSegmenter:
