@@ -202,3 +202,34 @@ def test_a_small_low_scrap_is_dropped_and_a_large_low_tray_kept(segmenter):
         assert _found(labels, ids, 2) <= PIECE, f'view {frame.index}: the scrap was kept'
         # the same frame without the rule: the scrap is an instance of its own
         assert _found(keep_all.segment(frame), ids, 2) >= 0.5, f'view {frame.index}'
+
+
+def test_label_quantiles_are_each_labels_sorted_values_picked_low():
+    from rf_annotate_core.segmentation.surface import _label_quantile
+
+    rng = np.random.default_rng(4)
+    labels = rng.integers(0, 40, (60, 80)).astype(np.int32)
+    labels[labels == 7] = 0  # an absent label
+    values = np.round(rng.normal(size=labels.shape), 1).astype(np.float32)  # many ties
+    for q in (0.0, 0.02, 0.5, 0.9, 1.0):
+        got = _label_quantile(labels, values, q)
+        assert np.isnan(got[0])
+        assert np.isnan(got[7])
+        for k in range(1, 40):
+            if k == 7:
+                continue
+            v = np.sort(values[labels == k])
+            assert got[k] == v[int(np.floor(q * (v.size - 1)))], (q, k)
+
+
+def test_thin_strips_are_dropped_and_thick_parts_kept():
+    from rf_annotate_core.segmentation.surface import _drop_thin
+
+    labels = np.zeros((40, 60), dtype=np.int32)
+    labels[5:25, 5:25] = 1  # 20 x 20: its middle lies 10 px from its outline
+    labels[5:25, 25:27] = 2  # a 2-px strip along label 1
+    labels[30:32, 5:55] = 3  # a 2-px strip alone
+    labels[30:40, 40:60] = 4  # touches the image's edge: the edge is no outline
+    out = _drop_thin(labels, 3.0)
+    assert set(np.unique(out)) == {0, 1, 4}
+    assert np.array_equal(out == 1, labels == 1)
