@@ -472,12 +472,18 @@ def _label_quantile(labels: LabelImage, values: NDArray[np.floating], q: float,
                     ) -> NDArray[np.float64]:
     """(N + 1,) the ``q`` quantile (0..1, lower value) of ``values`` over each label's pixels;
     NaN for label 0 and for absent labels."""
+    return _label_quantiles(labels, values, (q,))[0]
+
+
+def _label_quantiles(labels: LabelImage, values: NDArray[np.floating],
+                     qs: tuple[float, ...]) -> list[NDArray[np.float64]]:
+    """:func:`_label_quantile` for each of ``qs``, from one sort."""
     n = int(labels.max())
-    out = np.full(n + 1, np.nan)
+    outs = [np.full(n + 1, np.nan) for _ in qs]
     lab = labels.reshape(-1)
     inside = np.flatnonzero(lab)
     if inside.size == 0:
-        return out
+        return outs
     vals = np.asarray(values).reshape(-1)[inside]
     # sorted by value (any order among equal values: the quantile is a value), then stably
     # by label, which NumPy does as a radix sort on 16-bit labels: the order of lexsort's
@@ -486,12 +492,14 @@ def _label_quantile(labels: LabelImage, values: NDArray[np.floating], q: float,
     labs = lab[inside].astype(np.uint16 if n < 1 << 16 else np.int64)
     order = by_value[np.argsort(labs[by_value], kind='stable')]
     sorted_lab = labs[order]
+    sorted_vals = vals[order]
     starts = np.searchsorted(sorted_lab, np.arange(1, n + 1))
     ends = np.searchsorted(sorted_lab, np.arange(1, n + 1), side='right')
     present = ends > starts
-    pick = starts + np.floor(q * np.maximum(ends - starts - 1, 0)).astype(np.int64)
-    out[1:][present] = vals[order][pick[present]]
-    return out
+    for out, q in zip(outs, qs):
+        pick = starts + np.floor(q * np.maximum(ends - starts - 1, 0)).astype(np.int64)
+        out[1:][present] = sorted_vals[pick[present]]
+    return outs
 
 
 def _colour_seams(s: _Scene, pts: NDArray[np.float32], normals: NDArray[np.float32],
@@ -676,8 +684,9 @@ def _bounds(labels: LabelImage, s: _Scene) -> tuple[FloatArray, FloatArray]:
     percentiles along x, y, z, so that flying pixels do not count; 0 for absent labels)."""
     pts = s.rays.points(s.z)
     lab = np.where(s.valid, labels, 0)
-    lo = np.stack([_label_quantile(lab, pts[d], 0.02) for d in range(3)], axis=1)
-    hi = np.stack([_label_quantile(lab, pts[d], 0.98) for d in range(3)], axis=1)
+    lo_hi = [_label_quantiles(lab, pts[d], (0.02, 0.98)) for d in range(3)]
+    lo = np.stack([q[0] for q in lo_hi], axis=1)
+    hi = np.stack([q[1] for q in lo_hi], axis=1)
     return np.nan_to_num(lo), np.nan_to_num(hi)
 
 
@@ -805,7 +814,7 @@ class _Shapes:
     def __init__(self, labels: LabelImage, s: _Scene, level: NDArray[np.bool_],
                  max_points: int = 800) -> None:
         self.labels, self.s, self.level, self.max_points = labels, s, level, max_points
-        self._level: dict[int, float] = {}
+        self._level: NDArray[np.float64] | None = None
         self.boxes = ndimage.find_objects(labels)
         self.axes = _plane_axes(s.plane.normal)
         self._cache: dict[int, tuple[NDArray[np.float64], float]] = {}
@@ -837,11 +846,14 @@ class _Shapes:
         return self._cache[k]
 
     def level_share(self, k: int) -> float:
-        """Share of label ``k``'s pixels on a level face."""
-        if k not in self._level:
-            mine = self.labels == k
-            self._level[k] = float(self.level[mine].mean()) if mine.any() else 0.0
-        return self._level[k]
+        """Share of label ``k``'s pixels on a level face (every label's at once, on first
+        use)."""
+        if self._level is None:
+            lab = self.labels.reshape(-1)
+            area = np.bincount(lab)
+            on = np.bincount(lab, weights=self.level.reshape(-1), minlength=area.size)
+            self._level = np.divide(on, area, out=np.zeros(area.size), where=area > 0)
+        return float(self._level[k]) if k < self._level.size else 0.0
 
     def share_over(self, upper: int, lower: int, margin: float) -> float:
         """Share of ``upper``'s points whose place on the plane lies over ``lower``'s
