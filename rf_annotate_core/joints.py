@@ -3,8 +3,8 @@ convex surface (for instance along a printed edge on a box), they are likely pie
 object; where they meet at a concave crease or a step in depth, two objects.
 
 Registration (:mod:`rf_annotate_core.registration`) counts, for every pair of tracks, the
-frames in which their segments are joined, and merges the pairs that are joined in most of the
-frames where both are seen.
+frames in which their segments are joined, and merges the pairs that are joined in at least
+``RegistrationConfig.join_min_share`` (30 %) of the frames where both are seen.
 
 The test at one border pixel pair (p in segment A, q in segment B, 4-neighbours): the points
 P', Q' and camera-facing normals n_P', n_Q' ``band_px`` pixels inside either segment (on the

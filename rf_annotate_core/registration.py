@@ -195,7 +195,7 @@ class RegistrationConfig:
     beside_seen: float = 0.5
     restart_share: float = 0.5
     join_pieces: bool = True
-    join_min_share: float = 0.5
+    join_min_share: float = 0.3
     join_min_together: int = 3
     drop_after_frames: int = 30
     seed: int = 0

@@ -59,9 +59,9 @@ def track(track_id: int, frames: range, x: float, members: tuple[int, ...] = ())
                  idx.size, members or (track_id,))
 
 
-@pytest.mark.parametrize(('joined_frames', 'merged'), [(6, True), (5, True), (4, False)])
-def test_tracks_joined_in_half_the_frames_where_both_are_seen_are_merged(joined_frames,
-                                                                         merged):
+@pytest.mark.parametrize(('joined_frames', 'merged'), [(6, True), (3, True), (2, False)])
+def test_tracks_joined_in_30_percent_of_the_frames_where_both_are_seen_are_merged(joined_frames,
+                                                                                  merged):
     a, b = track(1, range(20), 0.0), track(2, range(10, 20), 0.5)
     out = join_pieces([a, b], {(1, 2): joined_frames}, RegistrationConfig())
     assert len(out) == (1 if merged else 2)

@@ -49,9 +49,9 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
                              '0 0 0: unknown, taken to aim at the scene)')
     parser.add_argument('--join-pieces', action=argparse.BooleanOptionalAction, default=True,
                         help='after the first matching, merge tracks that meet on one smooth '
-                             'convex surface in most views where both are seen (pieces of a '
-                             'printed object), never two that each carry a tag (default: on; '
-                             'see docs/segmentation.md)')
+                             'convex surface in 30 %% or more of the views where both are seen '
+                             '(pieces of a printed object), never two that each carry a tag '
+                             '(default: on; see docs/segmentation.md)')
     parser.add_argument('--min-confidence', type=float, default=0.0, metavar='C',
                         help='leave tags and tracks unmatched where the assignment confidence is '
                              'below C (0-1; default 0 keeps every assignment)')

@@ -106,7 +106,7 @@
         join_pieces: true
         # With ``join_pieces``: the share of the frames where two final candidates were both seen
         # in which their segments must be joined to merge them.
-        join_min_share: 0.5
+        join_min_share: 0.3
         # With ``join_pieces``: the frames two final candidates must have been seen together in to
         # be merged.
         join_min_together: 3
