@@ -51,7 +51,7 @@ class PipelineConfig:
     """Every tuning knob of the pipeline, one frozen config per stage.
 
     Attributes:
-        segmenter: Name in the segmenter registry (``classical``, ``onnx``).
+        segmenter: Name in the segmenter registry (``classical``, ``surface``, ``onnx``).
         segmenter_options: Keyword options for the segmenter (e.g. ``model`` for onnx).
         matcher: Name in the matcher registry (``coherent``, ``paper``, ``paper-unweighted``,
             ``robust``).

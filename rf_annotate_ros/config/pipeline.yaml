@@ -4,7 +4,7 @@
 /**:
   ros__parameters:
     pipeline:
-      # Name in the segmenter registry (``classical``, ``onnx``).
+      # Name in the segmenter registry (``classical``, ``surface``, ``onnx``).
       segmenter: classical
       # Keyword options for the segmenter (e.g. ``model`` for onnx).
       segmenter_options: '{}'
