@@ -182,6 +182,14 @@ class RfidReader(Node):
         self.published_msgs += 1
         self.published_reads += len(reads)
 
+    def publish_driver_reads(self, batch: list[Any], where: str) -> None:
+        """Publish a batch of a reader driver's reads (M6e or LLRP) in the antenna's frame,
+        stamped with the newest; reads without phase or frequency are counted as dropped."""
+        reads = TagReads.of_reads(batch)
+        valid = reads.select(_valid(reads))
+        self.publish_reads(valid, int(reads.stamp_ns[-1]), self.cfg.antenna_frame, where,
+                           len(reads))
+
     def sleep(self, seconds: float) -> bool:
         """Sleep unless the node is closing; True when it is."""
         return self._stop.wait(max(0.0, seconds))
@@ -328,16 +336,11 @@ class _M6e:
             backoff = min(2.0 * backoff, cfg.retry_backoff_max_s)
 
     def _stream(self, reader: Any) -> None:
-        from rf_annotate_core.m6e.driver import to_tag_reads
-
         node, cfg = self.node, self.node.cfg
         while not node.stopping:
             batch = list(reader.reads(duration_s=cfg.publish_period_s))
             if batch:
-                reads = to_tag_reads(batch)
-                valid = reads.select(_valid(reads))
-                node.publish_reads(valid, int(reads.stamp_ns[-1]), cfg.antenna_frame, cfg.port,
-                                   len(reads))
+                node.publish_driver_reads(batch, cfg.port)
 
     def _close(self, reader: Any) -> None:
         try:
@@ -397,12 +400,7 @@ class _Llrp:
             self.malformed += 1
 
     def _publish(self, batch: list[Any]) -> None:
-        from rf_annotate_core.llrp import to_tag_reads
-
-        reads = to_tag_reads(batch)
-        valid = reads.select(_valid(reads))
-        self.node.publish_reads(valid, int(reads.stamp_ns[-1]), self.node.cfg.antenna_frame,
-                                self.where, len(reads))
+        self.node.publish_driver_reads(batch, self.where)
 
 
 def _valid(reads: TagReads) -> Any:
