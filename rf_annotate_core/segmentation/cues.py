@@ -69,6 +69,12 @@ class Rays:
         out[2] = z
         return out
 
+    def points_at(self, rows: NDArray[np.intp], cols: NDArray[np.intp],
+                  z: NDArray[np.floating]) -> NDArray[np.floating]:
+        """(3, n) camera-frame points of the pixels (``rows``, ``cols``) at depths ``z``
+        (those of :meth:`points` there, in ``z``'s precision, without the rest)."""
+        return np.stack([self.ru[0, cols] * z, self.rv[rows, 0] * z, z])
+
     def height(self, z: NDArray[np.float32], plane: Plane) -> NDArray[np.float32]:
         n = plane.normal.astype(np.float32)
         return z * (n[0] * self.ru + n[1] * self.rv + n[2]) + np.float32(plane.offset)
@@ -289,7 +295,7 @@ def drop_large(labels: LabelImage, z: NDArray[np.float32], rays: Rays, max_exten
         rows += box[0].start
         cols += box[1].start
         zk = z[rows, cols]
-        p = np.stack([rays.ru[0, cols] * zk, rays.rv[rows, 0] * zk, zk])
+        p = rays.points_at(rows, cols, zk)
         if float(np.linalg.norm(p.max(axis=1) - p.min(axis=1))) > max_extent:
             if out is labels:
                 out = labels.copy()

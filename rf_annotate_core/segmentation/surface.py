@@ -395,7 +395,7 @@ def _extents(labels: LabelImage, s: _Scene, trim: float = 10.0,
         rows += box[0].start
         cols += box[1].start
         zk = s.z[rows, cols]
-        p = np.stack([s.rays.ru[0, cols] * zk, s.rays.rv[rows, 0] * zk, zk])
+        p = s.rays.points_at(rows, cols, zk)
         lo, hi = np.percentile(p, [trim, 100.0 - trim], axis=1)
         out[k] = float(np.linalg.norm(hi - lo))
     return out
@@ -837,7 +837,7 @@ class _Shapes:
             rows += box[0].start
             cols += box[1].start
             zk = self.s.z[rows, cols].astype(np.float64)
-            p = np.stack([self.s.rays.ru[0, cols] * zk, self.s.rays.rv[rows, 0] * zk, zk])
+            p = self.s.rays.points_at(rows, cols, zk)
             extent = 0.0
             if inside.size:
                 lo, hi = np.percentile(p, [10.0, 90.0], axis=1)
@@ -944,12 +944,10 @@ def _drop_off_table(objects: LabelImage, s: _Scene, cfg: SurfaceConfig,
     return np.where(keep[objects], objects, 0).astype(np.int32)
 
 
-def _points_at(s: _Scene, at: NDArray[np.int64]) -> NDArray[np.float32]:
-    """(3, n) camera-frame points of the pixels at flat indices ``at`` (the values of
-    ``s.rays.points(s.z)`` there, without back-projecting the rest)."""
+def _points_at(s: _Scene, at: NDArray[np.int64]) -> NDArray[np.floating]:
+    """(3, n) camera-frame points of the pixels at flat indices ``at``."""
     rows, cols = np.divmod(at, s.z.shape[1])
-    z = s.z.reshape(-1)[at]
-    return np.stack([s.rays.ru[0, cols] * z, s.rays.rv[rows, 0] * z, z])
+    return s.rays.points_at(rows, cols, s.z.reshape(-1)[at])
 
 
 def _make_surface(**options: object) -> SurfaceSegmenter:
