@@ -143,6 +143,19 @@ def test_a_box_standing_on_a_box_seen_square_on_is_two(segmenter):
     assert _two_apart(segmenter.segment(frame), ids)
 
 
+def test_a_can_on_a_low_box_whose_top_is_hidden_is_not_joined_to_it(segmenter):
+    # seen from 8 degrees up, the can hides the box's top: the two meet at a concave seam
+    # between the can and the box's front face, whose footprint is a thin strip that the can
+    # stands behind (a surface held up by another is not its part). The box's 5 cm front face
+    # itself may come out in pieces at this angle; only the can and the seam are checked.
+    box = _object(1, 'cuboid', (0.19, 0.075, 0.05), (0.0, 0.0), seed=13)
+    can = _object(2, 'cylinder', (0.046, 0.11), (0.0, 0.0), base=TABLE_Z + 0.05, seed=14)
+    for frame, ids in _views([box, can], [-10, 0, 10], distance=0.7, elevation_deg=8.0):
+        labels = segmenter.segment(frame)
+        assert _whole(labels, ids, 2), f'view {frame.index}: can {_cover(labels, ids, 2)}'
+        assert _apart(labels, ids, 1, 2), f'view {frame.index}'
+
+
 @pytest.mark.xfail(strict=True, reason="the can meets the bowl's inner floor where depth is "
                    'continuous and the floor is concave: the can is joined to the bowl')
 def test_a_bowl_with_a_can_inside_is_two(segmenter):

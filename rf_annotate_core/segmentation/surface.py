@@ -13,9 +13,9 @@ patches do (LCCP, Stein et al. 2014), on a depth image of up to ``max_rows`` row
    depth-continuous and not concave (LCCP's convexity test on the bands either side of the
    seam) are one surface;
 4. surfaces meeting at a concave seam are one object when the smaller is an appendage (it
-   does not stand on the support, is much smaller and is not a top face: a handle, a cap) or
-   is held up by the other and reaches out beyond it (a drill's body on its handle); they
-   stay two when both stand on the support or one stands on the other's top face; no join
+   does not stand on the support, is much smaller and is not a top face: a handle, a cap);
+   they stay two otherwise (both stand on the support, one stands on the other's top face,
+   or one is held by the other: a can on a box whose top is hidden); no join
    makes an object larger than ``max_object_extent_m``;
 5. an object's concave inside (a bowl's, seen over its rim) joins the object around it, and
    what stands on a top face inside one object is cut off there;
@@ -116,8 +116,6 @@ class SurfaceConfig:
             larger's (a handle, a cap); else two objects.
         top_face_share: A surface that is mostly level (this share of its pixels) is a top
             face, never a handle or a cap of its neighbour.
-        held_reach_m: A surface held up by another (not standing on the support) has its
-            lowest points within this of the seam (m).
         min_stacked_extent_m: A surface standing on another's top face is an object of its own
             only when its 3-D extent reaches this (a cap, a knob, a block's studs do not).
         stack_margin_m: Widening of the lower surface's footprint for ``stack_share``.
@@ -179,7 +177,6 @@ class SurfaceConfig:
     touch_share: float = 0.005
     appendage_ratio: float = 0.6
     top_face_share: float = 0.6
-    held_reach_m: float = 0.03
     min_stacked_extent_m: float = 0.05
     stack_margin_m: float = 0.01
     stack_share: float = 0.7
@@ -557,26 +554,7 @@ def _one_object(seam: _Seam, a: int, b: int, s: _Scene, touches: NDArray[np.bool
     """Whether two surfaces meeting at a depth-continuous concave seam are one object."""
     if _stacked(seam, a, b, s, level, shapes, cfg) or _stacked(seam, b, a, s, level, shapes, cfg):
         return False
-    if _appendage(a, b, touches, shapes, cfg) or _appendage(b, a, touches, shapes, cfg):
-        return True
-    return (_held(seam, a, b, s, touches, shapes, cfg)
-            or _held(seam, b, a, s, touches, shapes, cfg))
-
-
-def _held(seam: _Seam, part: int, holder: int, s: _Scene, touches: NDArray[np.bool_],
-          shapes: _Shapes, cfg: SurfaceConfig) -> bool:
-    """Whether ``part`` is held up by ``holder`` and reaches out over the table beyond it (a
-    drill's body on its handle): ``part`` does not stand on the support, it is not a top
-    face, its lowest points are at the seam, and most of it lies beyond ``holder``'s
-    footprint (an object standing on another lies within it)."""
-    if touches[part] or not touches[holder] or shapes.level_share(part) >= cfg.top_face_share:
-        return False
-    pix = seam.pixels_a if part < holder else seam.pixels_b
-    h = s.height.reshape(-1)
-    low = shapes.lowest(part)
-    if not float(np.median(h[pix])) <= low + cfg.held_reach_m:
-        return False
-    return shapes.share_over(part, holder, cfg.stack_margin_m) < cfg.stack_share
+    return _appendage(a, b, touches, shapes, cfg) or _appendage(b, a, touches, shapes, cfg)
 
 
 def _appendage(part: int, whole: int, touches: NDArray[np.bool_], shapes: _Shapes,
@@ -818,14 +796,6 @@ class _Shapes:
         self.boxes = ndimage.find_objects(labels)
         self.axes = _plane_axes(s.plane.normal)
         self._cache: dict[int, tuple[NDArray[np.float64], float]] = {}
-        self._low: NDArray[np.float64] | None = None
-
-    def lowest(self, k: int) -> float:
-        """Height above the plane of label ``k``'s lowest points (5th percentile, m); the
-        quantiles of every label are taken once, on first use."""
-        if self._low is None:
-            self._low = _label_quantile(self.labels, self.s.height, 0.05)
-        return float(self._low[k])
 
     def points(self, k: int) -> tuple[NDArray[np.float64], float]:
         """(n, 2) plane coordinates of a sample of label ``k``'s points, and its 3-D extent."""
