@@ -246,3 +246,40 @@ def test_thin_strips_are_dropped_and_thick_parts_kept():
     out = _drop_thin(labels, 3.0)
     assert set(np.unique(out)) == {0, 1, 4}
     assert np.array_equal(out == 1, labels == 1)
+
+
+def _cup(rise: float) -> tuple[np.ndarray, object, np.ndarray, np.ndarray]:
+    """A cup seen from above as two objects: its outside (1), a ring whose highest points are
+    8 cm above the table, and its inside (2), a concave dish within it whose highest points
+    (the far rim) stand ``rise`` above the outside's."""
+    from types import SimpleNamespace
+
+    yy, xx = np.mgrid[0:60, 0:60].astype(np.float32)
+    r = np.hypot(yy - 30, xx - 30)
+    labels = np.where(r < 12, 2, np.where(r < 18, 1, 0)).astype(np.int32)
+    height = np.where(labels == 1, 0.08 * (18 - r) / 6, 0.0).astype(np.float32)
+    height[labels == 2] = 0.04 + (0.04 + rise) * (r[labels == 2] / 12) ** 2
+    # the inside's points on a paraboloid, its normals pointing up and in (concave)
+    x, y = (xx - 30) * 0.003, (yy - 30) * 0.003
+    pts = np.stack([x, y, height]).astype(np.float32)
+    slope = 2 * (0.04 + rise) / (12 * 0.003) ** 2
+    normals = np.stack([-slope * x, -slope * y, np.ones_like(x)])
+    normals[:, labels == 1] *= np.array([-1.0, -1.0, 1.0])[:, None]  # the outside: convex
+    normals /= np.linalg.norm(normals, axis=0)
+    scene = SimpleNamespace(valid=np.ones(labels.shape, bool), height=height)
+    return labels, scene, pts, normals.astype(np.float32)
+
+
+def test_an_inside_whose_far_rim_stands_a_little_above_the_outside_joins_it():
+    # the far rim seen over the near one belongs to the inside and may stand a little above
+    # the outside's highest visible points; something standing in the cup rises further
+    from rf_annotate_core.segmentation.surface import SurfaceConfig, _join_insides
+
+    cfg = SurfaceConfig().scaled_to(240)
+    for rise, joined in ((0.0, True), (0.015, True), (0.04, False)):
+        labels, scene, pts, normals = _cup(rise)
+        out = _join_insides(labels, scene, pts, normals, cfg)
+        assert (int(out.max()) == 1) is joined, rise
+    labels, scene, pts, normals = _cup(0.015)
+    strict = SurfaceConfig(inside_rise_m=0.01).scaled_to(240)
+    assert int(_join_insides(labels, scene, pts, normals, strict).max()) == 2

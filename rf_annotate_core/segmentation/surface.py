@@ -132,6 +132,9 @@ class SurfaceConfig:
         inside_concavity: ... when its surface is concave by more than this (the mean cosine
             between its normals and the direction away from its middle is below minus this).
         inside_reach_px: See ``inside_share`` (px at 480 rows).
+        inside_rise_m: ... and when its highest points are at most this above that object's
+            (the far rim, seen over the near one, belongs to the inside; a can in a bowl rises
+            further).
         seam_min_px: Fewest depth-continuous pixel pairs for a seam to join two patches.
         seam_angle_deg: Surfaces either side of a seam whose normals differ by less than this
             are one smooth surface whatever the sign of the angle (depth noise) (deg).
@@ -188,6 +191,7 @@ class SurfaceConfig:
     inside_share: float = 0.6
     inside_concavity: float = 0.1
     inside_reach_px: int = 12
+    inside_rise_m: float = 0.02
     seam_step_m: float = 0.008
     seam_step_per_m2: float = 0.012
     seam_share: float = 0.6
@@ -597,7 +601,7 @@ def _join_insides(objects: LabelImage, s: _Scene, pts: NDArray[np.float32],
         host = int(np.bincount(around).argmax())
         if np.mean(around == host) < cfg.inside_share:
             continue
-        if not top[k] <= top[host] + cfg.stack_margin_m:
+        if not top[k] <= top[host] + cfg.inside_rise_m:
             continue
         if _bulge(mine, pts[:, grown[0], grown[1]], normals[:, grown[0], grown[1]],
                   s.valid[grown]) < -cfg.inside_concavity:
