@@ -122,6 +122,20 @@ def test_a_can_just_in_front_of_a_taller_can_is_two(segmenter):
         assert _two_apart(segmenter.segment(frame), ids), f'view {frame.index}'
 
 
+def test_a_small_cube_beside_a_box_is_found_apart_from_it(segmenter):
+    # 5 cm, some 600 pixels of 320x240: above the least object area (31 pixels here) and
+    # the least extent (4 cm), so neither drops it; a 3 cm cube falls under the extent
+    box = _object(1, 'cuboid', (0.12, 0.1, 0.15), (0.0, 0.0), seed=15)
+    cube = _object(2, 'cuboid', (0.05, 0.05, 0.05), (0.0, 0.1), yaw=0.5, seed=16)
+    for frame, ids in _views([box, cube], [0, 60], distance=0.8, elevation_deg=45.0):
+        labels = segmenter.segment(frame)
+        assert _cover(labels, ids, 2)[1:].max() >= 0.75, f'view {frame.index}: cube'
+        assert _apart(labels, ids, 1, 2), f'view {frame.index}'
+    big = make_segmenter('surface', min_area_fraction=0.01)  # 768 pixels: the cube is lost
+    [(frame, ids), _] = _views([box, cube], [0, 60], distance=0.8, elevation_deg=45.0)
+    assert _cover(big.segment(frame), ids, 2)[1:].max(initial=0.0) < 0.75
+
+
 def _box_on_box() -> list[SimObject]:
     lower = _object(1, 'cuboid', (0.2, 0.16, 0.1), (0.0, 0.0), seed=6)
     upper = _object(2, 'cuboid', (0.1, 0.08, 0.08), (0.01, 0.0), base=TABLE_Z + 0.1, yaw=0.4,

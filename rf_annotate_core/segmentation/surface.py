@@ -94,7 +94,9 @@ class SurfaceConfig:
             their pixels are grown into a neighbour at the end.
         neck_px: The surface is parted at necks narrower than about twice this (px), where
             two objects touch; their seam then decides whether they are one.
-        min_area_fraction: Objects smaller than this fraction of the image are dropped.
+        min_area_fraction: Objects smaller than this fraction of the image are dropped (123
+            pixels of 640x480, about 1.4 cm square at 0.8 m: a sliver of a can's edge parted
+            from it along its shadow is smaller).
         max_object_extent_m: Objects whose 3-D bounding box diagonal exceeds this are
             background (walls, furniture).
         min_object_height_m: Patches whose median height above the plane is lower are not
@@ -171,7 +173,7 @@ class SurfaceConfig:
     weak_reach_px: int = 2
     min_patch_fraction: float = 4e-5
     neck_px: int = 4
-    min_area_fraction: float = 2.5e-4
+    min_area_fraction: float = 4e-4
     max_object_extent_m: float = 0.6
     min_object_extent_m: float = 0.04
     min_thickness_px: float = 2.0
