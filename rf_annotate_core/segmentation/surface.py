@@ -715,9 +715,8 @@ def _seams(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     # an occluding edge do not become the front patch's (which would make the pairs between
     # them and the patch behind continuous, a seam that is not there)
     z_near = s.z[iy, ix]
-    zm = np.maximum(s.z, z_near)
     agree = (np.abs(s.z - z_near) <= np.maximum(dist, 1)
-             * (cfg.seam_step_m + cfg.seam_step_per_m2 * zm * zm))
+             * _seam_step(cfg, np.maximum(s.z, z_near)))
     owner = np.where(s.above & (dist <= cfg.crease_step_px + 1) & agree, patches[iy, ix], 0)
     h, w = patches.shape
     flat_owner = owner.reshape(-1)
@@ -735,8 +734,7 @@ def _seams(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
         size = h if axis == 0 else w
         p = rows * w + cols
         q = p + stride
-        zm = np.maximum(zf[p], zf[q])
-        cont = np.abs(zf[p] - zf[q]) <= cfg.seam_step_m + cfg.seam_step_per_m2 * zm * zm
+        cont = np.abs(zf[p] - zf[q]) <= _seam_step(cfg, np.maximum(zf[p], zf[q]))
         p_far = p - np.minimum(along, reach) * stride
         q_far = q + np.minimum(size - 2 - along, reach) * stride
         la, lb = flat_owner[p], flat_owner[q]
@@ -778,6 +776,11 @@ def _seams(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
             int(n_cont[g]), int(j - i - n_cont[g]), bool(concave[g] and n_cont[g] > 0),
             pa[i:j][c], pb[i:j][c])
     return out
+
+
+def _seam_step(cfg: SurfaceConfig, zm: NDArray[np.floating]) -> NDArray[np.floating]:
+    """Largest depth step between neighbouring pixels of one surface at depth ``zm``."""
+    return cfg.seam_step_m + cfg.seam_step_per_m2 * zm * zm
 
 
 def _touches_support(patches: LabelImage, s: _Scene, n: int,
