@@ -15,7 +15,16 @@ import pytest
 
 from rf_annotate_core.geometry import look_at, transform_from
 from rf_annotate_core.segmentation import make_segmenter
-from rf_annotate_core.simulation.artwork import ArtworkConfig, draw_artwork
+from rf_annotate_core.simulation.artwork import (
+    N_PARTS,
+    PART_CAP,
+    PART_INNER,
+    PART_RIM,
+    PART_TOP,
+    Artwork,
+    ArtworkConfig,
+    draw_artwork,
+)
 from rf_annotate_core.simulation.render import DepthNoiseConfig, Renderer, TexturedLook
 from rf_annotate_core.simulation.scene import SimObject, Slab
 from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
@@ -34,6 +43,19 @@ def _object(oid: int, kind: str, size: tuple[float, ...], xy: tuple[float, float
                           [0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
     art = draw_artwork(np.random.default_rng([seed, oid]), kind, PRINTED)
     return SimObject(oid, kind, size, pose, (128, 128, 128), artwork=art)
+
+
+def _plain(oid: int, kind: str, size: tuple[float, ...], xy: tuple[float, float],
+           colour: tuple[int, int, int], base: float = TABLE_Z,
+           parts: dict[int, tuple[int, int, int]] | None = None) -> SimObject:
+    """An unprinted object of one colour (``parts``: part code -> another colour)."""
+    height = size[2] if kind == 'cuboid' else size[1]
+    colours = [colour] * N_PARTS
+    for part, c in (parts or {}).items():
+        colours[part] = c
+    pose = transform_from([xy[0], xy[1], base + height / 2], [0.0, 0.0, 0.0, 1.0])
+    return SimObject(oid, kind, size, pose, colour,
+                     artwork=Artwork('plain', colour, tuple(colours)))
 
 
 def _room() -> list[Slab]:
@@ -168,6 +190,80 @@ def test_a_can_on_a_low_box_whose_top_is_hidden_is_not_joined_to_it(segmenter):
         labels = segmenter.segment(frame)
         assert _whole(labels, ids, 2), f'view {frame.index}: can {_cover(labels, ids, 2)}'
         assert _apart(labels, ids, 1, 2), f'view {frame.index}'
+
+
+def test_two_plain_boxes_standing_flush_are_parted_by_their_colours(segmenter):
+    # side by side, front faces and tops flush: only colour tells them apart (without
+    # parting by uniform colours they are one instance from every one of these views)
+    left = _plain(1, 'cuboid', (0.12, 0.1, 0.14), (0.0, -0.05), (170, 45, 40))
+    right = _plain(2, 'cuboid', (0.12, 0.1, 0.14), (0.0, 0.05), (45, 80, 170))
+    geometry_only = make_segmenter('surface', uniform_cover=0.0)
+    for frame, ids in _views([left, right], [0, 25, -25]):
+        assert _two_apart(segmenter.segment(frame), ids), f'view {frame.index}'
+        assert not _apart(geometry_only.segment(frame), ids, 1, 2), f'view {frame.index}'
+
+
+def test_a_plain_box_standing_flush_on_another_is_parted_by_their_colours(segmenter):
+    # the same footprint, so each stands over the other's; seen square on (0 degrees) the
+    # upper one's footprint is too thin a strip to tell, and they stay one
+    lower = _plain(1, 'cuboid', (0.14, 0.12, 0.1), (0.0, 0.0), (60, 150, 60))
+    upper = _plain(2, 'cuboid', (0.14, 0.12, 0.08), (0.0, 0.0), (200, 180, 50),
+                   base=TABLE_Z + 0.1)
+    geometry_only = make_segmenter('surface', uniform_cover=0.0)
+    for frame, ids in _views([lower, upper], [30, 60], elevation_deg=30.0):
+        assert _two_apart(segmenter.segment(frame), ids), f'view {frame.index}'
+        assert not _apart(geometry_only.segment(frame), ids, 1, 2), f'view {frame.index}'
+
+
+def test_lids_caps_and_insides_of_another_colour_stay_with_their_object(segmenter):
+    # a lid and a cap lie over their object's footprint without the height of an object
+    # standing there; a mug's white inside is concave
+    white, metal = (236, 235, 228), (170, 172, 180)
+    can = _plain(1, 'cylinder', (0.035, 0.12), (0.0, 0.1), (40, 90, 160),
+                 parts={PART_TOP: metal})
+    bottle = _plain(2, 'bottle', (0.035, 0.2), (-0.12, 0.0), (40, 120, 60),
+                    parts={PART_CAP: (200, 40, 40)})
+    mug = _plain(3, 'mug', (0.04, 0.095), (0.12, 0.0), (60, 60, 170),
+                 parts={PART_INNER: white, PART_RIM: white})
+    for frame, ids in _views([can, bottle, mug], [90, 180, 270], distance=0.8,
+                             elevation_deg=50.0):
+        labels = segmenter.segment(frame)
+        for oid in (1, 2, 3):
+            assert _whole(labels, ids, oid), f'view {frame.index}: {oid} {_cover(labels, ids, oid)}'
+
+
+def test_colour_groups_are_large_uniform_pieces_of_different_colours():
+    from rf_annotate_core.segmentation.surface import SurfaceConfig, _colour_groups
+
+    cfg = SurfaceConfig()
+    mine = np.ones((40, 60), dtype=bool)
+    edges = np.zeros_like(mine)
+    edges[:, 29:31] = True  # a colour edge down the middle
+    rng = np.random.default_rng(3)
+    two = np.zeros((40, 60, 3), dtype=np.uint8)
+    two[:, :30] = (170, 45, 40)
+    two[:, 30:] = (45, 80, 170)
+    two = np.clip(two + rng.normal(0, 2, two.shape), 0, 255).astype(np.uint8)  # sensor noise
+    groups = _colour_groups(mine, edges, two, cfg, min_area=20)
+    assert groups is not None
+    near, n = groups
+    assert n == 2
+    assert len(np.unique(near[:, :29])) == 1
+    assert len(np.unique(near[:, 31:])) == 1
+    assert near[0, 0] != near[0, -1]
+    # one colour in light and shade (a top face and a side) is one group: nothing to part
+    shaded = two.copy()
+    shaded[:, 30:] = (two[:, :30].astype(np.float32) * 0.6).astype(np.uint8)
+    assert _colour_groups(mine, edges, shaded, cfg, min_area=20) is None
+    # print: the pieces are not uniform (lettering on the band)
+    printed = two.copy()
+    printed[::3, 35:55:2] = (250, 250, 250)
+    assert _colour_groups(mine, edges, printed, cfg, min_area=20) is None
+    # too little of the object in large pieces: many small ones between edges
+    speckled = edges.copy()
+    speckled[::4, :] = True
+    speckled[:, ::4] = True
+    assert _colour_groups(mine, speckled, two, cfg, min_area=20) is None
 
 
 @pytest.mark.xfail(strict=True, reason="the can meets the bowl's inner floor where depth is "

@@ -18,7 +18,10 @@ patches do (LCCP, Stein et al. 2014), on a depth image of up to ``max_rows`` row
    or one is held by the other: a can on a box whose top is hidden); no join
    makes an object larger than ``max_object_extent_m``;
 5. an object's concave inside (a bowl's, seen over its rim) joins the object around it, and
-   what stands on a top face inside one object is cut off there;
+   what stands on a top face inside one object is cut off there; an object that is nearly
+   all a few large pieces of different flat colours, each of which could stand as an object
+   of its own, is parted by colour (two plain boxes standing flush: where geometry cannot
+   decide, colour does, as region statistics; print leaves many small pieces and never is);
 6. noise (low bumps, flying-pixel strips, specks), things larger than any tabletop object and
    things off the table's outline are dropped; holes are filled and cut pixels, pixels
    without depth and the thin band above the plane are grown back; what is then still small
@@ -137,6 +140,18 @@ class SurfaceConfig:
         inside_rise_m: ... and when its highest points are at most this above that object's
             (the far rim, seen over the near one, belongs to the inside; a can in a bowl rises
             further).
+        uniform_cover: An object is parted by colour (two plain objects standing flush)
+            when its pieces between colour edges of at least ``uniform_piece_share`` of
+            it cover this share of it ...
+        uniform_piece_share: ... (see ``uniform_cover``); 0 < share;
+        uniform_spread: ... each piece's chromaticity spread (standard deviation of r, g and
+            b over r + g + b) is within this plus the sensor noise allowed at its
+            brightness ...
+        uniform_gap: ... and pieces whose mean chromaticities differ by more than this (plus
+            that noise) are two colours; ``uniform_cover`` = 0 turns parting off.
+        uniform_stack_height_m: A colour group over another's footprint must rise this much
+            (10th to 90th percentile of its height) to be an object standing on it (a box,
+            not a lid or a cap).
         seam_min_px: Fewest depth-continuous pixel pairs for a seam to join two patches.
         seam_angle_deg: Surfaces either side of a seam whose normals differ by less than this
             are one smooth surface whatever the sign of the angle (depth noise) (deg).
@@ -195,6 +210,11 @@ class SurfaceConfig:
     inside_reach_px: int = 12
     inside_rise_m: float = 0.02
     seam_step_m: float = 0.008
+    uniform_cover: float = 0.95
+    uniform_piece_share: float = 0.08
+    uniform_spread: float = 0.02
+    uniform_gap: float = 0.05
+    uniform_stack_height_m: float = 0.02
     seam_step_per_m2: float = 0.012
     seam_share: float = 0.6
     seam_angle_deg: float = 15.0
@@ -212,6 +232,14 @@ class SurfaceConfig:
 
     def __post_init__(self) -> None:
         check_config(self)
+        if not (0.0 <= self.uniform_cover <= 1.0 and 0.0 < self.uniform_piece_share <= 1.0
+                and min(self.uniform_spread, self.uniform_gap,
+                        self.uniform_stack_height_m) >= 0.0):
+            msg = ('SurfaceConfig: uniform_cover must be in [0, 1], uniform_piece_share in '
+                   '(0, 1] and uniform_spread, uniform_gap and uniform_stack_height_m >= 0, got '
+                   f'{self.uniform_cover}, {self.uniform_piece_share}, {self.uniform_spread}, '
+                   f'{self.uniform_gap}, {self.uniform_stack_height_m}')
+            raise ConfigError(msg)
 
     def scaled_to(self, height: int) -> SurfaceConfig:
         """The parameters for images of ``height`` rows: pixel sizes scale from 480 rows."""
@@ -321,6 +349,12 @@ class _Scene:
     plane: Plane
     border: NDArray[np.bool_]
 
+    def crop(self, box: tuple[slice, slice]) -> _Scene:
+        """The part of the scene inside ``box`` (views, no copies)."""
+        return _Scene(self.z[box], self.valid[box], self.above[box], self.near_plane[box],
+                      self.color[box], self.rays.crop(box), self.height[box], self.plane,
+                      self.border[box])
+
 
 def _segment_scene(s: _Scene, cfg: SurfaceConfig, min_patch: int, min_area: int,
                    max_scrap: int = 0, trace: dict[str, Any] | None = None) -> LabelImage:
@@ -330,8 +364,11 @@ def _segment_scene(s: _Scene, cfg: SurfaceConfig, min_patch: int, min_area: int,
     normals = surface_normals(zs, s.rays, cfg.normal_step_px)
     crease = crease_edges(pts, normals, s.above, cfg.crease_step_px, cfg.crease_threshold)
     cut = depth_edges(s.z, s.above, cfg) | crease
-    if cfg.weak_crease_threshold > 0:
-        crease |= _colour_seams(s, pts, normals, cfg)
+    colour = None
+    if cfg.weak_crease_threshold > 0 or cfg.uniform_cover > 0:
+        colour = colour_edges(s.color, normals, s.above, cfg)
+    if cfg.weak_crease_threshold > 0 and colour is not None:
+        crease |= _colour_seams(s, pts, normals, cfg, colour)
         cut |= crease
     patches = _drop_low(_patches(s.above & ~cut, min_patch, cfg.neck_px), s, cfg)
     objects = _join_patches(patches, s, pts, normals, cfg, trace)
@@ -344,6 +381,8 @@ def _segment_scene(s: _Scene, cfg: SurfaceConfig, min_patch: int, min_area: int,
         if int(joined.max()) == int(objects.max()):
             break
         objects = joined
+    if cfg.uniform_cover > 0 and colour is not None:
+        objects = _part_uniform(objects, s, pts, normals, colour, cfg, min_area)
     objects = drop_small(objects, min_area)
     objects = drop_large(objects, s.z, s.rays, cfg.max_object_extent_m)
     objects = _drop_tiny(objects, s, cfg.min_object_extent_m)
@@ -357,6 +396,129 @@ def _segment_scene(s: _Scene, cfg: SurfaceConfig, min_patch: int, min_area: int,
         trace.update(scene=s, pts=pts, normals=normals, cut=cut, patches=patches,
                      kept=objects, objects=out)
     return out
+
+
+def _part_uniform(objects: LabelImage, s: _Scene, pts: NDArray[np.float32],
+                  normals: NDArray[np.float32], colour: NDArray[np.bool_], cfg: SurfaceConfig,
+                  min_area: int) -> LabelImage:
+    """Part objects made of a few large pieces of different flat colours, each of which
+    could stand as an object of its own (two plain boxes standing flush, one on another).
+
+    Colour decides only where the pieces say that it may: an object is parted when its
+    colour edges (``colour``) leave a few large pieces (``uniform_piece_share`` of it or
+    more) that cover nearly all of it (``uniform_cover``), each of one colour (chromaticity
+    spread within ``uniform_spread`` plus the sensor's noise at its brightness); printed
+    packaging, whose lettering, logos and gradients leave many small pieces and mixed
+    colours, never is. Pieces of one colour stay together; each colour group must stand on
+    its own (``_stands_alone``: a lid or a cap does not) and not be concave (the inside of a
+    bowl or a mug of another colour stays with it).
+    """
+    out = objects.copy()
+    next_label = int(objects.max()) + 1
+    for k, box in enumerate(ndimage.find_objects(objects), start=1):
+        if box is None:
+            continue
+        mine = objects[box] == k
+        if np.count_nonzero(mine) < 2 * min_area:
+            continue
+        part = s.crop(box)
+        groups = _colour_groups(mine, colour[box], part.color, cfg, min_area)
+        if groups is None:
+            continue
+        near, n = groups
+        crop = (slice(None), *box)
+        if not _stands_alone(near * mine, n, part, normals[crop], cfg) or any(
+                _bulge(mine & (near == g), pts[crop], normals[crop], part.valid)
+                < -cfg.inside_concavity for g in range(1, n + 1)):
+            continue
+        region = out[box]
+        for g in range(2, n + 1):
+            region[mine & (near == g)] = next_label
+            next_label += 1
+    return out
+
+
+def _colour_groups(mine: NDArray[np.bool_], edges: NDArray[np.bool_],
+                   color: NDArray[np.uint8], cfg: SurfaceConfig,
+                   min_area: int) -> tuple[LabelImage, int] | None:
+    """The colour groups of one object (``_part_uniform``): every pixel of the crop labelled
+    with the group (1..n) of its nearest large piece, and n >= 2; None when the object is
+    not a few large uniform pieces of two or more colours."""
+    area = int(np.count_nonzero(mine))
+    pieces, n = ndimage.label(mine & ~edges)
+    if n < 2:
+        return None
+    flat = pieces.reshape(-1)
+    sizes = np.bincount(flat, minlength=n + 1)
+    sizes[0] = 0
+    big = np.flatnonzero(sizes >= max(min_area, cfg.uniform_piece_share * area))
+    if big.size < 2 or sizes[big].sum() < cfg.uniform_cover * area:
+        return None
+    count = sizes[big].astype(np.float64)
+    rgb = color.reshape(-1, 3).astype(np.float64)
+    total = rgb.sum(axis=1) + 3.0
+    c = rgb / total[:, None]
+    mean = np.stack([np.bincount(flat, weights=c[:, i], minlength=n + 1)[big] / count
+                     for i in range(3)], axis=1)
+    square = np.stack([np.bincount(flat, weights=c[:, i] ** 2, minlength=n + 1)[big] / count
+                       for i in range(3)], axis=1)
+    spread = np.sqrt(np.maximum(square - mean * mean, 0.0)).max(axis=1)
+    brightness = np.bincount(flat, weights=total, minlength=n + 1)[big] / count
+    noise = cfg.chroma_noise / brightness
+    if np.any(spread > cfg.uniform_spread + noise):
+        return None
+    group = list(range(big.size))  # pieces of one colour (within the gap) form one group
+    for i in range(big.size):
+        for j in range(i + 1, big.size):
+            if np.max(np.abs(mean[i] - mean[j])) <= cfg.uniform_gap + max(noise[i], noise[j]):
+                gi, gj = group[i], group[j]
+                group = [gi if g == gj else g for g in group]
+    names = sorted(set(group))
+    if len(names) < 2:
+        return None
+    lut = np.zeros(n + 1, dtype=np.int32)
+    lut[big] = [names.index(g) + 1 for g in group]
+    seeds = lut[pieces]
+    rows, cols = ndimage.distance_transform_edt(seeds == 0, return_distances=False,
+                                                return_indices=True)
+    return seeds[rows, cols], len(names)
+
+
+def _stands_alone(groups: LabelImage, n: int, s: _Scene, normals: NDArray[np.float32],
+                  cfg: SurfaceConfig) -> bool:
+    """Whether each of the ``n`` groups (labels 1..n of ``groups``, over the scene ``s``, a
+    crop) could be an object of its own: it stands on the support, beside the others or
+    under one of the same footprint (each over the other's); or it is over another's
+    footprint, above its top and ``uniform_stack_height_m`` tall or more (a box standing on
+    a box, not a can's lid or a bottle's cap); or it is over no other's footprint and at
+    least ``min_stacked_extent_m`` across (a box whose foot is hidden behind another)."""
+    level = dot(normals, s.plane.normal.astype(np.float32)) > np.float32(
+        np.cos(np.deg2rad(cfg.level_tilt_deg)))
+    trial = groups.astype(np.int32, copy=False)
+    touches = _touches_support(trial, s, n, cfg)
+    shapes = _Shapes(trial, s, level)
+    height, valid = s.height, s.valid
+    low, high = np.zeros(n + 1), np.zeros(n + 1)
+    for g in range(1, n + 1):
+        hg = height[(groups == g) & valid]
+        if hg.size < cfg.seam_min_px:
+            return False
+        low[g], high[g] = np.percentile(hg, [10.0, 90.0])
+    overs = {g: [o for o in range(1, n + 1) if o != g
+                 and shapes.share_over(g, o, cfg.stack_margin_m) >= cfg.stack_share]
+             for g in range(1, n + 1)}
+    for g, over in overs.items():
+        if touches[g]:  # beside the others, or under one of its footprint standing on it
+            if all(g in overs[o] and low[o] >= high[g] - cfg.stack_margin_m for o in over):
+                continue
+            return False
+        if not over:
+            if shapes.points(g)[1] < cfg.min_stacked_extent_m:
+                return False
+        elif not (high[g] - low[g] >= cfg.uniform_stack_height_m
+                  and any(low[g] >= high[o] - cfg.stack_margin_m for o in over)):
+            return False
+    return True
 
 
 def _drop_scraps(labels: LabelImage, s: _Scene, cfg: SurfaceConfig,
@@ -506,17 +668,17 @@ def _label_quantiles(labels: LabelImage, values: NDArray[np.floating],
 
 
 def _colour_seams(s: _Scene, pts: NDArray[np.float32], normals: NDArray[np.float32],
-                  cfg: SurfaceConfig) -> NDArray[np.bool_]:
+                  cfg: SurfaceConfig, colour: NDArray[np.bool_]) -> NDArray[np.bool_]:
     """Colour edges where the geometry shows a faint seam too: touching objects of different
     colours whose faces meet almost flush (a groove of a millimetre or two, a shallow
     crease). A colour edge on a smooth or convex surface (print on a box, a label round a
-    can) has no such seam beside it and never cuts."""
+    can) has no such seam beside it and never cuts. ``colour``: the scene's colour edges."""
     weak = crease_edges(pts, normals, s.above, cfg.crease_step_px, cfg.weak_crease_threshold)
     weak |= depth_edges(s.z, s.above, dataclasses.replace(
         cfg, depth_edge_m=cfg.depth_edge_m * cfg.weak_depth_share,
         depth_edge_per_m2=cfg.depth_edge_per_m2 * cfg.weak_depth_share))
     near = ndimage.binary_dilation(weak, iterations=cfg.weak_reach_px)
-    return near & colour_edges(s.color, normals, s.above, cfg)
+    return near & colour
 
 
 def _drop_low(labels: LabelImage, s: _Scene, cfg: SurfaceConfig) -> LabelImage:
