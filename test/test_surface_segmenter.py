@@ -393,3 +393,25 @@ def test_an_inside_whose_far_rim_stands_a_little_above_the_outside_joins_it():
     labels, scene, pts, normals = _cup(0.015)
     strict = SurfaceConfig(inside_rise_m=0.01).scaled_to(240)
     assert int(_join_insides(labels, scene, pts, normals, strict).max()) == 2
+
+
+def test_a_can_on_a_box_that_the_image_cuts_off_is_kept_on_the_table(segmenter):
+    # the shipped stacked bag close up: the box at the image's bottom edge hides the table
+    # under and in front of it, the tall can standing on it is cut off by the top edge only;
+    # the table's outline takes in the box's footprint, so the can is not beyond the table
+    from conftest import BAGS
+
+    from rf_annotate_core.bagio import Recording
+    from rf_annotate_core.ground_truth import load_ground_truth
+
+    bag = BAGS / 'stacked'
+    truth = load_ground_truth(bag)
+    with Recording(bag) as rec:
+        frames = [f for f in rec.frames() if f.index in (30, 40, 50)]
+    assert len(frames) == 3
+    for frame in frames:
+        ids = truth.mask_at(frame.stamp_ns)
+        assert (ids[-1] == 2).any(), f'frame {frame.index}: the box leaves the bottom edge'
+        assert (ids[0] == 4).any(), f'frame {frame.index}: the can leaves the top edge'
+        labels = segmenter.segment(frame)
+        assert _found(labels, ids, 4) >= WHOLE, f'frame {frame.index}: {_cover(labels, ids, 4)}'

@@ -211,7 +211,7 @@ class SurfaceConfig:
     inside_rise_m: float = 0.02
     seam_step_m: float = 0.008
     uniform_cover: float = 0.95
-    uniform_piece_share: float = 0.08
+    uniform_piece_share: float = 0.04
     uniform_spread: float = 0.02
     uniform_gap: float = 0.05
     uniform_stack_height_m: float = 0.02
@@ -487,11 +487,12 @@ def _colour_groups(mine: NDArray[np.bool_], edges: NDArray[np.bool_],
 def _stands_alone(groups: LabelImage, n: int, s: _Scene, normals: NDArray[np.float32],
                   cfg: SurfaceConfig) -> bool:
     """Whether each of the ``n`` groups (labels 1..n of ``groups``, over the scene ``s``, a
-    crop) could be an object of its own: it stands on the support, beside the others or
-    under one of the same footprint (each over the other's); or it is over another's
-    footprint, above its top and ``uniform_stack_height_m`` tall or more (a box standing on
-    a box, not a can's lid or a bottle's cap); or it is over no other's footprint and at
-    least ``min_stacked_extent_m`` across (a box whose foot is hidden behind another)."""
+    crop) could be an object of its own. Where one lies over another's footprint, one of the
+    two stands on the other: above its top, ``uniform_stack_height_m`` tall or more (a box
+    on a box, not a can's lid or a bottle's cap), and the lower one is over the upper's
+    footprint too if it is the one asked about. Each group stands on the support, on top of
+    another, or is ``min_stacked_extent_m`` across or more (a box whose foot is hidden
+    behind another, one standing on something outside the object)."""
     level = dot(normals, s.plane.normal.astype(np.float32)) > np.float32(
         np.cos(np.deg2rad(cfg.level_tilt_deg)))
     trial = groups.astype(np.int32, copy=False)
@@ -507,16 +508,16 @@ def _stands_alone(groups: LabelImage, n: int, s: _Scene, normals: NDArray[np.flo
     overs = {g: [o for o in range(1, n + 1) if o != g
                  and shapes.share_over(g, o, cfg.stack_margin_m) >= cfg.stack_share]
              for g in range(1, n + 1)}
+    margin = cfg.stack_margin_m
     for g, over in overs.items():
-        if touches[g]:  # beside the others, or under one of its footprint standing on it
-            if all(g in overs[o] and low[o] >= high[g] - cfg.stack_margin_m for o in over):
-                continue
-            return False
-        if not over:
-            if shapes.points(g)[1] < cfg.min_stacked_extent_m:
+        tall = high[g] - low[g] >= cfg.uniform_stack_height_m
+        on_top = False
+        for o in over:  # sharing a footprint, one must stand on the other
+            if tall and low[g] >= high[o] - margin:
+                on_top = True
+            elif not (g in overs[o] and low[o] >= high[g] - margin):
                 return False
-        elif not (high[g] - low[g] >= cfg.uniform_stack_height_m
-                  and any(low[g] >= high[o] - cfg.stack_margin_m for o in over)):
+        if not (touches[g] or on_top or shapes.points(g)[1] >= cfg.min_stacked_extent_m):
             return False
     return True
 
@@ -1054,9 +1055,10 @@ def _table_region(near_plane: NDArray[np.bool_], share: float = 0.2) -> NDArray[
 def _drop_off_table(objects: LabelImage, s: _Scene, cfg: SurfaceConfig,
                     max_points: int = 3000) -> LabelImage:
     """Remove objects most of whose footprint lies outside the table's outline (the convex
-    hull of the support plane's inliers, widened by ``table_margin_m``), unless the image
-    cuts them off at its bottom or sides (their base, and the table under it, may lie out of
-    view there; what the top edge cuts off stands far away, beyond the table)."""
+    hull of the support plane's inliers and of the footprints of what the image cuts off,
+    widened by ``table_margin_m``), unless the image cuts them off at its
+    bottom or sides (their base, and the table under it, may lie out of view there; what the
+    top edge cuts off stands far away, beyond the table, or on something the table holds)."""
     from scipy.spatial import ConvexHull, QhullError
 
     if objects.max() == 0:
@@ -1065,21 +1067,25 @@ def _drop_off_table(objects: LabelImage, s: _Scene, cfg: SurfaceConfig,
     table = np.flatnonzero(_table_region(s.near_plane).reshape(-1))
     if table.size < 10:
         return objects
-    table = table[::max(1, table.size // max_points)]
+    lab = objects.reshape(-1)
+    n = int(objects.max()) + 1
+    cut_off = np.bincount(lab, weights=s.border.reshape(-1), minlength=n) > 0
+    cut_off[0] = False
+    # the table runs on under what the image cuts off (hidden by it, or out of view)
+    under = np.flatnonzero(cut_off[lab])
+    table = np.concatenate([table[::max(1, table.size // max_points)],
+                            under[::max(1, under.size // max_points)]])
     try:
         hull = ConvexHull((axes @ _points_at(s, table)).T)
     except QhullError:
         return objects
-    lab = objects.reshape(-1)
     at = np.flatnonzero(lab)
     at = at[::max(1, at.size // (4 * max_points))]
     uv = (axes @ _points_at(s, at)).T
     inside = np.all(uv @ hull.equations[:, :2].T + hull.equations[:, 2] <= cfg.table_margin_m,
                     axis=1)
-    n = int(objects.max()) + 1
     share = np.bincount(lab[at], weights=inside, minlength=n) / np.maximum(
         np.bincount(lab[at], minlength=n), 1)
-    cut_off = np.bincount(objects.reshape(-1), weights=s.border.reshape(-1), minlength=n) > 0
     keep = (share >= 0.5) | cut_off  # an object the image cuts off may stand beyond the view
     keep[0] = False
     return np.where(keep[objects], objects, 0).astype(np.int32)
