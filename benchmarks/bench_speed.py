@@ -4,7 +4,8 @@ Simulates the scenes it needs once with ``rf-annotate simulate`` (cached under `
 directory per parameter set; a directory holding ``metadata.yaml`` is reused) and annotates each
 in a fresh child process pinned to one core (``--cpu``, default the highest core this process
 may use) with ``OMP/OPENBLAS/MKL_NUM_THREADS=1``, at the default :class:`PipelineConfig`
-(classical segmenter) and the default annotate options (overlays and report written). It prints:
+(``surface`` segmenter; ``--segmenter classical`` for the other) and the default annotate
+options (overlays and report written). It prints:
 
 1. For the base scene (640x480, 200 frames, 5 objects, touching clutter by default): seconds and
    ms per frame of every stage (bag decode, segmentation, registration, profiles, matching,
@@ -25,7 +26,7 @@ may use) with ``OMP/OPENBLAS/MKL_NUM_THREADS=1``, at the default :class:`Pipelin
    matcher of ``--matchers`` (default all four; the default matcher's run is the one above,
    each other matcher annotates the same recording again on the same core).
 
-Targets: real-time factor <= 0.5 on one core with the classical segmenter at full resolution,
+Targets: real-time factor <= 0.5 on one core with the default segmenter at full quality,
 <= 0.3 with two (``--threads 2``); peak memory at 800
 frames <= 1.5 x that at 200 frames; matching (profiles + matching) below 5 % of the
 processing at the largest object count, for every matcher.
@@ -264,6 +265,10 @@ def child_env() -> dict[str, str]:
     return {**os.environ, **dict.fromkeys(THREAD_VARS, '1')}
 
 
+SEGMENTER: str | None = None
+"""``--segmenter``: the segmenter of every annotate child (None: the pipeline's default)."""
+
+
 def run_annotate(bag: Path, out: Path, *, path: str, cpu: int | None,
                  threads: int = 1, matcher: str | None = None) -> Run:
     """Annotate ``bag`` into ``out`` in a fresh child process pinned to ``cpu``.
@@ -282,7 +287,7 @@ def run_annotate(bag: Path, out: Path, *, path: str, cpu: int | None,
     """
     spec = json.dumps({'bag': str(bag), 'out': str(out), 'path': path,
                        'cpu': cpu if threads == 1 else None, 'threads': threads,
-                       'matcher': matcher})
+                       'matcher': matcher, 'segmenter': SEGMENTER})
     log(f'annotating {bag.name} ({path} path, cpu {cpu}, threads {threads}'
         f'{f", matcher {matcher}" if matcher else ""}) ...')
     proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), CHILD_FLAG, spec],
@@ -322,7 +327,11 @@ def child_main(spec_json: str) -> int:
     from rf_annotate_core.pipeline import PipelineConfig
 
     reference: Any = getattr(pipeline, 'reference_config', None)
-    config: PipelineConfig = reference() if spec['path'] == 'reference' else PipelineConfig()
+    config = PipelineConfig()
+    if spec.get('segmenter'):
+        config = dataclasses.replace(config, segmenter=str(spec['segmenter']))
+    if spec['path'] == 'reference':
+        config = reference(config)
     if spec.get('matcher'):
         config = dataclasses.replace(config, matcher=str(spec['matcher']))
     summary = annotate_bag(spec['bag'], spec['out'], config,
@@ -644,6 +653,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--matchers', type=_names, default=list(MATCHERS),
                    help='matchers whose share of the processing is measured at the largest '
                         'object count (comma-separated; empty: skip)')
+    p.add_argument('--segmenter', default=None,
+                   help='segmenter of every run (default: the pipeline default, surface)')
     p.add_argument('--json', type=Path, default=None, help='write every figure to this file')
     return p.parse_args(argv)
 
@@ -732,7 +743,9 @@ def _scaling(args: argparse.Namespace, base: Scene, base_run: Run, scenes: Seque
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the benchmark and print its tables."""
+    global SEGMENTER
     args = parse_args(argv)
+    SEGMENTER = args.segmenter
     base = Scene(args.frames, args.objects, args.width, args.height, args.clutter, args.seed,
                  args.plain)
     use_ref = bool(args.reference) and reference_available()

@@ -104,9 +104,10 @@ _UNCAPPED = 1 << 40
 def reference_config(config: PipelineConfig | None = None) -> PipelineConfig:
     """The straightforward path of ``config``: the speed benchmark's reference.
 
-    Segmentation at full resolution, every pixel back-projected, no point caps or sub-samples
-    (voxel-downsampled clouds only) and exhaustive nearest-neighbour search; the labels it
-    gives are the ones the fast path approximates.
+    Segmentation at full resolution (``classical``; ``surface`` is defined on its own
+    240 rows and stays as configured), every pixel back-projected, no point caps or
+    sub-samples (voxel-downsampled clouds only) and exhaustive nearest-neighbour search; the
+    labels it gives are the ones the fast path approximates.
     """
     config = config or PipelineConfig()
     options = dict(config.segmenter_options)

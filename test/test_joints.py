@@ -106,10 +106,10 @@ def test_too_few_frames_together_merge_nothing():
 
 
 def test_join_pieces_registers_each_printed_object_of_a_textured_scene_as_one_track(tmp_path):
-    """A free textured scene (seed 5, 40 frames, 320x240, 3 printed objects): the classical
-    segmenter cuts objects along their print, so without joins 5 tracks hold 2 of the 3
-    objects whole; with ``join_pieces`` 3 tracks hold all 3 (instance recall 1), and the mask
-    F does not drop."""
+    """A free textured scene (seed 5, 40 frames, 320x240, 3 printed objects): the ``classical``
+    segmenter (not the default) cuts objects along their print, so without joins 5 tracks
+    hold 2 of the 3 objects whole; with ``join_pieces`` 3 tracks hold all 3 (instance recall
+    1), and the mask F does not drop."""
     from rf_annotate_core import evaluation as ev
     from rf_annotate_core.annotate import AnnotateOptions, annotate_bag
     from rf_annotate_core.pipeline import PipelineConfig
@@ -122,7 +122,7 @@ def test_join_pieces_registers_each_printed_object_of_a_textured_scene_as_one_tr
     for join in (False, True):
         out = tmp_path / f'out-{join}'
         summary = annotate_bag(bag, out, PipelineConfig(
-            registration=RegistrationConfig(join_pieces=join)),
+            segmenter='classical', registration=RegistrationConfig(join_pieces=join)),
             AnnotateOptions(progress=False, overlays=False, report=False))
         scene = ev.evaluate_scene(out, ev.find_ground_truth(bag), bag=bag)
         scores[join] = (summary.tracks, scene.instance_recall, scene.mask.f)

@@ -73,7 +73,7 @@ def test_an_error_in_a_worker_is_the_callers_error_and_leaves_no_output(tmp_path
     messages = []
     for threads in (1, 2):
         out = tmp_path / f'out{threads}'
-        with pytest.raises(ConfigError, match='Unknown classical segmenter options') as info:
+        with pytest.raises(ConfigError, match='Unknown surface segmenter options') as info:
             annotate_bag(BAGS / 'free', out, config,
                          AnnotateOptions(progress=False, threads=threads))
         assert not out.exists()

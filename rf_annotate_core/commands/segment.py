@@ -80,7 +80,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--max-frames', type=int, default=0, metavar='K',
                         help='segment at most K frames (default 0: no limit)')
     parser.add_argument('--segmenter', default=None,
-                        help='segmenter name (default: the pipeline default; classical, onnx)')
+                        help='segmenter name (default: the pipeline default; surface, '
+                             'classical, onnx)')
     parser.add_argument('--model', type=Path, help='ONNX model for --segmenter onnx')
     parser.add_argument('--segmenter-option', action='append', default=[], metavar='KEY=VALUE',
                         help='segmenter option, repeatable (e.g. max_plane_tilt_deg=60)')

@@ -2,10 +2,11 @@
 
 - :mod:`~rf_annotate_core.segmentation.base`: the :class:`Segmenter` protocol and the registry
   (:func:`make_segmenter`, :func:`register_segmenter`);
-- :mod:`~rf_annotate_core.segmentation.classical`: ``classical`` (the default), geometry and
-  colour edges;
-- :mod:`~rf_annotate_core.segmentation.surface`: ``surface``, surface patches joined by
-  geometry (LCCP-like), for printed packaging and real camera frames;
+- :mod:`~rf_annotate_core.segmentation.surface`: ``surface`` (the default), surface patches
+  joined by geometry (LCCP-like), colour only where geometry cannot decide: printed
+  packaging, real camera frames;
+- :mod:`~rf_annotate_core.segmentation.classical`: ``classical``, geometry and colour edges
+  (objects of one flat colour each);
 - :mod:`~rf_annotate_core.segmentation.onnx`: ``onnx``, a learned model run by onnxruntime
   (imported on first use), with :mod:`~rf_annotate_core.segmentation.meanshift` for embeddings;
 - shared stages: :mod:`~rf_annotate_core.segmentation.plane` (the support plane),

@@ -40,7 +40,7 @@ class Segmenter(Protocol):
         ...
 
 
-DEFAULT_SEGMENTER = 'classical'
+DEFAULT_SEGMENTER = 'surface'
 """The segmenter used when none is named (the CLI, the pipeline, the ROS graph)."""
 
 SegmenterFactory = Callable[..., Segmenter]

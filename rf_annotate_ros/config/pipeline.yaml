@@ -5,7 +5,7 @@
   ros__parameters:
     pipeline:
       # Name in the segmenter registry (``classical``, ``surface``, ``onnx``).
-      segmenter: classical
+      segmenter: surface
       # Keyword options for the segmenter (e.g. ``model`` for onnx).
       segmenter_options: '{}'
       # Name in the matcher registry (``coherent``, ``paper``, ``paper-unweighted``, ``robust``).
