@@ -141,14 +141,14 @@ class SurfaceConfig:
             (the far rim, seen over the near one, belongs to the inside; a can in a bowl rises
             further).
         uniform_cover: An object is parted by colour (two plain objects standing flush)
-            when its pieces between colour edges of at least ``uniform_piece_share`` of
-            it cover this share of it ...
-        uniform_piece_share: ... (see ``uniform_cover``); 0 < share;
-        uniform_spread: ... each piece's chromaticity spread (standard deviation of r, g and
-            b over r + g + b) is within this plus the sensor noise allowed at its
-            brightness ...
+            when its large pieces between colour edges cover this share of it (0 turns
+            parting off) ...
+        uniform_piece_share: ... a piece being large from this share of the object on ...
+        uniform_spread: ... each of one colour: its chromaticity's spread (standard
+            deviation of r, g and b over r + g + b) within this plus the sensor noise allowed
+            at its brightness ...
         uniform_gap: ... and pieces whose mean chromaticities differ by more than this (plus
-            that noise) are two colours; ``uniform_cover`` = 0 turns parting off.
+            that noise) being of two colours.
         uniform_stack_height_m: A colour group over another's footprint must rise this much
             (10th to 90th percentile of its height) to be an object standing on it (a box,
             not a lid or a cap).
@@ -209,12 +209,12 @@ class SurfaceConfig:
     inside_concavity: float = 0.1
     inside_reach_px: int = 12
     inside_rise_m: float = 0.02
-    seam_step_m: float = 0.008
     uniform_cover: float = 0.95
     uniform_piece_share: float = 0.04
     uniform_spread: float = 0.02
     uniform_gap: float = 0.05
     uniform_stack_height_m: float = 0.02
+    seam_step_m: float = 0.008
     seam_step_per_m2: float = 0.012
     seam_share: float = 0.6
     seam_angle_deg: float = 15.0
