@@ -344,6 +344,29 @@ def test_a_decimated_frame_projects_world_points_to_the_sampled_pixels() -> None
     np.testing.assert_allclose(2 * small_uv + 1, full_uv, atol=1e-9)
 
 
+def test_a_decimated_sample_without_depth_takes_its_blocks_where_they_agree() -> None:
+    from rf_annotate_core.segmentation import decimate_frame
+    from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
+
+    full = np.zeros((4, 6), dtype=np.float32)  # three 2x2 blocks a row, centres at (1, 1)
+    full[0, 0], full[0, 1] = 0.600, 0.605  # block (0, 0): two agree within 1 cm
+    full[0, 2] = 0.700  # block (0, 1): one pixel alone
+    full[0, 4], full[1, 4] = 0.500, 0.530  # block (0, 2): two that disagree
+    full[3, 3] = 0.800  # block (1, 1): its centre has depth
+    full[2, 0] = np.nan
+    full[2, 1] = full[3, 0] = 0.650  # block (1, 0): two agree, a NaN beside them
+    frame = RGBDFrame(0, 0, np.zeros((4, 6, 3), np.uint8), full,
+                      CameraIntrinsics(5.0, 5.0, 2.5, 1.5, 6, 4), np.eye(4), np.eye(4))
+    plain = decimate_frame(frame, 2).depth
+    np.testing.assert_array_equal(plain, full[1::2, 1::2])
+    filled = decimate_frame(frame, 2, fill_within_m=0.01).depth
+    want = full[1::2, 1::2].copy()
+    want[0, 0] = 0.600  # the first of the block's pixels with depth, in row order
+    want[1, 0] = 0.650
+    np.testing.assert_array_equal(filled, want)
+    assert filled.dtype == np.float32
+
+
 def reference_upsample(labels, frame, small, step):
     """Joint upsampling written out per pixel: the four samples around each pixel, the one
     closest in depth (1 cm units) and colour (60 units of summed |RGB|) where they differ."""

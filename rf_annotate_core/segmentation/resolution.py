@@ -11,19 +11,52 @@ from rf_annotate_core.segmentation.base import LabelImage
 from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
 
 
-def decimate_frame(frame: RGBDFrame, step: int) -> RGBDFrame:
+def decimate_frame(frame: RGBDFrame, step: int, fill_within_m: float = 0.0) -> RGBDFrame:
     """The frame sampled at every ``step``-th pixel (block centres), intrinsics to match.
 
     Pixel (i, j) of the result is pixel (step * i + o, step * j + o) of ``frame`` with
-    o = step // 2, so depth is never averaged across an object's edge.
+    o = step // 2, so depth is never averaged across an object's edge. With
+    ``fill_within_m`` > 0, a centre without depth takes that of the first of its block's
+    pixels that has depth, where two or more of them have and they agree within
+    ``fill_within_m`` (a dark face's dropouts: the depth camera saw the block's surface, not
+    its centre pixel; one stray pixel at an edge is not enough).
     """
     o = step // 2
     k = frame.intrinsics
     depth = np.ascontiguousarray(np.asarray(frame.depth)[o::step, o::step])
+    if fill_within_m > 0 and step > 1:
+        depth = _fill_from_blocks(depth, np.asarray(frame.depth), step, fill_within_m)
     color = np.ascontiguousarray(np.asarray(frame.color)[o::step, o::step])
     intr = CameraIntrinsics(k.fx / step, k.fy / step, (k.cx - o) / step, (k.cy - o) / step,
                             depth.shape[1], depth.shape[0])
     return dataclasses.replace(frame, color=color, depth=depth, intrinsics=intr)
+
+
+def _fill_from_blocks(depth: NDArray[np.floating], full: NDArray[np.floating], step: int,
+                      within_m: float) -> NDArray[np.floating]:
+    """``depth`` (the block centres of ``full``) with its holes filled from their blocks
+    (:func:`decimate_frame`)."""
+    rows, cols = np.nonzero(~(np.isfinite(depth) & (depth > 0)))
+    if rows.size == 0:
+        return depth
+    h, w = full.shape
+    blocks = []
+    for dy in range(step):  # every pixel of each hole's block, in row-major order
+        for dx in range(step):
+            r, c = rows * step + dy, cols * step + dx
+            inside = (r < h) & (c < w)
+            v = np.zeros(rows.size, dtype=np.float64)
+            v[inside] = full[r[inside], c[inside]]
+            blocks.append(v)
+    z = np.stack(blocks, axis=1)
+    valid = np.isfinite(z) & (z > 0)
+    lo = np.where(valid, z, np.inf).min(axis=1)
+    hi = np.where(valid, z, -np.inf).max(axis=1)
+    fill = (valid.sum(axis=1) >= 2) & (hi - lo <= within_m)
+    first = np.argmax(valid, axis=1)
+    out = depth.copy()
+    out[rows[fill], cols[fill]] = z[np.flatnonzero(fill), first[fill]]
+    return out
 
 
 def upsample_labels(labels: LabelImage, frame: RGBDFrame, small: RGBDFrame,

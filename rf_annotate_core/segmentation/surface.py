@@ -166,6 +166,11 @@ class SurfaceConfig:
         max_rows: Frames with more rows are segmented at an integer fraction of their
             resolution (k = ceil(rows / max_rows)) and the labels scaled back up along the
             full-resolution edges; 0 segments at full resolution.
+        decimate_fill_m: There, a sample (a block's centre pixel) without depth takes the
+            depth of another pixel of its block where two or more of them have depth and
+            agree within this (m; 0, the default: centre pixels only). 0.01 keeps more of a
+            dark face's depth, but also fills the dropouts that part touching objects
+            (``docs/segmentation.md``).
     """
 
     depth_cutoff_m: float = 1.5
@@ -224,6 +229,7 @@ class SurfaceConfig:
     regrow_depth_m: float = 0.03
     seed: int = 0
     max_rows: int = 240
+    decimate_fill_m: float = 0.0
     # colour edges (they cut only beside a faint seam, see weak_crease_threshold)
     chroma_edge: float = 0.035
     chroma_noise: float = 5.0
@@ -232,6 +238,9 @@ class SurfaceConfig:
 
     def __post_init__(self) -> None:
         check_config(self)
+        if self.decimate_fill_m < 0:
+            msg = f'SurfaceConfig.decimate_fill_m must be >= 0, got {self.decimate_fill_m}'
+            raise ConfigError(msg)
         if not (0.0 <= self.uniform_cover <= 1.0 and 0.0 < self.uniform_piece_share <= 1.0
                 and min(self.uniform_spread, self.uniform_gap,
                         self.uniform_stack_height_m) >= 0.0):
@@ -268,7 +277,7 @@ class SurfaceSegmenter:
         step = -(-rows // self.config.max_rows) if self.config.max_rows else 1
         if step <= 1:
             return self._segment(frame)
-        small = decimate_frame(frame, step)
+        small = decimate_frame(frame, step, self.config.decimate_fill_m)
         return upsample_labels(self._segment(small), frame, small, step)
 
     def _segment(self, frame: RGBDFrame) -> LabelImage:
