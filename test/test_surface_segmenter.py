@@ -36,11 +36,17 @@ INTR = CameraIntrinsics(fx=300.0, fy=300.0, cx=159.5, cy=119.5, width=320, heigh
 PRINTED = ArtworkConfig(printed_share=1.0, dark_share=0.0, glossy_share=0.0)
 
 
+def _standing(kind: str, size: tuple[float, ...], xy: tuple[float, float], base: float,
+              yaw: float = 0.0) -> np.ndarray:
+    """Pose of an object standing upright at ``xy`` on a surface at height ``base``."""
+    height = size[2] if kind == 'cuboid' else size[1]
+    return transform_from([xy[0], xy[1], base + height / 2],
+                          [0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
+
+
 def _object(oid: int, kind: str, size: tuple[float, ...], xy: tuple[float, float],
             base: float = TABLE_Z, yaw: float = 0.0, seed: int = 0) -> SimObject:
-    height = size[2] if kind == 'cuboid' else size[1]
-    pose = transform_from([xy[0], xy[1], base + height / 2],
-                          [0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
+    pose = _standing(kind, size, xy, base, yaw)
     art = draw_artwork(np.random.default_rng([seed, oid]), kind, PRINTED)
     return SimObject(oid, kind, size, pose, (128, 128, 128), artwork=art)
 
@@ -49,12 +55,10 @@ def _plain(oid: int, kind: str, size: tuple[float, ...], xy: tuple[float, float]
            colour: tuple[int, int, int], base: float = TABLE_Z,
            parts: dict[int, tuple[int, int, int]] | None = None) -> SimObject:
     """An unprinted object of one colour (``parts``: part code -> another colour)."""
-    height = size[2] if kind == 'cuboid' else size[1]
     colours = [colour] * N_PARTS
     for part, c in (parts or {}).items():
         colours[part] = c
-    pose = transform_from([xy[0], xy[1], base + height / 2], [0.0, 0.0, 0.0, 1.0])
-    return SimObject(oid, kind, size, pose, colour,
+    return SimObject(oid, kind, size, _standing(kind, size, xy, base), colour,
                      artwork=Artwork('plain', colour, tuple(colours)))
 
 

@@ -493,6 +493,12 @@ def _colour_groups(mine: NDArray[np.bool_], edges: NDArray[np.bool_],
     return seeds[rows, cols], len(names)
 
 
+def _level(normals: NDArray[np.float32], s: _Scene, cfg: SurfaceConfig) -> NDArray[np.bool_]:
+    """Pixels on a level face: normals within ``level_tilt_deg`` of the plane's."""
+    return dot(normals, s.plane.normal.astype(np.float32)) > np.float32(
+        np.cos(np.deg2rad(cfg.level_tilt_deg)))
+
+
 def _stands_alone(groups: LabelImage, n: int, s: _Scene, normals: NDArray[np.float32],
                   cfg: SurfaceConfig) -> bool:
     """Whether each of the ``n`` groups (labels 1..n of ``groups``, over the scene ``s``, a
@@ -502,8 +508,7 @@ def _stands_alone(groups: LabelImage, n: int, s: _Scene, normals: NDArray[np.flo
     footprint too if it is the one asked about. Each group stands on the support, on top of
     another, or is ``min_stacked_extent_m`` across or more (a box whose foot is hidden
     behind another, one standing on something outside the object)."""
-    level = dot(normals, s.plane.normal.astype(np.float32)) > np.float32(
-        np.cos(np.deg2rad(cfg.level_tilt_deg)))
+    level = _level(normals, s, cfg)
     trial = groups.astype(np.int32, copy=False)
     touches = _touches_support(trial, s, n, cfg)
     shapes = _Shapes(trial, s, level)
@@ -719,8 +724,7 @@ def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     if n <= 1:
         return surfaces
     touches = _touches_support(surfaces, s, n, cfg)
-    level = dot(normals, s.plane.normal.astype(np.float32)) > np.float32(
-        np.cos(np.deg2rad(cfg.level_tilt_deg)))
+    level = _level(normals, s, cfg)
     shapes = _Shapes(surfaces, s, level)
     joined = [(a, b) for (a, b), seam in _seams(surfaces, s, pts, normals, cfg).items()
               if _continuous(seam, cfg) and _one_object(seam, a, b, s, touches, level, shapes, cfg)]
