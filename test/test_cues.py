@@ -154,6 +154,27 @@ def test_in_place_cues_equal_their_plain_formulas(seed: int) -> None:
     assert not colour_cut.all()
 
 
+@pytest.mark.parametrize('seed', [0, 1])
+def test_edges_at_several_limits_equal_one_pass_at_each(seed: int) -> None:
+    # the surface segmenter takes its strong and its faint seams from one pass each
+    z, mask, _colour = _scene(seed)
+    rays = cues.Rays.of(K, z.shape)
+    zs = cues.smoothed_depth(z, mask, 5)
+    normals = cues.surface_normals(zs, rays, 2)
+    pts = rays.points(zs)
+    thresholds = [0.2, 0.05, 0.0]
+    creases = cues.crease_levels(pts, normals, mask, 2, thresholds)
+    for got, threshold in zip(creases, thresholds):
+        assert np.array_equal(got, cues.crease_edges(pts, normals, mask, 2, threshold))
+    assert creases[0].sum() < creases[1].sum() < creases[2].sum()  # the limits differ
+    limits = [(0.01, 0.01), (0.004, 0.002)]
+    jumps = cues.depth_edge_levels(z, mask, limits)
+    for got, (edge, per_m2) in zip(jumps, limits):
+        cfg = SimpleNamespace(depth_edge_m=edge, depth_edge_per_m2=per_m2)
+        assert np.array_equal(got, _plain_depth_edges(z, mask, cfg))
+    assert jumps[0].sum() < jumps[1].sum()
+
+
 @pytest.mark.parametrize('seed', [0, 1, 2])
 def test_regrow_and_small_parts_equal_their_plain_formulas(seed: int) -> None:
     z, mask, colour = _scene(seed)

@@ -362,6 +362,159 @@ def test_thin_strips_are_dropped_and_thick_parts_kept():
     assert np.array_equal(out == 1, labels == 1)
 
 
+def _blobs(seed: int, shape: tuple[int, int] = (70, 90), n: int = 12) -> np.ndarray:
+    """Random labels: discs, strips and specks, some touching, some at the image's edge."""
+    rng = np.random.default_rng(seed)
+    labels = np.zeros(shape, dtype=np.int32)
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
+    for k in range(1, n + 1):
+        cy, cx = rng.integers(0, shape[0]), rng.integers(0, shape[1])
+        ry, rx = rng.uniform(0.5, 12, 2)
+        labels[((yy - cy) / ry) ** 2 + ((xx - cx) / rx) ** 2 <= 1] = k
+    return labels
+
+
+def test_thin_parts_are_those_the_distance_transform_finds_thin():
+    # _drop_thin erodes by a disc instead of computing every distance: the same labels as
+    # the Euclidean distance to the outline, at whole and fractional thresholds
+    from scipy import ndimage
+
+    from rf_annotate_core.segmentation.surface import _drop_thin
+
+    for seed in range(4):
+        labels = _blobs(seed)
+        edge = np.zeros(labels.shape, dtype=bool)
+        for a, b, sa, sb in ((labels[:-1], labels[1:], edge[:-1], edge[1:]),
+                             (labels[:, :-1], labels[:, 1:], edge[:, :-1], edge[:, 1:])):
+            sa |= a != b
+            sb |= a != b
+        inner = ndimage.distance_transform_edt(~edge)
+        for t in (1.0, 1.5, 2.0, 2.5, 3.0, 4.2):
+            thick = np.zeros(int(labels.max()) + 1)
+            np.maximum.at(thick, labels.ravel(), inner.ravel())
+            keep = thick >= t
+            keep[0] = False
+            want = np.where(keep[labels], labels, 0)
+            assert np.array_equal(_drop_thin(labels, t), want), (seed, t)
+        assert 0 < np.count_nonzero(_drop_thin(labels, 3.0)) < np.count_nonzero(labels)
+
+
+def test_speckles_are_filled_as_the_whole_image_filters_fill_them():
+    # _fill_speckle looks at the windows of the candidates only: the same depths and the
+    # same filled pixels as the window filters over the whole image (pixels beyond the image
+    # at depth 0, so a window over the edge never agrees)
+    from scipy import ndimage
+
+    from rf_annotate_core.segmentation.surface import SurfaceConfig, _fill_speckle
+
+    cfg = SurfaceConfig()
+    rng = np.random.default_rng(2)
+    z = (0.6 + 0.002 * np.arange(60)[:, None] + 0.001 * np.arange(80)).astype(np.float32)
+    z[20:40, 30:55] -= np.float32(0.15)  # a box in front: a depth edge
+    valid = rng.random(z.shape) > 0.25
+    valid[45:55, 5:20] = False  # a hole larger than the window
+    z = np.where(valid, z + rng.normal(0, 0.001, z.shape).astype(np.float32), np.float32(0))
+    weight = ndimage.uniform_filter(valid.astype(np.float32), size=5, mode='constant')
+    mean = ndimage.uniform_filter(z, size=5, mode='constant') / np.maximum(weight, 1e-6)
+    hi = ndimage.maximum_filter(z, size=5, mode='constant')
+    lo = -ndimage.maximum_filter(np.where(valid, -z, -np.inf), size=5, mode='constant')
+    limit = cfg.depth_edge_m + cfg.depth_edge_per_m2 * hi * hi
+    fill = ~valid & (weight >= cfg.speckle_share) & (hi - lo <= limit)
+    got_z, got_valid = _fill_speckle(z, valid, cfg)
+    assert np.array_equal(got_valid, valid | fill)
+    assert np.array_equal(got_z, np.where(fill, mean, z).astype(np.float32))
+    assert got_z.dtype == np.float32
+    assert 0 < fill.sum() < (~valid).sum()  # some filled; the edges and the hole not
+
+
+@pytest.fixture(scope='module')
+def traced():
+    """The stages of one rendered frame of two printed boxes and a bowl (its scene, points,
+    normals, patches and surfaces)."""
+    from rf_annotate_core.segmentation.resolution import decimate_frame
+    from rf_annotate_core.segmentation.surface import (
+        SurfaceConfig,
+        _min_sizes,
+        _prepare,
+        _segment_scene,
+    )
+
+    objects = [_object(1, 'cuboid', (0.12, 0.08, 0.10), (0.0, 0.0)),
+               _object(2, 'cuboid', (0.08, 0.08, 0.14), (0.10, 0.0), yaw=0.4),
+               _object(3, 'bowl', (0.14, 0.06), (-0.02, 0.14))]
+    frame, _ids = _views(objects, [30.0])[0]
+    prepared = _prepare(decimate_frame(frame, 1), SurfaceConfig().scaled_to(240))
+    assert prepared is not None
+    scene, _box, cfg = prepared
+    trace: dict = {}
+    _segment_scene(scene, cfg, *_min_sizes(cfg, frame.depth.size), trace=trace)
+    assert int(trace['patches'].max()) > 3
+    return scene, cfg, trace
+
+
+def test_seams_of_joined_patches_read_through_a_label_map_are_those_found_afresh(traced):
+    # the second round of joins reads the first round's pixel pairs through the union's
+    # label map instead of finding the pairs again
+    from rf_annotate_core.segmentation.surface import _seam_pairs, _seams
+
+    scene, cfg, trace = traced
+    patches, pts, normals = trace['patches'], trace['pts'], trace['normals']
+    n = int(patches.max())
+    rng = np.random.default_rng(0)
+    pairs = _seam_pairs(patches, scene, cfg)
+    for _ in range(3):
+        lut = np.r_[0, rng.integers(1, max(2, n // 2), n)]  # patches joined at random
+        joined = lut[patches].astype(np.int32)
+        want = _seams(_seam_pairs(joined, scene, cfg), np.arange(joined.max() + 1), pts,
+                      normals, cfg)
+        got = _seams(pairs, lut, pts, normals, cfg)
+        assert got.keys() == want.keys()
+        assert len(got) > 0
+        for key, seam in got.items():
+            other = want[key]
+            assert (seam.continuous, seam.jump, seam.concave) == (
+                other.continuous, other.jump, other.concave), key
+            assert np.array_equal(seam.pixels_a, other.pixels_a)
+            assert np.array_equal(seam.pixels_b, other.pixels_b)
+
+
+def test_every_labels_bulge_at_once_is_each_ones_bulge(traced):
+    from rf_annotate_core.segmentation.surface import _bulge, _bulges
+
+    scene, _cfg, trace = traced
+    for labels in (trace['patches'], trace['surfaces'], trace['kept']):
+        got = _bulges(labels, trace['pts'], trace['normals'], scene.valid)
+        assert got[0] == 0.0
+        for k in range(1, int(labels.max()) + 1):
+            want = _bulge(labels == k, trace['pts'], trace['normals'], scene.valid)
+            assert abs(got[k] - want) <= 1e-4, k
+    # the bowl's inside is concave, and something is convex
+    got = _bulges(trace['surfaces'], trace['pts'], trace['normals'], scene.valid)
+    assert got.min() < -0.1 < 0.1 < got.max()
+
+
+def test_a_union_renumbers_like_relabelling_the_joined_roots():
+    from rf_annotate_core.segmentation.cues import relabel
+    from rf_annotate_core.segmentation.surface import _union, _union_lut
+
+    labels = _blobs(5, n=20)
+    labels[labels == 4] = 0  # an absent label
+    pairs = [(1, 2), (3, 5), (5, 9), (12, 2), (20, 19)]
+    roots = np.arange(21)
+    for a, b in pairs:  # joined into the smallest label of each group
+        ra, rb = roots[a], roots[b]
+        roots[roots == max(ra, rb)] = min(ra, rb)
+    want = relabel(roots[labels].astype(np.int32))
+    assert np.array_equal(_union(labels, pairs), want)
+    assert np.array_equal(_union_lut(labels, pairs)[labels], want)
+    # bounds that would make one joined object too large keep that pair apart
+    lo = np.zeros((21, 3))
+    hi = np.full((21, 3), 0.01)
+    hi[9] = 1.0
+    kept_apart = _union(labels, pairs, (lo, hi), max_extent=0.5)
+    assert int(kept_apart.max()) == int(want.max()) + 1
+
+
 def _cup(rise: float) -> tuple[np.ndarray, object, np.ndarray, np.ndarray]:
     """A cup seen from above as two objects: its outside (1), a ring whose highest points are
     8 cm above the table, and its inside (2), a concave dish within it whose highest points

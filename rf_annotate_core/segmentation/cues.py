@@ -4,6 +4,7 @@ edges, and the clean-up of connected components (drop, regrow, renumber)."""
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -135,14 +136,21 @@ def pairs(a: NDArray[Any], step: int, axis: int) -> tuple[NDArray[Any], NDArray[
 
 
 def depth_edges(z: NDArray[np.float32], mask: NDArray[np.bool_], cfg: EdgeParams,
-                 ) -> NDArray[np.bool_]:
+                ) -> NDArray[np.bool_]:
     """Both pixels of neighbouring pairs whose depth jumps.
 
     The step between p and p + 1 is compared with the mean step of the pairs either side, so a
     steep but smooth surface (a face seen at a grazing angle, where each pixel steps far in
     depth) is not cut, while an occluding contour is.
     """
-    cut = np.zeros(z.shape, dtype=bool)
+    return depth_edge_levels(z, mask, [(cfg.depth_edge_m, cfg.depth_edge_per_m2)])[0]
+
+
+def depth_edge_levels(z: NDArray[np.float32], mask: NDArray[np.bool_],
+                      limits: Sequence[tuple[float, float]]) -> list[NDArray[np.bool_]]:
+    """:func:`depth_edges` at each of several limits (``depth_edge_m``,
+    ``depth_edge_per_m2``), from one pass over the steps."""
+    cuts = [np.zeros(z.shape, dtype=bool) for _ in limits]
     for axis in (-2, -1):
         zp, zq = pairs(z, 1, axis)
         mp, mq = pairs(mask, 1, axis)
@@ -162,19 +170,20 @@ def depth_edges(z: NDArray[np.float32], mask: NDArray[np.bool_], cfg: EdgeParams
         # in place, in the order of limit = edge + per_m2 * zm * zm and |step - slope| > limit
         slope = np.divide(slope_sum, np.maximum(slope_n, np.float32(1.0), out=slope_n),
                           out=slope_sum)
-        limit = np.maximum(zp, zq)
-        zm = limit.copy()
-        limit *= np.float32(cfg.depth_edge_per_m2)
-        limit *= zm
-        limit += np.float32(cfg.depth_edge_m)
+        zm = np.maximum(zp, zq)
         np.subtract(step, slope, out=slope)
         np.abs(slope, out=slope)
-        jump = slope > limit
-        jump &= both
-        cp, cq = pairs(cut, 1, axis)
-        cp |= jump
-        cq |= jump
-    return cut
+        limit = np.empty_like(zm)
+        for cut, (edge_m, per_m2) in zip(cuts, limits):
+            np.multiply(zm, np.float32(per_m2), out=limit)
+            limit *= zm
+            limit += np.float32(edge_m)
+            jump = slope > limit
+            jump &= both
+            cp, cq = pairs(cut, 1, axis)
+            cp |= jump
+            cq |= jump
+    return cuts
 
 
 def dot(a: NDArray[np.float32], b: NDArray[np.float32]) -> NDArray[np.float32]:
@@ -187,19 +196,28 @@ def dot(a: NDArray[np.float32], b: NDArray[np.float32]) -> NDArray[np.float32]:
 
 
 def crease_edges(pts: NDArray[np.float32], normals: NDArray[np.float32],
-                  mask: NDArray[np.bool_], step: int, threshold: float) -> NDArray[np.bool_]:
+                 mask: NDArray[np.bool_], step: int, threshold: float) -> NDArray[np.bool_]:
     """Pixels p whose normal converges with that of p + step (a concave seam lies between)."""
-    cut = np.zeros(mask.shape, dtype=bool)
+    return crease_levels(pts, normals, mask, step, [threshold])[0]
+
+
+def crease_levels(pts: NDArray[np.float32], normals: NDArray[np.float32],
+                  mask: NDArray[np.bool_], step: int, thresholds: Sequence[float],
+                  ) -> list[NDArray[np.bool_]]:
+    """:func:`crease_edges` at each of several thresholds, from one pass over the pairs."""
+    cuts = [np.zeros(mask.shape, dtype=bool) for _ in thresholds]
     for axis in (-2, -1):
         xp, xq = pairs(pts, step, axis)
         np_, nq = pairs(normals, step, axis)
         mp, mq = pairs(mask, step, axis)
         dx = xq - xp
         length = np.sqrt(dot(dx, dx))
-        concave = dot(nq - np_, dx) < -threshold * length
-        cp, _ = pairs(cut, step, axis)
-        cp |= mp & mq & concave
-    return cut
+        converge = dot(nq - np_, dx)
+        both = mp & mq
+        for cut, threshold in zip(cuts, thresholds):
+            cp, _ = pairs(cut, step, axis)
+            cp |= both & (converge < -threshold * length)
+    return cuts
 
 
 def colour_edges(color: NDArray[np.uint8], normals: NDArray[np.float32],

@@ -92,8 +92,15 @@ def upsample_labels(labels: LabelImage, frame: RGBDFrame, small: RGBDFrame,
     seen, seen_s = z > 0, zs > 0
     dz = np.where(seen & seen_s, np.abs(z - zs),
                   np.where(seen == seen_s, np.float32(0.0), np.float32(_UPSAMPLE_MISSING_DEPTH_M)))
-    rgb = np.asarray(frame.color).reshape(-1, 3)[flat].astype(np.float32)
-    dc = np.abs(rgb - np.asarray(small.color).reshape(-1, 3)[corners]).sum(axis=2)
+    # colour distance channel by channel (gathers of bytes, not triples; whole numbers, so
+    # the same sums in any order)
+    rgb = np.ascontiguousarray(frame.color).reshape(-1)
+    rgb_s = np.ascontiguousarray(small.color).reshape(-1)
+    at, at_s = flat * 3, corners * 3
+    dc16 = np.zeros(corners.shape, dtype=np.int16)
+    for ch in range(3):
+        dc16 += np.abs(rgb[at + ch].astype(np.int16) - rgb_s[at_s + ch])
+    dc = dc16.astype(np.float32)
     cost = dz / np.float32(_UPSAMPLE_DEPTH_UNIT_M) + dc / np.float32(_UPSAMPLE_COLOUR_UNIT)
     best = np.argmin(cost, axis=0)  # the first of equal costs, as before
     out.reshape(-1)[flat] = lab.reshape(-1)[corners[best, np.arange(flat.size)]]

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -48,8 +49,8 @@ from rf_annotate_core.segmentation.cues import (
     bounding_box,
     check_config,
     colour_edges,
-    crease_edges,
-    depth_edges,
+    crease_levels,
+    depth_edge_levels,
     dot,
     drop_large,
     drop_small,
@@ -338,12 +339,30 @@ def _fill_speckle(z: NDArray[np.float32], valid: NDArray[np.bool_], cfg: Surface
     size = 5
     m = valid.astype(np.float32)
     weight = ndimage.uniform_filter(m, size=size, mode='constant')
-    mean = ndimage.uniform_filter(z, size=size, mode='constant') / np.maximum(weight, 1e-6)
-    hi = ndimage.maximum_filter(z, size=size, mode='constant')
-    lo = -ndimage.maximum_filter(np.where(valid, -z, -np.inf), size=size, mode='constant')
+    at = np.flatnonzero(~valid & (weight >= cfg.speckle_share))
+    if at.size == 0:
+        return z, valid
+    # the valid depths' range over each candidate's window, pixels beyond the image at depth
+    # 0 (a window over the edge never agrees); a gather of the candidates' windows, not
+    # filters over the whole image
+    h = size // 2
+    padded = np.pad(z, h)
+    ok = np.pad(valid, h, constant_values=True)
+    rows, cols = np.divmod(at, z.shape[1])
+    win = (rows * padded.shape[1] + cols)[:, None] + (
+        np.arange(size)[:, None] * padded.shape[1] + np.arange(size)).reshape(1, -1)
+    zw = padded.reshape(-1)[win]
+    okw = ok.reshape(-1)[win]
+    hi = np.where(okw, zw, np.float32(0.0)).max(axis=1)
+    lo = np.where(okw, zw, np.float32(np.inf)).min(axis=1)
     limit = cfg.depth_edge_m + cfg.depth_edge_per_m2 * hi * hi
-    fill = ~valid & (weight >= cfg.speckle_share) & (hi - lo <= limit)
-    return np.where(fill, mean, z).astype(np.float32), valid | fill
+    at = at[hi - lo <= limit]
+    mean = ndimage.uniform_filter(z, size=size, mode='constant') / np.maximum(weight, 1e-6)
+    out = z.copy()
+    out.reshape(-1)[at] = mean.reshape(-1)[at]
+    filled = valid.copy()
+    filled.reshape(-1)[at] = True
+    return out.astype(np.float32, copy=False), filled
 
 
 @dataclass(frozen=True)
@@ -371,13 +390,21 @@ def _segment_scene(s: _Scene, cfg: SurfaceConfig, min_patch: int, min_area: int,
     zs = smoothed_depth(s.z, s.above, cfg.normal_window_px)
     pts = s.rays.points(zs)
     normals = surface_normals(zs, s.rays, cfg.normal_step_px)
-    crease = crease_edges(pts, normals, s.above, cfg.crease_step_px, cfg.crease_threshold)
-    cut = depth_edges(s.z, s.above, cfg) | crease
+    weak = cfg.weak_crease_threshold > 0
+    # the faint seams' cues (:func:`_colour_seams`) come from the same passes
+    crease, *weak_crease = crease_levels(
+        pts, normals, s.above, cfg.crease_step_px,
+        [cfg.crease_threshold] + ([cfg.weak_crease_threshold] if weak else []))
+    jumps, *weak_jumps = depth_edge_levels(
+        s.z, s.above, [(cfg.depth_edge_m, cfg.depth_edge_per_m2)]
+        + ([(cfg.depth_edge_m * cfg.weak_depth_share,
+             cfg.depth_edge_per_m2 * cfg.weak_depth_share)] if weak else []))
+    cut = jumps | crease
     colour = None
-    if cfg.weak_crease_threshold > 0 or cfg.uniform_cover > 0:
+    if weak or cfg.uniform_cover > 0:
         colour = colour_edges(s.color, normals, s.above, cfg)
-    if cfg.weak_crease_threshold > 0 and colour is not None:
-        crease |= _colour_seams(s, pts, normals, cfg, colour)
+    if weak and colour is not None:
+        crease |= _colour_seams(weak_crease[0] | weak_jumps[0], cfg, colour)
         cut |= crease
     patches = _drop_low(_patches(s.above & ~cut, min_patch, cfg.neck_px), s, cfg)
     objects = _join_patches(patches, s, pts, normals, cfg, trace)
@@ -605,11 +632,17 @@ def _drop_thin(labels: LabelImage, min_thickness_px: float) -> LabelImage:
     edge[1:] |= labels[:-1] != labels[1:]
     edge[:, :-1] |= labels[:, :-1] != labels[:, 1:]
     edge[:, 1:] |= labels[:, :-1] != labels[:, 1:]
-    inner = ndimage.distance_transform_edt(~edge)
-    n = int(labels.max()) + 1
-    thick = np.zeros(n)
-    np.maximum.at(thick, labels.reshape(-1), inner.reshape(-1))
-    keep = thick >= min_thickness_px
+    # a pixel lies ``min_thickness_px`` or farther from the outline when no outline pixel is
+    # nearer: the inner pixels eroded by the disc of the offsets nearer than that (pixels
+    # beyond the image are not outline), the Euclidean distance transform's test without
+    # computing every distance
+    r = int(np.ceil(min_thickness_px)) - 1
+    oy, ox = np.mgrid[-r:r + 1, -r:r + 1]
+    disc = oy * oy + ox * ox < min_thickness_px * min_thickness_px
+    inner = ~edge
+    if disc.sum() > 1:
+        inner = ndimage.binary_erosion(inner, structure=disc, border_value=1)
+    keep = np.bincount(labels[inner], minlength=int(labels.max()) + 1) > 0
     keep[0] = False
     return np.where(keep[labels], labels, 0).astype(np.int32)
 
@@ -652,24 +685,48 @@ def _label_quantile(labels: LabelImage, values: NDArray[np.floating], q: float,
                     ) -> NDArray[np.float64]:
     """(N + 1,) the ``q`` quantile (0..1, lower value) of ``values`` over each label's pixels;
     NaN for label 0 and for absent labels."""
+    if q == 1.0:
+        return _label_max(labels, values)
     return _label_quantiles(labels, values, (q,))[0]
+
+
+def _label_max(labels: LabelImage, values: NDArray[np.floating]) -> NDArray[np.float64]:
+    """:func:`_label_quantile` at 1 (each label's largest value), without sorting values."""
+    n = int(labels.max())
+    out = np.full(n + 1, np.nan)
+    inside = np.flatnonzero(labels)
+    if inside.size == 0:
+        return out
+    labs = labels.reshape(-1)[inside].astype(np.uint16 if n < 1 << 16 else np.int64)
+    order = np.argsort(labs, kind='stable')  # a radix sort on 16-bit labels
+    sorted_lab = labs[order]
+    starts = np.flatnonzero(np.r_[True, sorted_lab[1:] != sorted_lab[:-1]])
+    vals = np.asarray(values).reshape(-1)[inside[order]]
+    out[sorted_lab[starts]] = np.maximum.reduceat(vals, starts)
+    return out
 
 
 def _label_quantiles(labels: LabelImage, values: NDArray[np.floating],
                      qs: tuple[float, ...]) -> list[NDArray[np.float64]]:
     """:func:`_label_quantile` for each of ``qs``, from one sort."""
+    inside = np.flatnonzero(labels)
+    vals = np.asarray(values).reshape(-1)[inside]
+    return _sorted_quantiles(labels, inside, vals, np.argsort(vals), qs)
+
+
+def _sorted_quantiles(labels: NDArray[np.integer[Any]], inside: NDArray[np.int64],
+                      vals: NDArray[np.floating], by_value: NDArray[np.int64],
+                      qs: tuple[float, ...]) -> list[NDArray[np.float64]]:
+    """:func:`_label_quantiles` of ``vals`` at the labelled pixels ``inside`` (flat
+    indices), given ``by_value``, the order that sorts ``vals``."""
     n = int(labels.max())
     outs = [np.full(n + 1, np.nan) for _ in qs]
-    lab = labels.reshape(-1)
-    inside = np.flatnonzero(lab)
     if inside.size == 0:
         return outs
-    vals = np.asarray(values).reshape(-1)[inside]
     # sorted by value (any order among equal values: the quantile is a value), then stably
     # by label, which NumPy does as a radix sort on 16-bit labels: the order of lexsort's
     # (label, value) at a tenth of its cost
-    by_value = np.argsort(vals)
-    labs = lab[inside].astype(np.uint16 if n < 1 << 16 else np.int64)
+    labs = labels.reshape(-1)[inside].astype(np.uint16 if n < 1 << 16 else np.int64)
     order = by_value[np.argsort(labs[by_value], kind='stable')]
     sorted_lab = labs[order]
     sorted_vals = vals[order]
@@ -682,16 +739,14 @@ def _label_quantiles(labels: LabelImage, values: NDArray[np.floating],
     return outs
 
 
-def _colour_seams(s: _Scene, pts: NDArray[np.float32], normals: NDArray[np.float32],
-                  cfg: SurfaceConfig, colour: NDArray[np.bool_]) -> NDArray[np.bool_]:
+def _colour_seams(weak: NDArray[np.bool_], cfg: SurfaceConfig,
+                  colour: NDArray[np.bool_]) -> NDArray[np.bool_]:
     """Colour edges where the geometry shows a faint seam too: touching objects of different
     colours whose faces meet almost flush (a groove of a millimetre or two, a shallow
     crease). A colour edge on a smooth or convex surface (print on a box, a label round a
-    can) has no such seam beside it and never cuts. ``colour``: the scene's colour edges."""
-    weak = crease_edges(pts, normals, s.above, cfg.crease_step_px, cfg.weak_crease_threshold)
-    weak |= depth_edges(s.z, s.above, dataclasses.replace(
-        cfg, depth_edge_m=cfg.depth_edge_m * cfg.weak_depth_share,
-        depth_edge_per_m2=cfg.depth_edge_per_m2 * cfg.weak_depth_share))
+    can) has no such seam beside it and never cuts. ``weak``: the scene's creases at
+    ``weak_crease_threshold`` and depth edges at ``weak_depth_share`` of the depth-jump
+    limits; ``colour``: its colour edges."""
     near = ndimage.binary_dilation(weak, iterations=cfg.weak_reach_px)
     return near & colour
 
@@ -712,13 +767,20 @@ def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     """Objects from patches (module docs), in two rounds: patches whose seam is smooth or
     convex are one surface; then surfaces meeting at a concave seam are one object unless
     they stand side by side on the support or one stands on the other."""
-    if int(patches.max()) <= 1:
+    n_patches = int(patches.max())
+    if n_patches <= 1:
         return patches
-    seams = _seams(patches, s, pts, normals, cfg)
+    # surfaces are unions of patches and cover the same pixels: the seam pixel pairs and the
+    # points' order along each axis are found once and read through each round's label map
+    pairs = _seam_pairs(patches, s, cfg)
+    order = _PointOrder(patches, s)
+    patch_lut = np.arange(n_patches + 1)
+    seams = _seams(pairs, patch_lut, pts, normals, cfg)
     smooth = sorted((k for k, seam in seams.items() if _continuous(seam, cfg) and not seam.concave),
                     key=lambda k: -seams[k].continuous)  # the strongest seams first
-    surfaces = _union(patches, smooth, _bounds(patches, s), cfg.max_object_extent_m)
-    n = int(surfaces.max())
+    lut = _union_lut(patches, smooth, order.bounds(patch_lut), cfg.max_object_extent_m)
+    surfaces = lut[patches].astype(np.int32)
+    n = int(lut.max())
     if trace is not None:
         trace['surfaces'] = surfaces
     if n <= 1:
@@ -726,9 +788,11 @@ def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     touches = _touches_support(surfaces, s, n, cfg)
     level = _level(normals, s, cfg)
     shapes = _Shapes(surfaces, s, level)
-    joined = [(a, b) for (a, b), seam in _seams(surfaces, s, pts, normals, cfg).items()
+    joined = [(a, b) for (a, b), seam in _seams(pairs, lut, pts, normals, cfg).items()
               if _continuous(seam, cfg) and _one_object(seam, a, b, s, touches, level, shapes, cfg)]
-    return _union(surfaces, joined, _bounds(surfaces, s), cfg.max_object_extent_m)
+    if not joined:
+        return surfaces
+    return _union(surfaces, joined, order.bounds(lut), cfg.max_object_extent_m)
 
 
 def _one_object(seam: _Seam, a: int, b: int, s: _Scene, touches: NDArray[np.bool_],
@@ -762,10 +826,15 @@ def _join_insides(objects: LabelImage, s: _Scene, pts: NDArray[np.float32],
     n = int(objects.max())
     if n <= 1:
         return objects
+    # only a concave object can be an inside: the bulge of every object at once, roughly
+    # (:func:`_bulges`), with a margin (:func:`_bulge` decides)
+    concave = _bulges(objects, pts, normals, s.valid) < -cfg.inside_concavity + 0.02
+    if not concave.any():
+        return objects
     top = _label_quantile(objects, np.where(s.valid, s.height, -np.inf), 1.0)
     pairs = []
     for k, box in enumerate(ndimage.find_objects(objects), start=1):
-        if box is None:
+        if box is None or not concave[k]:
             continue
         r = cfg.inside_reach_px
         grown = (slice(max(box[0].start - r, 0), box[0].stop + r),
@@ -800,6 +869,32 @@ def _bulge(mask: NDArray[np.bool_], pts: NDArray[np.float32], normals: NDArray[n
     return float(np.mean((nrm * d).sum(axis=0) / np.maximum(np.linalg.norm(d, axis=0), 1e-9)))
 
 
+def _bulges(labels: LabelImage, pts: NDArray[np.float32], normals: NDArray[np.float32],
+            valid: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """(N + 1,) :func:`_bulge` of every label at once, in single precision (within 1e-4
+    for an object of a centimetre or more); 0 for label 0."""
+    lab = np.where(valid, labels, 0).reshape(-1)
+    at = np.flatnonzero(lab)
+    n = int(labels.max()) + 1
+    out = np.zeros(n)
+    if at.size == 0:
+        return out
+    lab = lab[at]
+    count = np.bincount(lab, minlength=n)
+    dot = np.zeros(at.size, dtype=np.float32)
+    norm2 = np.zeros(at.size, dtype=np.float32)
+    for axis in range(3):
+        x = pts[axis].reshape(-1)[at]
+        centre = (np.bincount(lab, weights=x, minlength=n) / np.maximum(count, 1)).astype(
+            np.float32)
+        d = x - centre[lab]
+        dot += normals[axis].reshape(-1)[at] * d
+        norm2 += d * d
+    cos = dot / np.maximum(np.sqrt(norm2), np.float32(1e-9))
+    np.divide(np.bincount(lab, weights=cos, minlength=n), count, out=out, where=count >= 3)
+    return out
+
+
 def _continuous(seam: _Seam, cfg: SurfaceConfig) -> bool:
     """A seam mostly without a depth jump (else one object is seen in front of another)."""
     return seam.continuous >= max(cfg.seam_min_px,
@@ -809,19 +904,31 @@ def _continuous(seam: _Seam, cfg: SurfaceConfig) -> bool:
 def _union(labels: LabelImage, pairs: list[tuple[int, int]],
            bounds: tuple[FloatArray, FloatArray] | None = None,
            max_extent: float = np.inf) -> LabelImage:
-    """Labels renumbered 1..N after joining the given pairs (union-find, in the given order).
+    """Labels renumbered 1..N after joining the given pairs (:func:`_union_lut`)."""
+    return _union_lut(labels, pairs, bounds, max_extent)[labels].astype(np.int32)
+
+
+def _union_lut(labels: LabelImage, pairs: list[tuple[int, int]],
+               bounds: tuple[FloatArray, FloatArray] | None = None,
+               max_extent: float = np.inf) -> NDArray[np.int64]:
+    """(N + 1,) new label of each of ``labels``' after joining the given pairs (union-find,
+    in the given order), the labels present renumbered 1..N in order of their first
+    appearance id (:func:`relabel`).
 
     With ``bounds`` ((N + 1, 3) low and high corners of each label's points), a pair is not
     joined when the joined bounding box's diagonal would exceed ``max_extent``: no object
     grows larger than a tabletop object by leaking into the furniture behind it.
     """
-    parent = np.arange(int(labels.max()) + 1)
-    lo, hi = (bounds[0].copy(), bounds[1].copy()) if bounds is not None else (None, None)
+    size = int(labels.max()) + 1
+    parent = list(range(size))
+    # the corners as Python floats: a few operations on three numbers per pair
+    lo: list[list[float]] = bounds[0].tolist() if bounds is not None else []
+    hi: list[list[float]] = bounds[1].tolist() if bounds is not None else []
 
     def find(a: int) -> int:
         while parent[a] != a:
             parent[a] = parent[parent[a]]
-            a = int(parent[a])
+            a = parent[a]
         return a
 
     for a, b in pairs:
@@ -829,25 +936,41 @@ def _union(labels: LabelImage, pairs: list[tuple[int, int]],
         if ra == rb:
             continue
         keep, gone = min(ra, rb), max(ra, rb)
-        if lo is not None and hi is not None:
-            new_lo, new_hi = np.minimum(lo[ra], lo[rb]), np.maximum(hi[ra], hi[rb])
-            if float(np.linalg.norm(new_hi - new_lo)) > max_extent:
+        if bounds is not None:
+            new_lo = [min(x, y) for x, y in zip(lo[ra], lo[rb])]
+            new_hi = [max(x, y) for x, y in zip(hi[ra], hi[rb])]
+            if math.dist(new_hi, new_lo) > max_extent:
                 continue
             lo[keep], hi[keep] = new_lo, new_hi
         parent[gone] = keep
-    roots = np.array([find(k) for k in range(parent.size)])
-    return relabel(roots[labels].astype(np.int32))
+    roots = np.array([find(k) for k in range(size)])
+    present = np.zeros(size, dtype=bool)
+    present[roots[np.bincount(labels.ravel(), minlength=size) > 0]] = True
+    present[0] = False
+    return (np.cumsum(present) * present)[roots]
 
 
-def _bounds(labels: LabelImage, s: _Scene) -> tuple[FloatArray, FloatArray]:
-    """(N + 1, 3) low and high corners of each label's points (their 2nd and 98th
-    percentiles along x, y, z, so that flying pixels do not count; 0 for absent labels)."""
-    pts = s.rays.points(s.z)
-    lab = np.where(s.valid, labels, 0)
-    lo_hi = [_label_quantiles(lab, pts[d], (0.02, 0.98)) for d in range(3)]
-    lo = np.stack([q[0] for q in lo_hi], axis=1)
-    hi = np.stack([q[1] for q in lo_hi], axis=1)
-    return np.nan_to_num(lo), np.nan_to_num(hi)
+class _PointOrder:
+    """The valid pixels of a set of patches sorted by each coordinate of their points, for
+    the bounds of the patches and of any unions of them (:meth:`bounds`)."""
+
+    def __init__(self, patches: LabelImage, s: _Scene) -> None:
+        pts = s.rays.points(s.z)
+        self.labels = np.where(s.valid, patches, 0)
+        self.inside = np.flatnonzero(self.labels)
+        self.values = [pts[d].reshape(-1)[self.inside] for d in range(3)]
+        self.by_value = [np.argsort(v) for v in self.values]
+
+    def bounds(self, lut: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
+        """(N + 1, 3) low and high corners of the points of each label of ``lut[patches]``
+        (their 2nd and 98th percentiles along x, y, z, so that flying pixels do not count; 0
+        for absent labels)."""
+        labels = lut[self.labels]
+        lo_hi = [_sorted_quantiles(labels, self.inside, v, o, (0.02, 0.98))
+                 for v, o in zip(self.values, self.by_value)]
+        lo = np.stack([q[0] for q in lo_hi], axis=1)
+        hi = np.stack([q[1] for q in lo_hi], axis=1)
+        return np.nan_to_num(lo), np.nan_to_num(hi)
 
 
 @dataclass
@@ -861,28 +984,62 @@ class _Seam:
             of the bands either side of the seam (``crease_step_px`` from it) are not convex,
             (n_a - n_b) . (x_a - x_b) <= 0, and the normals differ by more than
             ``seam_angle_deg`` (LCCP's convexity and sanity test, on seam bands).
-        pixels_a: Flat pixel index on the ``a`` side of each continuous pair.
-        pixels_b: Flat pixel index on the ``b`` side of each continuous pair.
+        side_a: Flat pixel index on the ``a`` side of each pair.
+        side_b: Flat pixel index on the ``b`` side of each pair.
+        cont: Whether each pair is continuous.
     """
 
     continuous: int = 0
     jump: int = 0
     concave: bool = False
-    pixels_a: NDArray[np.int64] = dataclasses.field(
+    side_a: NDArray[np.int64] = dataclasses.field(
         default_factory=lambda: np.zeros(0, np.int64))
-    pixels_b: NDArray[np.int64] = dataclasses.field(
+    side_b: NDArray[np.int64] = dataclasses.field(
         default_factory=lambda: np.zeros(0, np.int64))
+    cont: NDArray[np.bool_] = dataclasses.field(default_factory=lambda: np.zeros(0, bool))
+
+    @property
+    def pixels_a(self) -> NDArray[np.int64]:
+        """Flat pixel index on the ``a`` side of each continuous pair."""
+        return self.side_a[self.cont]
+
+    @property
+    def pixels_b(self) -> NDArray[np.int64]:
+        """Flat pixel index on the ``b`` side of each continuous pair."""
+        return self.side_b[self.cont]
 
 
-def _seams(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
-           normals: NDArray[np.float32], cfg: SurfaceConfig) -> dict[tuple[int, int], _Seam]:
-    """Neighbouring patches and what the pixel pairs across their seam say.
+@dataclass(frozen=True)
+class _SeamPairs:
+    """The 4-neighbour pixel pairs across the seams between patches (:func:`_seam_pairs`).
+
+    Attributes:
+        p: Flat index of each pair's first pixel (above, or left of, ``q``).
+        q: Flat index of each pair's second pixel.
+        p_far: Flat index ``crease_step_px`` beyond ``p``, away from ``q`` (or the image's
+            edge).
+        q_far: The same beyond ``q``.
+        cont: Whether the pair is depth-continuous.
+        la: Patch of ``p``.
+        lb: Patch of ``q``.
+    """
+
+    p: NDArray[np.int64]
+    q: NDArray[np.int64]
+    p_far: NDArray[np.int64]
+    q_far: NDArray[np.int64]
+    cont: NDArray[np.bool_]
+    la: NDArray[np.int64]
+    lb: NDArray[np.int64]
+
+
+def _seam_pairs(patches: LabelImage, s: _Scene, cfg: SurfaceConfig) -> _SeamPairs:
+    """The pixel pairs across the seams between neighbouring patches.
 
     Every surface pixel (cut ones included) takes the patch of the nearest patch pixel within
     a few pixels whose depth it continues (within a continuous step for each pixel between
     them); two 4-neighbours of different patches are a pair across the seam between those
-    patches: depth-continuous or a jump. The continuous pairs' bands either side tell
-    whether the seam is concave (:class:`_Seam`).
+    patches: depth-continuous or a jump.
     """
     dist, (iy, ix) = ndimage.distance_transform_cdt(patches == 0, metric='chessboard',
                                                     return_indices=True)
@@ -897,38 +1054,44 @@ def _seams(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     h, w = patches.shape
     flat_owner = owner.reshape(-1)
     zf = s.z.reshape(-1)
-    keys, conts, ps, qs, pfs, qfs = [], [], [], [], [], []
+    parts: list[tuple[NDArray[np.int64], ...]] = []
     reach = max(1, cfg.crease_step_px)
     for axis in (0, 1):
         a = owner[:-1, :] if axis == 0 else owner[:, :-1]
         b = owner[1:, :] if axis == 0 else owner[:, 1:]
         rows, cols = np.nonzero((a != b) & (a > 0) & (b > 0))
-        if rows.size == 0:
-            continue
         stride = w if axis == 0 else 1
         along = rows if axis == 0 else cols
         size = h if axis == 0 else w
-        p = rows * w + cols
+        p = (rows * w + cols).astype(np.int64)
         q = p + stride
-        cont = np.abs(zf[p] - zf[q]) <= _seam_step(cfg, np.maximum(zf[p], zf[q]))
-        p_far = p - np.minimum(along, reach) * stride
-        q_far = q + np.minimum(size - 2 - along, reach) * stride
-        la, lb = flat_owner[p], flat_owner[q]
-        swap = la > lb
-        keys.append(np.where(swap, lb, la).astype(np.int64) * (1 << 20)
-                    + np.where(swap, la, lb))
-        conts.append(cont)
-        ps.append(np.where(swap, q, p))
-        qs.append(np.where(swap, p, q))
-        pfs.append(np.where(swap, q_far, p_far))
-        qfs.append(np.where(swap, p_far, q_far))
+        parts.append((p, q, p - np.minimum(along, reach) * stride,
+                      q + np.minimum(size - 2 - along, reach) * stride))
+    p, q, p_far, q_far = (np.concatenate(x) for x in zip(*parts))
+    cont = np.abs(zf[p] - zf[q]) <= _seam_step(cfg, np.maximum(zf[p], zf[q]))
+    return _SeamPairs(p, q, p_far, q_far, cont, flat_owner[p].astype(np.int64),
+                      flat_owner[q].astype(np.int64))
+
+
+def _seams(pairs: _SeamPairs, lut: NDArray[np.int64], pts: NDArray[np.float32],
+           normals: NDArray[np.float32], cfg: SurfaceConfig) -> dict[tuple[int, int], _Seam]:
+    """Neighbouring labels of ``lut[patches]`` and what the pixel pairs across their seam
+    say (:func:`_seam_pairs`); the continuous pairs' bands either side tell whether the seam
+    is concave (:class:`_Seam`)."""
     out: dict[tuple[int, int], _Seam] = {}
-    if not keys:
+    la, lb = lut[pairs.la], lut[pairs.lb]
+    between = np.flatnonzero(la != lb)
+    if between.size == 0:
         return out
-    key, cont = np.concatenate(keys), np.concatenate(conts)
-    pa, pb, fa, fb = (np.concatenate(x) for x in (ps, qs, pfs, qfs))
+    la, lb = la[between], lb[between]
+    p, q, p_far, q_far = (x[between] for x in (pairs.p, pairs.q, pairs.p_far, pairs.q_far))
+    swap = la > lb
+    key = np.where(swap, lb, la) * (1 << 20) + np.where(swap, la, lb)
+    pa, pb = np.where(swap, q, p), np.where(swap, p, q)
+    fa, fb = np.where(swap, q_far, p_far), np.where(swap, p_far, q_far)
     order = np.argsort(key, kind='stable')
-    key, cont, pa, pb, fa, fb = (x[order] for x in (key, cont, pa, pb, fa, fb))
+    key, pa, pb, fa, fb = (x[order] for x in (key, pa, pb, fa, fb))
+    cont = pairs.cont[between][order]
     starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     ends = np.r_[starts[1:], key.size]
     nf, xf = normals.reshape(3, -1), pts.reshape(3, -1)
@@ -945,12 +1108,11 @@ def _seams(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     dx = (band_sum(xf, fa) - band_sum(xf, fb)) / np.maximum(n_cont, 1)
     concave = (((na - nb) * dx).sum(axis=0) <= 0) & ((na * nb).sum(axis=0)
                                                      < np.cos(np.deg2rad(cfg.seam_angle_deg)))
-    for g, (i, j) in enumerate(zip(starts, ends)):
-        k = int(key[i])
-        c = cont[i:j]
+    # Python numbers for the loop over the seams (a few hundred a frame)
+    for k, i, j, nc, cv in zip(key[starts].tolist(), starts.tolist(), ends.tolist(),
+                               n_cont.tolist(), concave.tolist()):
         out[(k >> 20, k & ((1 << 20) - 1))] = _Seam(
-            int(n_cont[g]), int(j - i - n_cont[g]), bool(concave[g] and n_cont[g] > 0),
-            pa[i:j][c], pb[i:j][c])
+            nc, j - i - nc, cv and nc > 0, pa[i:j], pb[i:j], cont[i:j])
     return out
 
 
@@ -1094,9 +1256,13 @@ def _drop_off_table(objects: LabelImage, s: _Scene, cfg: SurfaceConfig,
         return objects
     at = np.flatnonzero(lab)
     at = at[::max(1, at.size // (4 * max_points))]
-    uv = (axes @ _points_at(s, at)).T
-    inside = np.all(uv @ hull.equations[:, :2].T + hull.equations[:, 2] <= cfg.table_margin_m,
-                    axis=1)
+    u, v = axes @ _points_at(s, at)
+    eq = hull.equations
+    # inside every facet's half-plane, facet by facet (a (facets, n) product would be
+    # reduced across its short axis)
+    inside = np.ones(at.size, dtype=bool)
+    for a, b, c in eq:
+        inside &= a * u + b * v + c <= cfg.table_margin_m
     share = np.bincount(lab[at], weights=inside, minlength=n) / np.maximum(
         np.bincount(lab[at], minlength=n), 1)
     keep = (share >= 0.5) | cut_off  # an object the image cuts off may stand beyond the view
