@@ -293,6 +293,8 @@ def test_the_surface_segmenter_is_registered_and_names_a_wrong_option():
         make_segmenter('surface', seam_angel=12.0)
     with pytest.raises(ConfigError, match='max_rows must be >= 0'):
         SurfaceConfig(max_rows=-1)
+    with pytest.raises(ConfigError, match='scrap_share must be >= 0'):
+        SurfaceConfig(scrap_share=-0.1)
 
 
 def test_pixel_sizes_scale_with_the_rows_and_a_frame_without_a_plane_gives_no_instances():
@@ -572,3 +574,46 @@ def test_a_can_on_a_box_that_the_image_cuts_off_is_kept_on_the_table(segmenter):
         assert (ids[0] == 4).any(), f'frame {frame.index}: the can leaves the top edge'
         labels = segmenter.segment(frame)
         assert _found(labels, ids, 4) >= WHOLE, f'frame {frame.index}: {_cover(labels, ids, 4)}'
+
+
+def test_a_scrap_between_two_objects_joins_one_of_them_only():
+    # a scrap (under scrap_share of each whole it could be a piece of: a bit of print cut off
+    # at two objects' seam) joins the one it meets along the longest seam; a larger piece
+    # between two pieces of one object (a bottle seen in three parts) joins both, and two
+    # pieces of one whole (a handle seen in two parts) both join it
+    from rf_annotate_core.segmentation.surface import _one_whole_each
+
+    area = np.zeros(12, dtype=np.int64)
+    area[[1, 2, 3, 4, 5]] = 1000
+    area[[7, 8, 9]] = 20
+    area[10] = 300
+    # (a, b, part, whole, continuous seam pixels), in the seams' order
+    candidates = [(1, 7, 7, 1, 5), (2, 7, 7, 2, 30), (2, 8, 8, 2, 12), (2, 9, 9, 2, 4),
+                  (3, 9, 9, 3, 4), (4, 10, 10, 4, 9), (5, 10, 10, 5, 20)]
+    assert _one_whole_each(candidates, area, 0.05) == [(2, 7), (2, 8), (2, 9), (4, 10),
+                                                       (5, 10)]
+    # no scraps: every part joins every whole it is a piece of
+    assert _one_whole_each(candidates, area, 0.0) == [c[:2] for c in candidates]
+    assert _one_whole_each([], area, 0.05) == []
+
+
+def test_a_box_behind_another_is_not_joined_to_it_through_a_scrap_of_print():
+    # textured touching scene 53, frame 40 (as benchmarks/seg_frames.py renders it): a black
+    # printed box in front, a white one behind it rising above it and a blue one beside it;
+    # a few pixels of the black box's print, cut off at its seams with each of the others,
+    # once joined all three into one instance
+    from rf_annotate_core.simulation import SceneConfig, simulate_scene
+    from rf_annotate_core.simulation.recording import _render, _renderer
+
+    cfg = SceneConfig(clutter='touching', seed=53, n_objects=4, n_untagged=1, n_frames=100,
+                      width=640, height=480, appearance='textured')
+    scene = simulate_scene(cfg)
+    pose = scene.camera_poses[40]
+    view = _render(_renderer(scene), cfg, pose, 40)
+    frame = RGBDFrame(40, int(scene.frame_stamps_ns[40]), view.color, view.depth,
+                      scene.intrinsics, pose, pose)
+    labels = make_segmenter('surface').segment(frame)
+    for a, b in ((1, 2), (1, 3), (2, 3)):
+        assert _apart(labels, view.ids, a, b), (a, b)
+    for oid in (1, 2, 3, 4):
+        assert _cover(labels, view.ids, oid)[1:].max() >= WHOLE, oid

@@ -15,8 +15,9 @@ patches do (LCCP, Stein et al. 2014), on a depth image of up to ``max_rows`` row
 4. surfaces meeting at a concave seam are one object when the smaller is an appendage (it
    does not stand on the support, is much smaller and is not a top face: a handle, a cap);
    they stay two otherwise (both stand on the support, one stands on the other's top face,
-   or one is held by the other: a can on a box whose top is hidden); no join
-   makes an object larger than ``max_object_extent_m``;
+   or one is held by the other: a can on a box whose top is hidden); a scrap that could be a
+   piece of two surfaces joins only one of them; no join makes an object larger than
+   ``max_object_extent_m``;
 5. an object's concave inside (a bowl's, seen over its rim) joins the object around it, and
    what stands on a top face inside one object is cut off there; an object that is nearly
    all a few large pieces of different flat colours, each of which could stand as an object
@@ -122,6 +123,10 @@ class SurfaceConfig:
             larger's (a handle, a cap); else two objects.
         top_face_share: A surface that is mostly level (this share of its pixels) is a top
             face, never a handle or a cap of its neighbour.
+        scrap_share: A piece smaller than this share of each of the surfaces it could be a
+            handle or a cap of (a few pixels of print cut off at the seam between two
+            objects) joins only the one it meets along the longest seam, never two (0: it
+            joins them all).
         min_stacked_extent_m: A surface standing on another's top face is an object of its own
             only when its 3-D extent reaches this (a cap, a knob, a block's studs do not).
         stack_margin_m: Widening of the lower surface's footprint for ``stack_share``.
@@ -203,6 +208,7 @@ class SurfaceConfig:
     touch_share: float = 0.005
     appendage_ratio: float = 0.6
     top_face_share: float = 0.6
+    scrap_share: float = 0.05
     min_stacked_extent_m: float = 0.05
     stack_margin_m: float = 0.01
     stack_share: float = 0.7
@@ -239,9 +245,10 @@ class SurfaceConfig:
 
     def __post_init__(self) -> None:
         check_config(self)
-        if self.decimate_fill_m < 0:
-            msg = f'SurfaceConfig.decimate_fill_m must be >= 0, got {self.decimate_fill_m}'
-            raise ConfigError(msg)
+        for name in ('decimate_fill_m', 'scrap_share'):
+            if getattr(self, name) < 0:
+                msg = f'SurfaceConfig.{name} must be >= 0, got {getattr(self, name)}'
+                raise ConfigError(msg)
         if not (0.0 <= self.uniform_cover <= 1.0 and 0.0 < self.uniform_piece_share <= 1.0
                 and min(self.uniform_spread, self.uniform_gap,
                         self.uniform_stack_height_m) >= 0.0):
@@ -788,19 +795,44 @@ def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     touches = _touches_support(surfaces, s, n, cfg)
     level = _level(normals, s, cfg)
     shapes = _Shapes(surfaces, s, level)
-    joined = [(a, b) for (a, b), seam in _seams(pairs, lut, pts, normals, cfg).items()
-              if _continuous(seam, cfg) and _one_object(seam, a, b, s, touches, level, shapes, cfg)]
+    candidates = []
+    for (a, b), seam in _seams(pairs, lut, pts, normals, cfg).items():
+        if _continuous(seam, cfg):
+            part = _part_of(seam, a, b, s, touches, level, shapes, cfg)
+            if part:
+                candidates.append((a, b, part, b if part == a else a, seam.continuous))
+    joined = _one_whole_each(candidates, np.bincount(surfaces.reshape(-1)), cfg.scrap_share)
     if not joined:
         return surfaces
     return _union(surfaces, joined, order.bounds(lut), cfg.max_object_extent_m)
 
 
-def _one_object(seam: _Seam, a: int, b: int, s: _Scene, touches: NDArray[np.bool_],
-                level: NDArray[np.bool_], shapes: _Shapes, cfg: SurfaceConfig) -> bool:
-    """Whether two surfaces meeting at a depth-continuous concave seam are one object."""
+def _one_whole_each(candidates: list[tuple[int, int, int, int, int]], area: NDArray[np.int64],
+                    scrap_share: float) -> list[tuple[int, int]]:
+    """The pairs to join of ``candidates`` ((a, b, part, whole, seam pixels)): a part joins
+    every whole it is a piece of, except a scrap (under ``scrap_share`` of each of its
+    wholes' pixels, ``area``), which joins only the whole it meets along the longest seam: a
+    few pixels of print cut off at the seam between two objects are a piece of one of them,
+    not a bridge that joins both."""
+    best: dict[int, tuple[int, int]] = {}  # part -> (seam pixels, whole)
+    scrap: dict[int, bool] = {}
+    for _a, _b, part, whole, pixels in candidates:
+        if pixels > best.get(part, (-1, 0))[0]:
+            best[part] = (pixels, whole)
+        scrap[part] = scrap.get(part, True) and area[part] < scrap_share * area[whole]
+    return [(a, b) for a, b, part, whole, _pixels in candidates
+            if not scrap[part] or best[part][1] == whole]
+
+
+def _part_of(seam: _Seam, a: int, b: int, s: _Scene, touches: NDArray[np.bool_],
+             level: NDArray[np.bool_], shapes: _Shapes, cfg: SurfaceConfig) -> int:
+    """Which of two surfaces meeting at a depth-continuous concave seam is a piece of the
+    other (:func:`_appendage`); 0 when they are two objects."""
     if _stacked(seam, a, b, s, level, shapes, cfg) or _stacked(seam, b, a, s, level, shapes, cfg):
-        return False
-    return _appendage(a, b, touches, shapes, cfg) or _appendage(b, a, touches, shapes, cfg)
+        return 0
+    if _appendage(a, b, touches, shapes, cfg):
+        return a
+    return b if _appendage(b, a, touches, shapes, cfg) else 0
 
 
 def _appendage(part: int, whole: int, touches: NDArray[np.bool_], shapes: _Shapes,
