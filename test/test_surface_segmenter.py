@@ -577,24 +577,23 @@ def test_a_can_on_a_box_that_the_image_cuts_off_is_kept_on_the_table(segmenter):
 
 
 def test_a_scrap_between_two_objects_joins_one_of_them_only():
-    # a scrap (under scrap_share of each whole it could be a piece of: a bit of print cut off
-    # at two objects' seam) joins the one it meets along the longest seam; a larger piece
-    # between two pieces of one object (a bottle seen in three parts) joins both, and two
-    # pieces of one whole (a handle seen in two parts) both join it
-    from rf_annotate_core.segmentation.surface import _one_whole_each
+    # a scrap (under scrap_share of two or more of the labels it would join: a bit of print
+    # cut off at two objects' seam) joins only the one it meets along the longest seam; a
+    # scrap keeps its joins to pieces of its own size, and a piece of comparable size
+    # between two others (a bottle seen in three parts) joins both
+    from rf_annotate_core.segmentation.surface import _scraps_join_one
 
     area = np.zeros(12, dtype=np.int64)
     area[[1, 2, 3, 4, 5]] = 1000
     area[[7, 8, 9]] = 20
     area[10] = 300
-    # (a, b, part, whole, continuous seam pixels), in the seams' order
-    candidates = [(1, 7, 7, 1, 5), (2, 7, 7, 2, 30), (2, 8, 8, 2, 12), (2, 9, 9, 2, 4),
-                  (3, 9, 9, 3, 4), (4, 10, 10, 4, 9), (5, 10, 10, 5, 20)]
-    assert _one_whole_each(candidates, area, 0.05) == [(2, 7), (2, 8), (2, 9), (4, 10),
-                                                       (5, 10)]
-    # no scraps: every part joins every whole it is a piece of
-    assert _one_whole_each(candidates, area, 0.0) == [c[:2] for c in candidates]
-    assert _one_whole_each([], area, 0.05) == []
+    pixels = {(1, 7): 5, (2, 7): 30, (7, 8): 3, (2, 8): 12, (2, 9): 4, (3, 9): 4,
+              (4, 10): 9, (5, 10): 20}
+    pairs = list(pixels)
+    assert _scraps_join_one(pairs, pixels, area, 0.05) == [
+        (2, 7), (7, 8), (2, 8), (2, 9), (4, 10), (5, 10)]
+    assert _scraps_join_one(pairs, pixels, area, 0.0) == pairs  # 0: no scraps
+    assert _scraps_join_one([], {}, area, 0.05) == []
 
 
 def test_a_box_behind_another_is_not_joined_to_it_through_a_scrap_of_print():

@@ -15,9 +15,9 @@ patches do (LCCP, Stein et al. 2014), on a depth image of up to ``max_rows`` row
 4. surfaces meeting at a concave seam are one object when the smaller is an appendage (it
    does not stand on the support, is much smaller and is not a top face: a handle, a cap);
    they stay two otherwise (both stand on the support, one stands on the other's top face,
-   or one is held by the other: a can on a box whose top is hidden); a scrap that could be a
-   piece of two surfaces joins only one of them; no join makes an object larger than
-   ``max_object_extent_m``;
+   or one is held by the other: a can on a box whose top is hidden); in either round a scrap
+   that would join two much larger neighbours joins only one of them; no join makes an
+   object larger than ``max_object_extent_m``;
 5. an object's concave inside (a bowl's, seen over its rim) joins the object around it, and
    what stands on a top face inside one object is cut off there; an object that is nearly
    all a few large pieces of different flat colours, each of which could stand as an object
@@ -123,10 +123,9 @@ class SurfaceConfig:
             larger's (a handle, a cap); else two objects.
         top_face_share: A surface that is mostly level (this share of its pixels) is a top
             face, never a handle or a cap of its neighbour.
-        scrap_share: A piece smaller than this share of each of the surfaces it could be a
-            handle or a cap of (a few pixels of print cut off at the seam between two
-            objects) joins only the one it meets along the longest seam, never two (0: it
-            joins them all).
+        scrap_share: A patch or surface smaller than this share of two or more of those it
+            would join (a few pixels of print cut off at the seam between two objects) joins
+            only the one of them it meets along the longest seam (0: it joins them all).
         min_stacked_extent_m: A surface standing on another's top face is an object of its own
             only when its 3-D extent reaches this (a cap, a knob, a block's studs do not).
         stack_margin_m: Widening of the lower surface's footprint for ``stack_share``.
@@ -785,6 +784,8 @@ def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     seams = _seams(pairs, patch_lut, pts, normals, cfg)
     smooth = sorted((k for k, seam in seams.items() if _continuous(seam, cfg) and not seam.concave),
                     key=lambda k: -seams[k].continuous)  # the strongest seams first
+    smooth = _scraps_join_one(smooth, {k: seams[k].continuous for k in smooth},
+                              np.bincount(patches.reshape(-1)), cfg.scrap_share)
     lut = _union_lut(patches, smooth, order.bounds(patch_lut), cfg.max_object_extent_m)
     surfaces = lut[patches].astype(np.int32)
     n = int(lut.max())
@@ -795,44 +796,43 @@ def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     touches = _touches_support(surfaces, s, n, cfg)
     level = _level(normals, s, cfg)
     shapes = _Shapes(surfaces, s, level)
-    candidates = []
-    for (a, b), seam in _seams(pairs, lut, pts, normals, cfg).items():
-        if _continuous(seam, cfg):
-            part = _part_of(seam, a, b, s, touches, level, shapes, cfg)
-            if part:
-                candidates.append((a, b, part, b if part == a else a, seam.continuous))
-    joined = _one_whole_each(candidates, np.bincount(surfaces.reshape(-1)), cfg.scrap_share)
+    seams = _seams(pairs, lut, pts, normals, cfg)
+    joined = [(a, b) for (a, b), seam in seams.items()
+              if _continuous(seam, cfg) and _one_object(seam, a, b, s, touches, level, shapes, cfg)]
+    joined = _scraps_join_one(joined, {k: seams[k].continuous for k in joined},
+                              np.bincount(surfaces.reshape(-1)), cfg.scrap_share)
     if not joined:
         return surfaces
     return _union(surfaces, joined, order.bounds(lut), cfg.max_object_extent_m)
 
 
-def _one_whole_each(candidates: list[tuple[int, int, int, int, int]], area: NDArray[np.int64],
-                    scrap_share: float) -> list[tuple[int, int]]:
-    """The pairs to join of ``candidates`` ((a, b, part, whole, seam pixels)): a part joins
-    every whole it is a piece of, except a scrap (under ``scrap_share`` of each of its
-    wholes' pixels, ``area``), which joins only the whole it meets along the longest seam: a
+def _scraps_join_one(pairs: list[tuple[int, int]], pixels: dict[tuple[int, int], int],
+                     area: NDArray[np.int64], scrap_share: float) -> list[tuple[int, int]]:
+    """``pairs`` (a < b) to join, less those that would join a scrap to any but one of the
+    labels it is much smaller than (its ``area`` under ``scrap_share`` of theirs): the one
+    it meets along the most pixels (``pixels`` of each pair's seam; the first of equals). A
     few pixels of print cut off at the seam between two objects are a piece of one of them,
-    not a bridge that joins both."""
-    best: dict[int, tuple[int, int]] = {}  # part -> (seam pixels, whole)
-    scrap: dict[int, bool] = {}
-    for _a, _b, part, whole, pixels in candidates:
-        if pixels > best.get(part, (-1, 0))[0]:
-            best[part] = (pixels, whole)
-        scrap[part] = scrap.get(part, True) and area[part] < scrap_share * area[whole]
-    return [(a, b) for a, b, part, whole, _pixels in candidates
-            if not scrap[part] or best[part][1] == whole]
+    not a bridge that joins both; a piece of comparable size joins all its neighbours."""
+    larger: dict[int, list[int]] = {}
+    for a, b in pairs:
+        if area[a] < scrap_share * area[b]:
+            larger.setdefault(a, []).append(b)
+        if area[b] < scrap_share * area[a]:
+            larger.setdefault(b, []).append(a)
+    drop: set[tuple[int, int]] = set()
+    for scrap, others in larger.items():
+        if len(others) >= 2:
+            keep = max(others, key=lambda q: pixels[(min(scrap, q), max(scrap, q))])
+            drop.update((min(scrap, q), max(scrap, q)) for q in others if q != keep)
+    return [pair for pair in pairs if pair not in drop]
 
 
-def _part_of(seam: _Seam, a: int, b: int, s: _Scene, touches: NDArray[np.bool_],
-             level: NDArray[np.bool_], shapes: _Shapes, cfg: SurfaceConfig) -> int:
-    """Which of two surfaces meeting at a depth-continuous concave seam is a piece of the
-    other (:func:`_appendage`); 0 when they are two objects."""
+def _one_object(seam: _Seam, a: int, b: int, s: _Scene, touches: NDArray[np.bool_],
+                level: NDArray[np.bool_], shapes: _Shapes, cfg: SurfaceConfig) -> bool:
+    """Whether two surfaces meeting at a depth-continuous concave seam are one object."""
     if _stacked(seam, a, b, s, level, shapes, cfg) or _stacked(seam, b, a, s, level, shapes, cfg):
-        return 0
-    if _appendage(a, b, touches, shapes, cfg):
-        return a
-    return b if _appendage(b, a, touches, shapes, cfg) else 0
+        return False
+    return _appendage(a, b, touches, shapes, cfg) or _appendage(b, a, touches, shapes, cfg)
 
 
 def _appendage(part: int, whole: int, touches: NDArray[np.bool_], shapes: _Shapes,
