@@ -616,3 +616,56 @@ def test_a_box_behind_another_is_not_joined_to_it_through_a_scrap_of_print():
         assert _apart(labels, view.ids, a, b), (a, b)
     for oid in (1, 2, 3, 4):
         assert _cover(labels, view.ids, oid)[1:].max() >= WHOLE, oid
+
+
+def test_a_dark_glossy_box_seen_through_depth_holes_is_one_instance():
+    # a dark glossy box has depth on about half its pixels (the renderer's D435 faults), in
+    # blobs: its patches border the same holes, face the same way and lie on one plane there,
+    # so they are joined across them; without that step it is two to four pieces
+    dark = ArtworkConfig(printed_share=1.0, dark_share=1.0, glossy_share=1.0)
+    size = (0.2, 0.16, 0.14)
+    box = SimObject(1, 'cuboid', size, _standing('cuboid', size, (0.0, 0.0), TABLE_Z),
+                    (128, 128, 128), artwork=draw_artwork(np.random.default_rng([3, 1]),
+                                                          'cuboid', dark))
+    views = _views([box], [110.0, 290.0], distance=0.6, seed=3)
+    no_bridges = make_segmenter('surface', hole_angle_deg=0.0)
+    for frame, ids in views:
+        assert float(np.mean(frame.depth[ids == 1] > 0)) < 0.6  # holes on half of it
+        assert _whole(make_segmenter('surface').segment(frame), ids, 1), frame.index
+        assert not _whole(no_bridges.segment(frame), ids, 1), frame.index
+
+
+def test_patches_across_a_hole_are_paired_only_on_one_plane_and_in_one_colour():
+    from types import SimpleNamespace
+
+    from rf_annotate_core.segmentation.surface import SurfaceConfig, _across_holes
+
+    cfg = SurfaceConfig()
+    h, w = 40, 60
+    valid = np.ones((h, w), dtype=bool)
+    valid[5:35, 25:35] = False  # a hole between two halves of one face
+    patches = np.zeros((h, w), dtype=np.int32)
+    patches[5:35, 5:25], patches[5:35, 35:55] = 1, 2
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    z = np.full((h, w), 0.6, dtype=np.float32)
+    normals = np.zeros((3, h, w), dtype=np.float32)
+    normals[2] = -1.0  # facing the camera
+    color = np.full((h, w, 3), 30, dtype=np.uint8)
+
+    def pairs(z: np.ndarray, color: np.ndarray) -> list:
+        pts = np.stack([(xx - 30) * 0.002 * z, (yy - 20) * 0.002 * z, z])
+        scene = SimpleNamespace(valid=valid, color=color)
+        return _across_holes(patches, scene, pts, normals, cfg)
+
+    got = pairs(z, color)
+    assert [k for k, _ in got] == [(1, 2)]
+    assert got[0][1] == 30 * 2  # each band: 2 px along the hole's 30 rows
+    step = z.copy()
+    step[:, 35:] += np.float32(0.03)  # the right half 3 cm farther: another object
+    assert pairs(step, color) == []
+    other = color.copy()
+    other[:, 35:] = (200, 40, 40)  # the right half red: another object
+    assert pairs(z, other) == []
+    assert _across_holes(patches, SimpleNamespace(valid=valid, color=color),
+                         np.stack([xx, yy, z]), normals,
+                         SurfaceConfig(hole_angle_deg=0.0)) == []

@@ -11,7 +11,8 @@ patches do (LCCP, Stein et al. 2014), on a depth image of up to ``max_rows`` row
    where a faint crease or depth step lies beside them (two objects meeting almost flush);
 3. the uncut surface is parted at narrow necks into patches; patches whose seam is
    depth-continuous and not concave (LCCP's convexity test on the bands either side of the
-   seam) are one surface;
+   seam) are one surface, and so are patches that border one hole in the depth on one plane
+   and in one colour (a dark or glossy face seen in blobs);
 4. surfaces meeting at a concave seam are one object when the smaller is an appendage (it
    does not stand on the support, is much smaller and is not a top face: a handle, a cap);
    they stay two otherwise (both stand on the support, one stands on the other's top face,
@@ -126,6 +127,11 @@ class SurfaceConfig:
         scrap_share: A patch or surface smaller than this share of two or more of those it
             would join (a few pixels of print cut off at the seam between two objects) joins
             only the one of them it meets along the longest seam (0: it joins them all).
+        hole_angle_deg: Patches bordering one hole in the depth (a dark or glossy face seen
+            in blobs) are one surface when their bands along it face the same way within
+            this (deg; 0: never joined across holes), ...
+        hole_offset_m: ... each band lies within this of the other's plane (m), ...
+        hole_colour: ... and their mean colours are within this in every channel (0-255).
         min_stacked_extent_m: A surface standing on another's top face is an object of its own
             only when its 3-D extent reaches this (a cap, a knob, a block's studs do not).
         stack_margin_m: Widening of the lower surface's footprint for ``stack_share``.
@@ -208,6 +214,9 @@ class SurfaceConfig:
     appendage_ratio: float = 0.6
     top_face_share: float = 0.6
     scrap_share: float = 0.05
+    hole_angle_deg: float = 10.0
+    hole_offset_m: float = 0.01
+    hole_colour: float = 40.0
     min_stacked_extent_m: float = 0.05
     stack_margin_m: float = 0.01
     stack_share: float = 0.7
@@ -244,7 +253,8 @@ class SurfaceConfig:
 
     def __post_init__(self) -> None:
         check_config(self)
-        for name in ('decimate_fill_m', 'scrap_share'):
+        for name in ('decimate_fill_m', 'scrap_share', 'hole_angle_deg', 'hole_offset_m',
+                     'hole_colour'):
             if getattr(self, name) < 0:
                 msg = f'SurfaceConfig.{name} must be >= 0, got {getattr(self, name)}'
                 raise ConfigError(msg)
@@ -784,8 +794,14 @@ def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     seams = _seams(pairs, patch_lut, pts, normals, cfg)
     smooth = sorted((k for k, seam in seams.items() if _continuous(seam, cfg) and not seam.concave),
                     key=lambda k: -seams[k].continuous)  # the strongest seams first
-    smooth = _scraps_join_one(smooth, {k: seams[k].continuous for k in smooth},
-                              np.bincount(patches.reshape(-1)), cfg.scrap_share)
+    pixels = {k: seams[k].continuous for k in smooth}
+    across: dict[tuple[int, int], int] = {}  # then those across holes (a pair once)
+    for k, px in _across_holes(patches, s, pts, normals, cfg):
+        if k not in pixels:
+            across[k] = max(px, across.get(k, 0))
+    smooth += list(across)
+    pixels.update(across)
+    smooth = _scraps_join_one(smooth, pixels, np.bincount(patches.reshape(-1)), cfg.scrap_share)
     lut = _union_lut(patches, smooth, order.bounds(patch_lut), cfg.max_object_extent_m)
     surfaces = lut[patches].astype(np.int32)
     n = int(lut.max())
@@ -804,6 +820,66 @@ def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     if not joined:
         return surfaces
     return _union(surfaces, joined, order.bounds(lut), cfg.max_object_extent_m)
+
+
+def _across_holes(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
+                  normals: NDArray[np.float32], cfg: SurfaceConfig, band_px: int = 2,
+                  min_contact: int = 6) -> list[tuple[tuple[int, int], int]]:
+    """Pairs (a < b) of patches that border one hole in the depth (a dark or glossy face
+    seen in blobs) and continue one surface across it, with the pixels of the smaller of
+    their bands along the hole.
+
+    Each patch's band is its pixels within ``band_px`` of the hole (``min_contact`` or
+    more); two bands continue one surface when their mean normals are within
+    ``hole_angle_deg``, each band's mean point lies within ``hole_offset_m`` of the other's
+    plane (mean point and normal) and their mean colours are within ``hole_colour`` in every
+    channel.
+    """
+    if cfg.hole_angle_deg <= 0:
+        return []
+    holes, n_holes = ndimage.label(~s.valid)
+    if n_holes == 0:
+        return []
+    near = ndimage.maximum_filter(holes, size=2 * band_px + 1)  # a hole within band_px
+    at = np.flatnonzero((patches > 0) & (near > 0))
+    n = int(patches.max()) + 1
+    key = near.reshape(-1)[at].astype(np.int64) * n + patches.reshape(-1)[at]
+    keys, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+
+    def band_mean(values: NDArray[np.floating]) -> NDArray[np.float64]:
+        """(3, bands) mean of (3, pixels) ``values`` over each band."""
+        return np.stack([np.bincount(inverse, weights=v, minlength=keys.size)
+                         for v in values]) / counts
+
+    normal = band_mean(normals.reshape(3, -1)[:, at])
+    normal /= np.maximum(np.linalg.norm(normal, axis=0), 1e-9)
+    point = band_mean(pts.reshape(3, -1)[:, at])
+    colour = band_mean(s.color.reshape(-1, 3)[at].T.astype(np.float64))
+    # every two bands of one hole
+    bands = np.flatnonzero(counts >= min_contact)
+    hole = keys[bands] // n
+    starts = np.flatnonzero(np.r_[True, hole[1:] != hole[:-1]])
+    ends = np.r_[starts[1:], bands.size]
+    firsts, seconds = [], []
+    for i, j in zip(starts.tolist(), ends.tolist()):
+        if j - i >= 2:
+            u, v = np.triu_indices(j - i, 1)
+            firsts.append(bands[i + u])
+            seconds.append(bands[i + v])
+    if not firsts:
+        return []
+    g, h = np.concatenate(firsts), np.concatenate(seconds)
+    d = point[:, h] - point[:, g]
+    same = ((normal[:, g] * normal[:, h]).sum(axis=0) >= np.cos(np.deg2rad(cfg.hole_angle_deg)))
+    same &= np.abs((normal[:, g] * d).sum(axis=0)) <= cfg.hole_offset_m
+    same &= np.abs((normal[:, h] * d).sum(axis=0)) <= cfg.hole_offset_m
+    same &= np.abs(colour[:, g] - colour[:, h]).max(axis=0) <= cfg.hole_colour
+    out = []
+    for x, y in zip(g[same].tolist(), h[same].tolist()):
+        a, b = keys[x] % n, keys[y] % n
+        out.append(((int(min(a, b)), int(max(a, b))), int(min(counts[x], counts[y]))))
+    return out
 
 
 def _scraps_join_one(pairs: list[tuple[int, int]], pixels: dict[tuple[int, int], int],
