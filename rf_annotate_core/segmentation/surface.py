@@ -781,8 +781,9 @@ def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
                   normals: NDArray[np.float32], cfg: SurfaceConfig,
                   trace: dict[str, Any] | None = None) -> LabelImage:
     """Objects from patches (module docs), in two rounds: patches whose seam is smooth or
-    convex are one surface; then surfaces meeting at a concave seam are one object unless
-    they stand side by side on the support or one stands on the other."""
+    convex, or that continue one surface across a hole in the depth, are one surface; then
+    surfaces meeting at a concave seam are one object unless they stand side by side on the
+    support or one stands on the other. In both rounds a scrap joins one neighbour only."""
     n_patches = int(patches.max())
     if n_patches <= 1:
         return patches
@@ -840,7 +841,8 @@ def _across_holes(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     holes, n_holes = ndimage.label(~s.valid)
     if n_holes == 0:
         return []
-    near = ndimage.maximum_filter(holes, size=2 * band_px + 1)  # a hole within band_px
+    # a hole within band_px (of two, the one labelled last)
+    near = ndimage.maximum_filter(holes, size=2 * band_px + 1)
     at = np.flatnonzero((patches > 0) & (near > 0))
     n = int(patches.max()) + 1
     key = near.reshape(-1)[at].astype(np.int64) * n + patches.reshape(-1)[at]
