@@ -596,6 +596,26 @@ def test_a_scrap_between_two_objects_joins_one_of_them_only():
     assert _scraps_join_one([], {}, area, 0.05) == []
 
 
+def test_two_surfaces_touching_only_at_a_scrap_stay_apart():
+    # two pieces of 60 pixels joined to each other make a surface of its own (6 % of a face
+    # of 2000 pixels); a scrap's contact of a few pixels does not join it to that face, a
+    # longer contact (print along the whole seam) does
+    from rf_annotate_core.segmentation.surface import _scraps_join_one
+
+    area = np.zeros(4, dtype=np.int64)
+    area[1], area[2], area[3] = 2000, 60, 60
+    for contact, joined in ((3, False), (6, False), (12, True)):
+        pixels = {(1, 2): contact, (2, 3): 20}
+        got = _scraps_join_one(list(pixels), pixels, area, 0.05, bridge_px=10)
+        assert ((1, 2) in got) is joined, contact
+        assert (2, 3) in got
+    # bridge_px 0: the links are kept, as are those of a surface still a scrap (40 px)
+    pixels = {(1, 2): 3, (2, 3): 20}
+    assert _scraps_join_one(list(pixels), pixels, area, 0.05, bridge_px=0) == list(pixels)
+    area[3] = 20
+    assert _scraps_join_one(list(pixels), pixels, area, 0.05, bridge_px=10) == list(pixels)
+
+
 def test_a_box_behind_another_is_not_joined_to_it_through_a_scrap_of_print():
     # textured touching scene 53, frame 40 (as benchmarks/seg_frames.py renders it): a black
     # printed box in front, a white one behind it rising above it and a blue one beside it;

@@ -17,8 +17,9 @@ patches do (LCCP, Stein et al. 2014), on a depth image of up to ``max_rows`` row
    does not stand on the support, is much smaller and is not a top face: a handle, a cap);
    they stay two otherwise (both stand on the support, one stands on the other's top face,
    or one is held by the other: a can on a box whose top is hidden); in either round a scrap
-   that would join two much larger neighbours joins only one of them; no join makes an
-   object larger than ``max_object_extent_m``;
+   that would join two much larger neighbours joins only one of them, and two surfaces that
+   only scraps' short contacts would join stay apart; no join makes an object larger than
+   ``max_object_extent_m``;
 5. an object's concave inside (a bowl's, seen over its rim) joins the object around it, and
    what stands on a top face inside one object is cut off there; an object that is nearly
    all a few large pieces of different flat colours, each of which could stand as an object
@@ -127,6 +128,8 @@ class SurfaceConfig:
         scrap_share: A patch or surface smaller than this share of two or more of those it
             would join (a few pixels of print cut off at the seam between two objects) joins
             only the one of them it meets along the longest seam (0: it joins them all).
+        scrap_bridge_px: ... and two surfaces of their own that only such scraps would join,
+            along fewer than this many seam pixels in all, stay apart (0: they are joined).
         hole_angle_deg: Patches bordering one hole in the depth (a dark or glossy face seen
             in blobs) are one surface when their bands along it face the same way within
             this (deg; 0: never joined across holes), ...
@@ -214,6 +217,7 @@ class SurfaceConfig:
     appendage_ratio: float = 0.6
     top_face_share: float = 0.6
     scrap_share: float = 0.05
+    scrap_bridge_px: int = 10
     hole_angle_deg: float = 10.0
     hole_offset_m: float = 0.01
     hole_colour: float = 40.0
@@ -253,8 +257,8 @@ class SurfaceConfig:
 
     def __post_init__(self) -> None:
         check_config(self)
-        for name in ('decimate_fill_m', 'scrap_share', 'hole_angle_deg', 'hole_offset_m',
-                     'hole_colour'):
+        for name in ('decimate_fill_m', 'scrap_share', 'scrap_bridge_px', 'hole_angle_deg',
+                     'hole_offset_m', 'hole_colour'):
             if getattr(self, name) < 0:
                 msg = f'SurfaceConfig.{name} must be >= 0, got {getattr(self, name)}'
                 raise ConfigError(msg)
@@ -802,7 +806,8 @@ def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
             across[k] = max(px, across.get(k, 0))
     smooth += list(across)
     pixels.update(across)
-    smooth = _scraps_join_one(smooth, pixels, np.bincount(patches.reshape(-1)), cfg.scrap_share)
+    smooth = _scraps_join_one(smooth, pixels, np.bincount(patches.reshape(-1)), cfg.scrap_share,
+                              cfg.scrap_bridge_px)
     lut = _union_lut(patches, smooth, order.bounds(patch_lut), cfg.max_object_extent_m)
     surfaces = lut[patches].astype(np.int32)
     n = int(lut.max())
@@ -817,7 +822,8 @@ def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     joined = [(a, b) for (a, b), seam in seams.items()
               if _continuous(seam, cfg) and _one_object(seam, a, b, s, touches, level, shapes, cfg)]
     joined = _scraps_join_one(joined, {k: seams[k].continuous for k in joined},
-                              np.bincount(surfaces.reshape(-1)), cfg.scrap_share)
+                              np.bincount(surfaces.reshape(-1)), cfg.scrap_share,
+                              cfg.scrap_bridge_px)
     if not joined:
         return surfaces
     return _union(surfaces, joined, order.bounds(lut), cfg.max_object_extent_m)
@@ -885,12 +891,19 @@ def _across_holes(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
 
 
 def _scraps_join_one(pairs: list[tuple[int, int]], pixels: dict[tuple[int, int], int],
-                     area: NDArray[np.int64], scrap_share: float) -> list[tuple[int, int]]:
-    """``pairs`` (a < b) to join, less those that would join a scrap to any but one of the
-    labels it is much smaller than (its ``area`` under ``scrap_share`` of theirs): the one
-    it meets along the most pixels (``pixels`` of each pair's seam; the first of equals). A
-    few pixels of print cut off at the seam between two objects are a piece of one of them,
-    not a bridge that joins both; a piece of comparable size joins all its neighbours."""
+                     area: NDArray[np.int64], scrap_share: float,
+                     bridge_px: int = 0) -> list[tuple[int, int]]:
+    """``pairs`` (a < b) to join, less the bridges through scraps.
+
+    A pair that joins a label to one ``scrap_share`` or more times its size (``area``) is a
+    scrap's link. A scrap keeps only its link to the one label it meets along the most
+    pixels (``pixels`` of each pair's seam; the first of equals): a few pixels of print cut
+    off at the seam between two objects are a piece of one of them, not a bridge that joins
+    both; a piece of comparable size joins all its neighbours. And where the other pairs make
+    a surface of its own (``scrap_share`` of the other's size or more) that the links join
+    to another along fewer than ``bridge_px`` pixels in all, those links are dropped: two
+    surfaces are not joined over a scrap's short contact.
+    """
     larger: dict[int, list[int]] = {}
     for a, b in pairs:
         if area[a] < scrap_share * area[b]:
@@ -902,7 +915,42 @@ def _scraps_join_one(pairs: list[tuple[int, int]], pixels: dict[tuple[int, int],
         if len(others) >= 2:
             keep = max(others, key=lambda q: pixels[(min(scrap, q), max(scrap, q))])
             drop.update((min(scrap, q), max(scrap, q)) for q in others if q != keep)
-    return [pair for pair in pairs if pair not in drop]
+    pairs = [pair for pair in pairs if pair not in drop]
+    links = {(a, b) for a, b in pairs
+             if area[a] < scrap_share * area[b] or area[b] < scrap_share * area[a]}
+    if bridge_px <= 0 or not links:
+        return pairs
+    return _without_weak_bridges(pairs, links, pixels, area, scrap_share, bridge_px)
+
+
+def _without_weak_bridges(pairs: list[tuple[int, int]], links: set[tuple[int, int]],
+                          pixels: dict[tuple[int, int], int], area: NDArray[np.int64],
+                          scrap_share: float, bridge_px: int) -> list[tuple[int, int]]:
+    """:func:`_scraps_join_one`'s second test: ``pairs`` less the ``links`` that join two
+    surfaces of their own (made by the other pairs) along fewer than ``bridge_px`` pixels."""
+    parent = list(range(len(area)))
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for a, b in pairs:
+        if (a, b) not in links:
+            parent[find(a)] = find(b)
+    size: dict[int, int] = {}
+    for k in range(1, len(area)):
+        size[find(k)] = size.get(find(k), 0) + int(area[k])
+    contact: dict[tuple[int, int], int] = {}
+    for a, b in links:
+        ra, rb = sorted((find(a), find(b)))
+        if ra != rb:
+            contact[(ra, rb)] = contact.get((ra, rb), 0) + pixels[(a, b)]
+    weak = {k for k, px in contact.items() if px < bridge_px
+            and min(size[k[0]], size[k[1]]) >= scrap_share * max(size[k[0]], size[k[1]])}
+    return [(a, b) for a, b in pairs
+            if (a, b) not in links or tuple(sorted((find(a), find(b)))) not in weak]
 
 
 def _one_object(seam: _Seam, a: int, b: int, s: _Scene, touches: NDArray[np.bool_],
