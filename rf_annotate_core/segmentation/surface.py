@@ -931,10 +931,7 @@ def _without_weak_bridges(pairs: list[tuple[int, int]], links: set[tuple[int, in
     parent = list(range(len(area)))
 
     def find(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
+        return _root(parent, a)
 
     for a, b in pairs:
         if (a, b) not in links:
@@ -1027,6 +1024,14 @@ def _bulge(mask: NDArray[np.bool_], pts: NDArray[np.float32], normals: NDArray[n
     return float(np.mean((nrm * d).sum(axis=0) / np.maximum(np.linalg.norm(d, axis=0), 1e-9)))
 
 
+def _root(parent: list[int], a: int) -> int:
+    """Union-find: the root of ``a`` in ``parent``, halving the path on the way."""
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
 def _bulges(labels: LabelImage, pts: NDArray[np.float32], normals: NDArray[np.float32],
             valid: NDArray[np.bool_]) -> NDArray[np.float64]:
     """(N + 1,) :func:`_bulge` of every label at once, in single precision (within 1e-4
@@ -1084,10 +1089,7 @@ def _union_lut(labels: LabelImage, pairs: list[tuple[int, int]],
     hi: list[list[float]] = bounds[1].tolist() if bounds is not None else []
 
     def find(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
+        return _root(parent, a)
 
     for a, b in pairs:
         ra, rb = find(a), find(b)
