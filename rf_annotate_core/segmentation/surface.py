@@ -904,50 +904,57 @@ def _scraps_join_one(pairs: list[tuple[int, int]], pixels: dict[tuple[int, int],
     to another along fewer than ``bridge_px`` pixels in all, those links are dropped: two
     surfaces are not joined over a scrap's short contact.
     """
-    larger: dict[int, list[int]] = {}
-    for a, b in pairs:
-        if area[a] < scrap_share * area[b]:
-            larger.setdefault(a, []).append(b)
-        if area[b] < scrap_share * area[a]:
-            larger.setdefault(b, []).append(a)
+    if not pairs:
+        return []
+    ab = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    a_small = area[ab[:, 0]] < scrap_share * area[ab[:, 1]]
+    b_small = area[ab[:, 1]] < scrap_share * area[ab[:, 0]]
+    larger: dict[int, list[int]] = {}  # scrap -> the larger labels it links to, in pair order
+    for i in np.flatnonzero(a_small | b_small).tolist():
+        scrap, other = (ab[i, 0], ab[i, 1]) if a_small[i] else (ab[i, 1], ab[i, 0])
+        larger.setdefault(int(scrap), []).append(int(other))
     drop: set[tuple[int, int]] = set()
     for scrap, others in larger.items():
         if len(others) >= 2:
             keep = max(others, key=lambda q: pixels[(min(scrap, q), max(scrap, q))])
             drop.update((min(scrap, q), max(scrap, q)) for q in others if q != keep)
-    pairs = [pair for pair in pairs if pair not in drop]
-    links = {(a, b) for a, b in pairs
-             if area[a] < scrap_share * area[b] or area[b] < scrap_share * area[a]}
-    if bridge_px <= 0 or not links:
+    kept = np.array([pair not in drop for pair in pairs], dtype=bool)
+    pairs = [pair for pair, k in zip(pairs, kept.tolist()) if k]
+    is_link = (a_small | b_small)[kept]
+    if bridge_px <= 0 or not is_link.any():
         return pairs
-    return _without_weak_bridges(pairs, links, pixels, area, scrap_share, bridge_px)
+    return _without_weak_bridges(pairs, is_link, pixels, area, scrap_share, bridge_px)
 
 
-def _without_weak_bridges(pairs: list[tuple[int, int]], links: set[tuple[int, int]],
+def _without_weak_bridges(pairs: list[tuple[int, int]], is_link: NDArray[np.bool_],
                           pixels: dict[tuple[int, int], int], area: NDArray[np.int64],
                           scrap_share: float, bridge_px: int) -> list[tuple[int, int]]:
-    """:func:`_scraps_join_one`'s second test: ``pairs`` less the ``links`` that join two
-    surfaces of their own (made by the other pairs) along fewer than ``bridge_px`` pixels."""
-    parent = list(range(len(area)))
+    """:func:`_scraps_join_one`'s second test: ``pairs`` less the links (``is_link``) that
+    join two surfaces of their own (made by the other pairs) along fewer than ``bridge_px``
+    pixels."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
 
-    def find(a: int) -> int:
-        return _root(parent, a)
-
-    for a, b in pairs:
-        if (a, b) not in links:
-            parent[find(a)] = find(b)
-    size: dict[int, int] = {}
-    for k in range(1, len(area)):
-        size[find(k)] = size.get(find(k), 0) + int(area[k])
+    ab = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    joined = ab[~is_link]
+    graph = coo_matrix((np.ones(joined.shape[0]), (joined[:, 0], joined[:, 1])),
+                       shape=(area.size, area.size))
+    _, surface = connected_components(graph, directed=False)
+    size = np.bincount(surface, weights=area, minlength=area.size)
+    links = np.flatnonzero(is_link)
+    sa, sb = surface[ab[links, 0]], surface[ab[links, 1]]
+    lo, hi = np.minimum(sa, sb), np.maximum(sa, sb)
     contact: dict[tuple[int, int], int] = {}
-    for a, b in links:
-        ra, rb = sorted((find(a), find(b)))
-        if ra != rb:
-            contact[(ra, rb)] = contact.get((ra, rb), 0) + pixels[(a, b)]
+    for i, x, y in zip(links.tolist(), lo.tolist(), hi.tolist()):
+        if x != y:
+            contact[(x, y)] = contact.get((x, y), 0) + pixels[pairs[i]]
     weak = {k for k, px in contact.items() if px < bridge_px
             and min(size[k[0]], size[k[1]]) >= scrap_share * max(size[k[0]], size[k[1]])}
-    return [(a, b) for a, b in pairs
-            if (a, b) not in links or tuple(sorted((find(a), find(b)))) not in weak]
+    if not weak:
+        return pairs
+    gone = {int(i) for i, x, y in zip(links.tolist(), lo.tolist(), hi.tolist())
+            if (x, y) in weak}
+    return [pair for i, pair in enumerate(pairs) if i not in gone]
 
 
 def _one_object(seam: _Seam, a: int, b: int, s: _Scene, touches: NDArray[np.bool_],
