@@ -616,26 +616,40 @@ def test_two_surfaces_touching_only_at_a_scrap_stay_apart():
     assert _scraps_join_one(list(pixels), pixels, area, 0.05, bridge_px=10) == list(pixels)
 
 
+def _seg_frames_view(clutter: str, seed: int, index: int) -> tuple[RGBDFrame, np.ndarray]:
+    """Frame ``index`` of a textured scene as benchmarks/seg_frames.py renders it."""
+    from rf_annotate_core.simulation import SceneConfig, simulate_scene
+    from rf_annotate_core.simulation.recording import _render, _renderer
+
+    cfg = SceneConfig(clutter=clutter, seed=seed, n_objects=4, n_untagged=1, n_frames=100,
+                      width=640, height=480, appearance='textured')
+    scene = simulate_scene(cfg)
+    pose = scene.camera_poses[index]
+    view = _render(_renderer(scene), cfg, pose, index)
+    return RGBDFrame(index, int(scene.frame_stamps_ns[index]), view.color, view.depth,
+                     scene.intrinsics, pose, pose), view.ids
+
+
+def test_a_box_standing_on_a_box_behind_a_can_is_no_handle_of_it():
+    # textured stacked scene 51, frame 30: a box stands on a yellow box, half hidden behind a
+    # can; what shows of it is smaller than the yellow box and off the support, as a handle
+    # is, but 8 cm or more across: an object of its own
+    frame, ids = _seg_frames_view('stacked', 51, 30)
+    assert _apart(make_segmenter('surface').segment(frame), ids, 1, 4)
+    assert not _apart(make_segmenter('surface', appendage_max_m=0.0).segment(frame), ids, 1, 4)
+
+
 def test_a_box_behind_another_is_not_joined_to_it_through_a_scrap_of_print():
     # textured touching scene 53, frame 40 (as benchmarks/seg_frames.py renders it): a black
     # printed box in front, a white one behind it rising above it and a blue one beside it;
     # a few pixels of the black box's print, cut off at its seams with each of the others,
     # once joined all three into one instance
-    from rf_annotate_core.simulation import SceneConfig, simulate_scene
-    from rf_annotate_core.simulation.recording import _render, _renderer
-
-    cfg = SceneConfig(clutter='touching', seed=53, n_objects=4, n_untagged=1, n_frames=100,
-                      width=640, height=480, appearance='textured')
-    scene = simulate_scene(cfg)
-    pose = scene.camera_poses[40]
-    view = _render(_renderer(scene), cfg, pose, 40)
-    frame = RGBDFrame(40, int(scene.frame_stamps_ns[40]), view.color, view.depth,
-                      scene.intrinsics, pose, pose)
+    frame, ids = _seg_frames_view('touching', 53, 40)
     labels = make_segmenter('surface').segment(frame)
     for a, b in ((1, 2), (1, 3), (2, 3)):
-        assert _apart(labels, view.ids, a, b), (a, b)
+        assert _apart(labels, ids, a, b), (a, b)
     for oid in (1, 2, 3, 4):
-        assert _cover(labels, view.ids, oid)[1:].max() >= WHOLE, oid
+        assert _cover(labels, ids, oid)[1:].max() >= WHOLE, oid
 
 
 def test_a_dark_glossy_box_seen_through_depth_holes_is_one_instance():

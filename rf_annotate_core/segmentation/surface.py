@@ -14,7 +14,8 @@ patches do (LCCP, Stein et al. 2014), on a depth image of up to ``max_rows`` row
    seam) are one surface, and so are patches that border one hole in the depth on one plane
    and in one colour (a dark or glossy face seen in blobs);
 4. surfaces meeting at a concave seam are one object when the smaller is an appendage (it
-   does not stand on the support, is much smaller and is not a top face: a handle, a cap);
+   does not stand on the support, is much smaller, under ``appendage_max_m`` across, and is
+   not a top face: a handle, a cap);
    they stay two otherwise (both stand on the support, one stands on the other's top face,
    or one is held by the other: a can on a box whose top is hidden); in either round a scrap
    that would join two much larger neighbours joins only one of them, and two surfaces that
@@ -123,6 +124,8 @@ class SurfaceConfig:
         appendage_ratio: Surfaces meeting at a concave seam are one object when the smaller
             does not stand on the support and its extent is at most this share of the
             larger's (a handle, a cap); else two objects.
+        appendage_max_m: ... and at most this across (m; 0: no limit): a handle or a cap is
+            small, a larger surface so joined is an object seen behind another.
         top_face_share: A surface that is mostly level (this share of its pixels) is a top
             face, never a handle or a cap of its neighbour.
         scrap_share: A patch or surface smaller than this share of two or more of those it
@@ -215,6 +218,7 @@ class SurfaceConfig:
     touch_min_px: int = 4
     touch_share: float = 0.005
     appendage_ratio: float = 0.6
+    appendage_max_m: float = 0.08
     top_face_share: float = 0.6
     scrap_share: float = 0.05
     scrap_bridge_px: int = 10
@@ -257,8 +261,8 @@ class SurfaceConfig:
 
     def __post_init__(self) -> None:
         check_config(self)
-        for name in ('decimate_fill_m', 'scrap_share', 'scrap_bridge_px', 'hole_angle_deg',
-                     'hole_offset_m', 'hole_colour'):
+        for name in ('decimate_fill_m', 'appendage_max_m', 'scrap_share', 'scrap_bridge_px',
+                     'hole_angle_deg', 'hole_offset_m', 'hole_colour'):
             if getattr(self, name) < 0:
                 msg = f'SurfaceConfig.{name} must be >= 0, got {getattr(self, name)}'
                 raise ConfigError(msg)
@@ -968,11 +972,13 @@ def _one_object(seam: _Seam, a: int, b: int, s: _Scene, touches: NDArray[np.bool
 def _appendage(part: int, whole: int, touches: NDArray[np.bool_], shapes: _Shapes,
                cfg: SurfaceConfig) -> bool:
     """Whether surface ``part`` is a piece of ``whole`` that meets it at a concave seam (a
-    mug's handle, a bottle's cap, a block's studs): it does not stand on the support and is
-    much smaller, and is not mostly a level face (the top of a box behind another, of which
-    little else shows). Two objects meeting at a concave seam otherwise stay apart."""
+    mug's handle, a bottle's cap, a block's studs): it does not stand on the support, is
+    much smaller and at most ``appendage_max_m`` across, and is not mostly a level face (the
+    top of a box behind another, of which little else shows). Two objects meeting at a
+    concave seam otherwise stay apart."""
     return (not touches[part]
             and shapes.points(part)[1] <= cfg.appendage_ratio * shapes.points(whole)[1]
+            and (cfg.appendage_max_m <= 0 or shapes.points(part)[1] <= cfg.appendage_max_m)
             and shapes.level_share(part) < cfg.top_face_share)
 
 
