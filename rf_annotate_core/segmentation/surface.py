@@ -927,19 +927,20 @@ def _scraps_join_one(pairs: list[tuple[int, int]], pixels: dict[tuple[int, int],
     is_link = (a_small | b_small)[kept]
     if bridge_px <= 0 or not is_link.any():
         return pairs
-    return _without_weak_bridges(pairs, is_link, pixels, area, scrap_share, bridge_px)
+    return _without_weak_bridges(pairs, ab[kept], is_link, pixels, area, scrap_share,
+                                 bridge_px)
 
 
-def _without_weak_bridges(pairs: list[tuple[int, int]], is_link: NDArray[np.bool_],
-                          pixels: dict[tuple[int, int], int], area: NDArray[np.int64],
-                          scrap_share: float, bridge_px: int) -> list[tuple[int, int]]:
-    """:func:`_scraps_join_one`'s second test: ``pairs`` less the links (``is_link``) that
-    join two surfaces of their own (made by the other pairs) along fewer than ``bridge_px``
-    pixels."""
+def _without_weak_bridges(pairs: list[tuple[int, int]], ab: NDArray[np.int64],
+                          is_link: NDArray[np.bool_], pixels: dict[tuple[int, int], int],
+                          area: NDArray[np.int64], scrap_share: float,
+                          bridge_px: int) -> list[tuple[int, int]]:
+    """:func:`_scraps_join_one`'s second test: ``pairs`` (``ab``: the same as an (n, 2)
+    array) less the links (``is_link``) that join two surfaces of their own (made by the
+    other pairs) along fewer than ``bridge_px`` pixels."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    ab = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     joined = ab[~is_link]
     graph = coo_matrix((np.ones(joined.shape[0]), (joined[:, 0], joined[:, 1])),
                        shape=(area.size, area.size))
@@ -1037,14 +1038,6 @@ def _bulge(mask: NDArray[np.bool_], pts: NDArray[np.float32], normals: NDArray[n
     return float(np.mean((nrm * d).sum(axis=0) / np.maximum(np.linalg.norm(d, axis=0), 1e-9)))
 
 
-def _root(parent: list[int], a: int) -> int:
-    """Union-find: the root of ``a`` in ``parent``, halving the path on the way."""
-    while parent[a] != a:
-        parent[a] = parent[parent[a]]
-        a = parent[a]
-    return a
-
-
 def _bulges(labels: LabelImage, pts: NDArray[np.float32], normals: NDArray[np.float32],
             valid: NDArray[np.bool_]) -> NDArray[np.float64]:
     """(N + 1,) :func:`_bulge` of every label at once, in single precision (within 1e-4
@@ -1102,7 +1095,10 @@ def _union_lut(labels: LabelImage, pairs: list[tuple[int, int]],
     hi: list[list[float]] = bounds[1].tolist() if bounds is not None else []
 
     def find(a: int) -> int:
-        return _root(parent, a)
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
 
     for a, b in pairs:
         ra, rb = find(a), find(b)
