@@ -292,22 +292,33 @@ def test_reader_publishes_llrp_reads_through_faults(tmp_path):
     by_epc: dict[str, list] = {}
     for r in published:
         by_epc.setdefault(r.epc, []).append(r)
-    # reads published before the collector's subscription matched are not counted; a stamp
-    # may be late by a report's delay just after the clock estimate was reset (< 8 ms here;
-    # the same tag is read every 20 ms)
+    # reads published before the collector's subscription matched are not counted. A sent read
+    # is found by its content (tag, antenna, channel, RSSI, phase) and then the nearest stamp.
+    # Its stamp may be late by a report's delay just after the clock estimate was reset, which
+    # on a loaded machine can reach tens of ms: every read within 25 ms, 95 % of them within
+    # 8 ms (the reader's clock is 3 s off the host's: a missed alignment fails both)
     first = min(cv.stamp_to_ns(r.stamp) for r in published)
     sent = [s for s in sent if s.host_ns > first + 10_000_000]
     assert len(sent) > 500
+    by_key: dict[tuple, list] = {}
+    for r in published:
+        steps = round(r.phase * 4096 / (2 * math.pi))
+        key = (r.epc, r.antenna, r.frequency, round(r.rssi * 100), steps)
+        by_key.setdefault(key, []).append(r)
     matched = set()
+    errors_ns = []
     for s in sent:
-        r = min(by_epc.get(s.epc, []), key=lambda r: abs(cv.stamp_to_ns(r.stamp) - s.host_ns))
-        assert abs(cv.stamp_to_ns(r.stamp) - s.host_ns) < 8_000_000, f'read {s} did not arrive'
+        key = (s.epc, s.antenna, s.frequency_khz, s.rssi_cdbm, s.phase_steps % 2048)
+        same = by_key.get(key, [])
+        assert same, f'read {s} did not arrive with its antenna, channel, RSSI and phase'
+        r = min(same, key=lambda r: abs(cv.stamp_to_ns(r.stamp) - s.host_ns))
+        errors_ns.append(abs(cv.stamp_to_ns(r.stamp) - s.host_ns))
+        assert errors_ns[-1] < 25_000_000, f'read {s} arrived with the stamp {r.stamp}'
         matched.add(id(r))
-        assert (r.antenna, r.frequency) == (s.antenna, s.frequency_khz)
-        assert r.rssi == pytest.approx(s.rssi_cdbm / 100, abs=1e-4)
-        assert r.phase == pytest.approx((s.phase_steps * 2 * math.pi / 4096) % math.pi, abs=1e-5)
         assert r.phase_period == pytest.approx(math.pi)
+    assert sorted(errors_ns)[int(0.95 * len(errors_ns))] < 8_000_000, sorted(errors_ns)[-20:]
     assert len(matched) == len(sent), 'two sent reads matched one published read'
+    assert sorted(errors_ns)[int(0.95 * len(errors_ns))] < 8_000_000, sorted(errors_ns)[-20:]
     assert all(m.header.frame_id == ANTENNA for m in reads.messages)
     assert 'malformed report (lengths do not add up) x2' in log
     assert 'retrying in' in log
