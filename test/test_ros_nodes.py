@@ -316,7 +316,6 @@ def test_reader_publishes_llrp_reads_through_faults(tmp_path):
         assert errors_ns[-1] < 25_000_000, f'read {s} arrived with the stamp {r.stamp}'
         matched.add(id(r))
         assert r.phase_period == pytest.approx(math.pi)
-    assert sorted(errors_ns)[int(0.95 * len(errors_ns))] < 8_000_000, sorted(errors_ns)[-20:]
     assert len(matched) == len(sent), 'two sent reads matched one published read'
     assert sorted(errors_ns)[int(0.95 * len(errors_ns))] < 8_000_000, sorted(errors_ns)[-20:]
     assert all(m.header.frame_id == ANTENNA for m in reads.messages)
