@@ -6,6 +6,10 @@ on the frames before. :class:`FramePool` runs the first part in worker processes
 parent decodes the recording and registers the frames in order, as they come back: the same
 functions on the same frames, so the outputs are the same as with one process, byte for byte.
 At most ``2 x workers + 1`` frames are in flight, so memory stays flat whatever the length.
+A frame's colour and depth images travel through a file mapped into memory (under
+``/dev/shm`` where there is one), one slot per frame in flight: the parent copies them in,
+the worker copies them out, and only the frame's small fields are pickled (pickling a 640x480
+frame through the pool's pipe cost the parent about 3.5 ms).
 
 After the solve the pool also draws the report (matplotlib, about two seconds) and reprojects
 and writes the frames' outputs (:meth:`FramePool.ordered` of
@@ -14,8 +18,11 @@ and writes the frames' outputs (:meth:`FramePool.ordered` of
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import multiprocessing
 import os
+import tempfile
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -23,6 +30,9 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
 
 from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.pipeline import PipelineConfig, PreparedFrame, SceneAnnotator
@@ -73,13 +83,110 @@ def _init(config: PipelineConfig) -> None:
     _WORKER = SceneAnnotator(config)
 
 
-def _prepare(frame: RGBDFrame, thumb: bool) -> tuple[PreparedFrame, bytes | None]:
+def _prepare(frame: RGBDFrame | _SlotFrame, thumb: bool) -> tuple[PreparedFrame, bytes | None]:
     from rf_annotate_core import output as out_mod
 
     if _WORKER is None:
         raise RuntimeError('worker not initialised')
+    if isinstance(frame, _SlotFrame):
+        frame = frame.load()
     work = _WORKER.prepare(frame)
     return work, (out_mod.jpeg_bytes(frame.color) if thumb else None)
+
+
+_NO_COLOUR = np.zeros((0, 0, 3), np.uint8)
+_NO_DEPTH = np.zeros((0, 0), np.float32)
+_MAPS: dict[str, NDArray[np.uint8]] = {}
+"""The slot files a worker has mapped, by path (each is mapped once)."""
+
+
+@dataclass(frozen=True)
+class _SlotFrame:
+    """A frame whose images wait in a slot of a :class:`_FrameSlots` file."""
+
+    path: str
+    slot: int
+    rest: RGBDFrame  # the frame with empty images
+    color_shape: tuple[int, ...]
+    depth_shape: tuple[int, ...]
+
+    def load(self) -> RGBDFrame:
+        """The frame, its images copied out of the slot (which the parent then reuses)."""
+        slots = _MAPS.get(self.path)
+        if slots is None:
+            slots = _MAPS[self.path] = np.memmap(self.path, dtype=np.uint8, mode='r')
+        n_colour = int(np.prod(self.color_shape))
+        n_depth = 4 * int(np.prod(self.depth_shape))
+        row = slots[self.slot * _slot_bytes(n_colour, n_depth):][:n_colour + n_depth]
+        color = np.array(row[:n_colour]).reshape(self.color_shape)
+        depth = np.array(row[n_colour:]).view(np.float32).reshape(self.depth_shape)
+        return dataclasses.replace(self.rest, color=color, depth=depth)
+
+
+def _slot_bytes(n_colour: int, n_depth: int) -> int:
+    """A slot's size: a frame's images, rounded up to whole 64-byte lines."""
+    return -(-(n_colour + n_depth) // 64) * 64
+
+
+class _FrameSlots:
+    """``count`` slots for the images of frames of one size, in a file mapped by the parent
+    and the workers; made at the first frame, removed by :meth:`close`."""
+
+    def __init__(self, count: int) -> None:
+        self.count = count
+        self.free: deque[int] = deque(range(count))
+        self._path: str | None = None
+        self._map: NDArray[np.uint8] | None = None
+        self._shapes: tuple[tuple[int, ...], tuple[int, ...]] | None = None
+
+    def put(self, frame: RGBDFrame) -> RGBDFrame | _SlotFrame:
+        """The frame to send: in a free slot, or as it is when none is free or its images
+        are not those of the first frame (size, type)."""
+        color, depth = frame.color, frame.depth
+        if (not self.free or not isinstance(color, np.ndarray) or color.dtype != np.uint8
+                or not isinstance(depth, np.ndarray) or depth.dtype != np.float32):
+            return frame
+        shapes = (color.shape, depth.shape)
+        if self._shapes is None:
+            self._open(shapes)
+        if shapes != self._shapes or self._map is None or self._path is None:
+            return frame
+        slot = self.free.popleft()
+        size = _slot_bytes(color.size, 4 * depth.size)
+        row = self._map[slot * size:][:color.size + 4 * depth.size]
+        row[:color.size] = color.reshape(-1)
+        row[color.size:] = np.ascontiguousarray(depth).reshape(-1).view(np.uint8)
+        rest = dataclasses.replace(frame, color=_NO_COLOUR, depth=_NO_DEPTH)
+        return _SlotFrame(self._path, slot, rest, color.shape, depth.shape)
+
+    def release(self, sent: RGBDFrame | _SlotFrame) -> None:
+        """The worker has copied this frame out: its slot is free again."""
+        if isinstance(sent, _SlotFrame):
+            self.free.append(sent.slot)
+
+    def _open(self, shapes: tuple[tuple[int, ...], tuple[int, ...]]) -> None:
+        self._shapes = shapes
+        size = _slot_bytes(int(np.prod(shapes[0])), 4 * int(np.prod(shapes[1])))
+        shm = '/dev/shm'
+        where = shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else None
+        fd, self._path = tempfile.mkstemp(prefix='rf_annotate_frames_', dir=where)
+        try:
+            os.ftruncate(fd, size * self.count)
+        finally:
+            os.close(fd)
+        self._map = np.memmap(self._path, dtype=np.uint8, mode='r+')
+
+    def close(self) -> None:
+        """Unmap and remove the file (the workers have stopped)."""
+        self._map = None
+        if self._path is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self._path)
+            self._path = None
+
+
+_InFlight = tuple[RGBDFrame, 'RGBDFrame | _SlotFrame',
+                  Future[tuple[PreparedFrame, bytes | None]]]
 
 
 class FramePool:
@@ -97,6 +204,7 @@ class FramePool:
         ctx = multiprocessing.get_context('spawn')
         self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init,
                                          initargs=(config,))
+        self._slots = _FrameSlots(2 * self.workers + 1)
 
     def __enter__(self) -> FramePool:
         return self
@@ -113,20 +221,23 @@ class FramePool:
             frames: Frames as they are decoded.
             wants_thumb: Whether a frame gets an overlay (its JPEG is made in the worker).
         """
-        window = 2 * self.workers + 1
-        pending: deque[tuple[RGBDFrame, Future[tuple[PreparedFrame, bytes | None]]]] = deque()
+        window = self._slots.count
+        pending: deque[_InFlight] = deque()
         for frame in frames:
-            pending.append((frame, self._pool.submit(_prepare, frame, wants_thumb(frame))))
+            sent = self._slots.put(frame)
+            pending.append((frame, sent, self._pool.submit(_prepare, sent, wants_thumb(frame))))
             if len(pending) >= window:
                 yield self._take(pending)
         while pending:
             yield self._take(pending)
 
-    def _take(self, pending: deque[tuple[RGBDFrame, Future[tuple[PreparedFrame, bytes | None]]]],
-              ) -> Prepared:
-        frame, future = pending.popleft()
+    def _take(self, pending: deque[_InFlight]) -> Prepared:
+        frame, sent, future = pending.popleft()
         t0 = time.perf_counter()
-        work, thumb = future.result()
+        try:
+            work, thumb = future.result()
+        finally:
+            self._slots.release(sent)
         self.waited_s += time.perf_counter() - t0
         return Prepared(frame, work, thumb)
 
@@ -147,5 +258,9 @@ class FramePool:
             yield pending.popleft().result()
 
     def close(self, *, cancel: bool = False) -> None:
-        """Stop the workers (``cancel``: drop what has not started)."""
-        self._pool.shutdown(wait=True, cancel_futures=cancel)
+        """Stop the workers (``cancel``: drop what has not started) and remove the frames'
+        slot file."""
+        try:
+            self._pool.shutdown(wait=True, cancel_futures=cancel)
+        finally:
+            self._slots.close()

@@ -71,6 +71,7 @@ def test_frames_are_reprojected_in_the_workers_as_in_the_parent(tmp_path, monkey
 def test_an_error_in_a_worker_is_the_callers_error_and_leaves_no_output(tmp_path):
     config = PipelineConfig(segmenter_options={'no_such_option': 1})
     messages = []
+    slot_files = _slot_files()
     for threads in (1, 2):
         out = tmp_path / f'out{threads}'
         with pytest.raises(ConfigError, match='Unknown surface segmenter options') as info:
@@ -79,6 +80,7 @@ def test_an_error_in_a_worker_is_the_callers_error_and_leaves_no_output(tmp_path
         assert not out.exists()
         messages.append(str(info.value))
     assert messages[0] == messages[1]
+    assert _slot_files() == slot_files
 
 
 def test_a_short_recording_is_annotated_in_one_process(tmp_path, monkeypatch):
@@ -114,6 +116,74 @@ def test_frames_in_flight_stay_bounded():
             out.append(done)
     assert [d.frame.index for d in out] == [f.index for f in frames]
     assert [d.thumb is not None for d in out] == [f.index % 5 == 0 for f in frames]
+
+
+def _slot_files() -> set[Path]:
+    return {*Path('/dev/shm').glob('rf_annotate_frames_*'),
+            *Path(tempfile.gettempdir()).glob('rf_annotate_frames_*')}
+
+
+def test_frames_reach_the_workers_through_slots_that_are_removed_after(monkeypatch):
+    """The pool sends each frame's images through a slot of a mapped file (not the pipe);
+    the workers' work on them is that of the frame itself; the file is gone after."""
+    from rf_annotate_core import parallel
+    from rf_annotate_core.bagio import Recording
+    from rf_annotate_core.pipeline import SceneAnnotator
+
+    with Recording(BAGS / 'free') as rec:
+        frames = list(rec.frames())[:8]
+    sent = []
+    original = parallel._FrameSlots.put
+
+    def spy(self, frame):
+        out = original(self, frame)
+        sent.append(type(out).__name__)
+        return out
+
+    monkeypatch.setattr(parallel._FrameSlots, 'put', spy)
+    before = _slot_files()
+    with FramePool(PipelineConfig(), 2) as pool:
+        done = list(pool.map(iter(frames), lambda f: False))
+        assert len(_slot_files() - before) == 1
+    assert _slot_files() == before
+    assert sent == ['_SlotFrame'] * len(frames)
+    here = SceneAnnotator(PipelineConfig())
+    for d, f in zip(done, frames):
+        assert d.frame is f
+        assert d.work.labels_z == here.prepare(f).labels_z
+
+
+def test_frame_slots_copy_images_exactly_and_fall_back_to_the_frame():
+    import numpy as np
+
+    from rf_annotate_core.parallel import _FrameSlots
+    from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
+
+    rng = np.random.default_rng(5)
+
+    def frame(i, h=6, w=8):
+        return RGBDFrame(i, 1000 + i, rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
+                         rng.random((h, w), dtype=np.float32),
+                         CameraIntrinsics(5.0, 5.0, 4.0, 3.0, w, h), np.eye(4), np.eye(4))
+
+    before = _slot_files()
+    slots = _FrameSlots(2)
+    a, b, c = frame(0), frame(1), frame(2)
+    sa, sb = slots.put(a), slots.put(b)
+    assert slots.put(c) is c  # no slot free: sent as it is
+    for original, sent in ((a, sa), (b, sb)):
+        back = sent.load()
+        assert back.color.tobytes() == original.color.tobytes()
+        assert back.depth.tobytes() == original.depth.tobytes()
+        assert (back.index, back.stamp_ns, back.intrinsics) == (
+            original.index, original.stamp_ns, original.intrinsics)
+        assert np.array_equal(back.t_world_camera, original.t_world_camera)
+    slots.release(sa)
+    other = frame(3, h=4)
+    assert slots.put(other) is other  # another size: sent as it is
+    assert slots.put(c).load().depth.tobytes() == c.depth.tobytes()  # the freed slot
+    slots.close()
+    assert _slot_files() == before
 
 
 def test_threads_below_one_are_refused():
