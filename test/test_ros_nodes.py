@@ -276,12 +276,18 @@ def test_reader_publishes_llrp_reads_through_faults(tmp_path):
                                               'retry_backoff_max_s': 0.5})
         if not reads.wait_for(20, 30.0):
             g.fail(f'{len(reads.messages)} tag read messages arrived from the emulated reader')
+        # each fault once the node is back from the last, and reads for a while after it (a
+        # loaded machine reconnects later)
+        fault = time.monotonic()
         em.disconnect()
         em.malform('cut')
         em.malform('short_rssi')
-        time.sleep(1.5)
+        assert _wait_until(lambda: em.connections == 2 and len(em.malformed_sent) >= 2, 20.0)
+        time.sleep(max(0.0, fault + 1.5 - time.monotonic()))
+        fault = time.monotonic()
         em.reboot(0.5)
-        time.sleep(2.0)
+        assert _wait_until(lambda: em.connections == 3, 20.0)
+        time.sleep(max(0.0, fault + 2.0 - time.monotonic()))
         assert em.connections == 3
         assert reader.alive
         sent = list(em.sent)
