@@ -55,7 +55,8 @@ def simulate(bag: Path, kw: dict[str, Any]) -> None:
 
 def annotate(bag: Path, out_root: Path, matchers: list[str],
              segmenter_options: dict[str, object] | None = None,
-             segmenter: str | None = None, join_pieces: bool = True) -> dict[str, float]:
+             segmenter: str | None = None, join_pieces: bool = True,
+             exclusive_clouds: bool = False) -> dict[str, float]:
     """Register once, match with every matcher, write one output per matcher."""
     from rf_annotate_core.annotate import AnnotateOptions, write_output
     from rf_annotate_core.bagio import Recording
@@ -67,7 +68,8 @@ def annotate(bag: Path, out_root: Path, matchers: list[str],
 
     annotator = SceneAnnotator(PipelineConfig(
         segmenter=segmenter or DEFAULT_SEGMENTER, segmenter_options=segmenter_options or {},
-        registration=RegistrationConfig(join_pieces=join_pieces)))
+        registration=RegistrationConfig(join_pieces=join_pieces,
+                                        exclusive_clouds=exclusive_clouds)))
     with Recording(bag) as rec:
         annotator.add_reads(rec.static_scene().reads)
         for frame in rec.frames():
@@ -98,6 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--join-pieces', action=argparse.BooleanOptionalAction, default=True,
                    help='merge untagged pieces joined on one smooth convex surface in most '
                         'views (default: on, as annotate)')
+    p.add_argument('--exclusive-clouds', action=argparse.BooleanOptionalAction, default=False,
+                   help="a track's cloud takes in no points of another established track "
+                        '(default: off, as annotate)')
     p.add_argument('--segmenter-option', action='append', default=[], metavar='KEY=VALUE',
                    help='segmenter option, repeatable (e.g. max_rows=240)')
     args = p.parse_args(argv)
@@ -123,7 +128,8 @@ def main(argv: list[str] | None = None) -> int:
         timings = list(pool.map(annotate, bags, [args.root / 'out'] * len(bags),
                                 [matchers] * len(bags), [seg_options] * len(bags),
                                 [args.segmenter] * len(bags),
-                                [args.join_pieces] * len(bags)))
+                                [args.join_pieces] * len(bags),
+                                [args.exclusive_clouds] * len(bags)))
     print(f'annotated in {time.perf_counter() - t1:.0f} s '
           f'({sum(t["seconds"] for t in timings) / len(bags):.1f} s per scene)', flush=True)
     report: dict[str, Any] = {'scenes': [n for n, _ in specs], 'matchers': {}}

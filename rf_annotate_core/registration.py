@@ -161,6 +161,13 @@ class RegistrationConfig:
         drop_after_frames: A candidate seen in fewer than ``min_seen_frames`` frames and missed
             in this many frames where it should have been visible is forgotten while streaming
             (it could no longer reach ``min_visible_fraction``); 0 keeps every candidate.
+        exclusive_clouds: A candidate takes into its cloud only the points of a matched
+            instance that lie on no other established candidate, or on it as well: where the
+            segmenter joined two objects in a frame (a box and the box on it), the part of the
+            other object does not become this candidate's surface, which would pull its
+            profile towards the other's and let more of the other's segments match it later.
+            Checked only where the instance's sample had points on another established
+            candidate (its conflict, below ``max_conflict_fraction``, was not 0).
         seed: Seed of the point sub-sampling.
         brute_force: Nearest neighbours by exhaustive search instead of KD-trees (the
             reference path of the speed benchmark; same answers, much slower).
@@ -198,6 +205,7 @@ class RegistrationConfig:
     join_min_share: float = 0.3
     join_min_together: int = 3
     drop_after_frames: int = 30
+    exclusive_clouds: bool = False
     seed: int = 0
     brute_force: bool = False
 
@@ -529,7 +537,7 @@ class InstanceRegistrar:
         self._candidates: list[_Candidate] = []
         self._next_id = 1
         self._rng = np.random.default_rng(self.config.seed)
-        self._pending: tuple[list[FrameInstance], list[int], list[_View]] | None = None
+        self._pending: _Pending | None = None
         self._pending_joints: tuple[int, Callable[[], Iterable[tuple[int, int]]]] | None = None
         self._joints: dict[tuple[int, int], set[int]] = {}
 
@@ -571,11 +579,11 @@ class InstanceRegistrar:
             prepared = prepare_instances(frame, labels, self.config, joints_now=False)
         instances = list(prepared.instances)
         views = [self._view(c, frame) for c in self._candidates]
-        assigned = self._match(instances, views)
+        assigned, shared = self._match(instances, views)
         for k, inst in enumerate(instances):
             if assigned[k] < 0:
                 assigned[k] = self._start(inst)
-        self._pending = (instances, assigned, views)
+        self._pending = (instances, assigned, views, shared)
         self._pending_joints = (frame.index, prepared.joints) if self.config.join_pieces \
             else None
         return list(zip(instances, assigned))
@@ -632,13 +640,15 @@ class InstanceRegistrar:
         fraction = float(np.mean(unhidden)) if unhidden.size else 0.0
         return _View(cand.points[unhidden], fraction)
 
-    def _match(self, instances: list[FrameInstance], views: list[_View]) -> list[int]:
-        """Candidate id per instance (-1: none): full matches first, then part matches."""
+    def _match(self, instances: list[FrameInstance], views: list[_View],
+               ) -> tuple[list[int], set[int]]:
+        """Candidate id per instance (-1: none), full matches first, then part matches; and
+        the candidates matched by an instance with points on another established one."""
         cfg = self.config
         n, m = len(instances), len(self._candidates)
         assigned = [-1] * n
         if n == 0 or m == 0:
-            return assigned
+            return assigned, set()
         boxes = self._boxes()
         scores = [self._scores(inst, views, boxes) for inst in instances]
         forward = np.array([sc[0] for sc in scores])
@@ -658,7 +668,10 @@ class InstanceRegistrar:
             if assigned[i] < 0 and np.any(part_ok[i]):
                 j = int(np.argmax(np.where(part_ok[i], inlier[i], -1.0)))
                 assigned[i] = self._candidates[j].track_id
-        return assigned
+        column = {c.track_id: j for j, c in enumerate(self._candidates)}
+        shared = {tid for i, tid in enumerate(assigned)
+                  if tid >= 0 and conflict[i, column[tid]] > 0}
+        return assigned, shared
 
     def _scores(self, inst: FrameInstance, views: list[_View], boxes: _Boxes | None = None,
                 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -746,19 +759,23 @@ class InstanceRegistrar:
         return cand.track_id
 
     def _update(self, instances: list[FrameInstance], assigned: list[int],
-                views: list[_View]) -> None:
+                views: list[_View], shared: set[int]) -> None:
         cfg = self.config
         frame_index = instances[0].frame_index if instances else None
         matched: dict[int, list[FrameInstance]] = {}
         for inst, tid in zip(instances, assigned):
             matched.setdefault(tid, []).append(inst)
+        # the other candidates as they were before this frame (the loop below updates them)
+        before = (self._boxes(), [c.tree for c in self._candidates]) \
+            if cfg.exclusive_clouds and shared else None
         survivors = []
         for j, cand in enumerate(self._candidates):
             parts = matched.get(cand.track_id)
             visible = j < len(views) and views[j].visible_fraction >= cfg.visible_point_fraction
             if parts:
                 cand.expected += 1
-                self._absorb(cand, parts, frame_index)
+                self._absorb(cand, parts, frame_index,
+                             (*before, j) if before and cand.track_id in shared else None)
             elif visible:
                 cand.expected += 1
             missed = cand.expected - cand.seen
@@ -768,10 +785,16 @@ class InstanceRegistrar:
             survivors.append(cand)
         self._candidates = survivors
 
-    def _absorb(self, cand: _Candidate, parts: list[FrameInstance],
-                frame_index: int | None) -> None:
+    def _absorb(self, cand: _Candidate, parts: list[FrameInstance], frame_index: int | None,
+                before: tuple[_Boxes, list[SpatialIndex], int] | None = None) -> None:
+        """Fold the frame's matched instances into the candidate (``before``: every
+        candidate's box and tree before this frame and this one's place among them, where the
+        points on other established candidates stay out of its cloud, see
+        ``exclusive_clouds``)."""
         cfg = self.config
         new = np.concatenate([p.points_world for p in parts])
+        if cand.seen > 0 and before is not None:
+            new = self._own_points(new, *before)
         if cand.seen > 0:
             merged = voxel_downsample(np.concatenate([cand.points, new]), cfg.voxel_size_m)
             cand.points = cap_points(merged, cfg.max_track_points, self._rng)
@@ -781,6 +804,32 @@ class InstanceRegistrar:
         cand.frames.append(int(frame_index) if frame_index is not None else cand.seen)
         cand.centroids.append(centroid)
 
+
+    def _own_points(self, points: FloatArray, boxes: _Boxes, trees: list[SpatialIndex],
+                    mine: int) -> FloatArray:
+        """``points`` less those within ``inlier_distance_m`` of another established
+        candidate and not of candidate ``mine`` (all of them, should none be left);
+        ``boxes`` and ``trees``: the candidates' before this frame."""
+        r = self.config.inlier_distance_m
+        keep = np.ones(points.shape[0], dtype=bool)
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        own = trees[mine]
+        for j in np.flatnonzero(boxes.established & (boxes.gaps(lo, hi) <= r)).tolist():
+            if j == mine:
+                continue
+            near = np.flatnonzero(np.all((points >= boxes.lo[j] - r)
+                                         & (points <= boxes.hi[j] + r), axis=1))
+            if near.size == 0:
+                continue
+            on_other = near[nearest_distances(points[near], trees[j], r) < r]
+            if on_other.size:
+                keep[on_other[nearest_distances(points[on_other], own, r) >= r]] = False
+        return points[keep] if keep.any() else points
+
+
+_Pending: TypeAlias = tuple[list[FrameInstance], list[int], list['_View'], set[int]]
+"""A matched frame waiting for :meth:`InstanceRegistrar.commit`: its instances, their
+candidates, the candidates' views and the candidates matched by shared instances."""
 
 Joints: TypeAlias = dict[tuple[int, int], frozenset[int]]
 """Candidate id pair (a < b) -> the frames where their segments were joined

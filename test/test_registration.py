@@ -237,6 +237,46 @@ def test_two_objects_segmented_as_one_in_a_few_frames_stay_two_tracks() -> None:
     assert {t.seen_count for t in tracks} == {17, 20}
 
 
+@pytest.mark.parametrize('exclusive', [False, True])
+def test_a_candidate_takes_in_no_points_of_another_object_its_segments_took(
+        exclusive: bool) -> None:
+    """From frame 6 on, a 2 cm disc of the blue box is labelled as the red box: the red box's
+    cloud takes in those points only without ``exclusive_clouds`` (they lie on the blue box's
+    established candidate), and both stay tracks of their own either way."""
+    from scipy.spatial import cKDTree
+
+    reg = InstanceRegistrar(RegistrationConfig(exclusive_clouds=exclusive))
+    top = OBJECTS[2].centre.copy()
+    top[2] = 0.06
+    for frame, truth in sequence(20):
+        labels = truth.copy()
+        if frame.index >= 6:
+            labels[world_disc(frame, (top[0], top[1], top[2]), 0.02) & (labels == 3)] = 1
+        reg.add_frame(frame, labels)
+    tracks = reg.tracks()
+    assert sorted(nearest_object(t) for t in tracks) == [1, 2, 3]
+    red, blue = (next(t for t in tracks if nearest_object(t) == k) for k in (1, 3))
+    on_blue = int(np.count_nonzero(cKDTree(blue.points).query(red.points)[0] < 0.005))
+    if exclusive:
+        assert on_blue == 0
+    else:
+        assert on_blue > 50
+
+
+def test_the_exclusive_clouds_option_reaches_the_registration() -> None:
+    from rf_annotate_core.cli import build_parser
+    from rf_annotate_core.commands.annotate import pipeline_settings
+
+    for command in ('annotate', 'batch'):
+        dest = ['--out', 'o'] if command == 'annotate' else ['--out-root', 'o']
+        for flag, want in (([], False), (['--exclusive-clouds'], True),
+                           (['--no-exclusive-clouds'], False)):
+            args = build_parser().parse_args([command, 'bag', *dest, *flag])
+            config, _options = pipeline_settings(args, progress=False)
+            assert config.registration.exclusive_clouds is want
+            assert config.registration.join_pieces is True
+
+
 def cube_surface(centre: tuple[float, float, float], side: float, spacing: float = 0.004,
                  ) -> NDArray[np.float64]:
     """Grid points on the six faces of an axis-aligned cube (m)."""

@@ -52,6 +52,13 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
                              'convex surface in 30 %% or more of the views where both are seen '
                              '(pieces of a printed object), never two that each carry a tag '
                              '(default: on; see docs/segmentation.md)')
+    parser.add_argument('--exclusive-clouds', action=argparse.BooleanOptionalAction,
+                        default=False,
+                        help="a track's cloud takes in only the points of its segments that lie "
+                             'on no other established track: where the segmenter joined two '
+                             'objects in a frame, the other one does not become part of it '
+                             '(default: off; see docs/segmentation.md, Tracks that keep to '
+                             'their object)')
     parser.add_argument('--min-confidence', type=float, default=0.0, metavar='C',
                         help='leave tags and tracks unmatched where the assignment confidence is '
                              'below C (0-1; default 0 keeps every assignment)')
@@ -98,7 +105,9 @@ def _config(args: argparse.Namespace) -> Any:
     from rf_annotate_core.segmentation import DEFAULT_SEGMENTER
 
     return PipelineConfig(segmenter=args.segmenter or DEFAULT_SEGMENTER,
-                          registration=RegistrationConfig(join_pieces=args.join_pieces),
+                          registration=RegistrationConfig(
+                              join_pieces=args.join_pieces,
+                              exclusive_clouds=args.exclusive_clouds),
                           segmenter_options=options,
                           matcher=args.matcher,
                           matcher_options=key_values(args.matcher_option, '--matcher-option'),

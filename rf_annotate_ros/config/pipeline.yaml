@@ -114,6 +114,14 @@
         # where it should have been visible is forgotten while streaming (it could no longer reach
         # ``min_visible_fraction``); 0 keeps every candidate.
         drop_after_frames: 30
+        # A candidate takes into its cloud only the points of a matched instance that lie on no
+        # other established candidate, or on it as well: where the segmenter joined two objects in
+        # a frame (a box and the box on it), the part of the other object does not become this
+        # candidate's surface, which would pull its profile towards the other's and let more of
+        # the other's segments match it later. Checked only where the instance's sample had points
+        # on another established candidate (its conflict, below ``max_conflict_fraction``, was not
+        # 0).
+        exclusive_clouds: false
         # Seed of the point sub-sampling.
         seed: 0
         # Nearest neighbours by exhaustive search instead of KD-trees (the reference path of the
