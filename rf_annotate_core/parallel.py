@@ -8,8 +8,8 @@ functions on the same frames, so the outputs are the same as with one process, b
 At most ``2 x workers + 1`` frames are in flight, so memory stays flat whatever the length.
 A frame's colour and depth images travel through a file mapped into memory (under
 ``/dev/shm`` where there is one), one slot per frame in flight: the parent copies them in,
-the worker copies them out, and only the frame's small fields are pickled (pickling a 640x480
-frame through the pool's pipe cost the parent about 3.5 ms).
+the worker copies them out, and only the frame's small fields are pickled (sending a 640x480
+frame through the pool's pipe cost the parent 3.6 ms of CPU with idle workers).
 
 After the solve the pool also draws the report (matplotlib, about two seconds) and reprojects
 and writes the frames' outputs (:meth:`FramePool.ordered` of
