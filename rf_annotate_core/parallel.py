@@ -165,16 +165,29 @@ class _FrameSlots:
             self.free.append(sent.slot)
 
     def _open(self, shapes: tuple[tuple[int, ...], tuple[int, ...]]) -> None:
+        """Make the file, its space taken up front: a mapped page that a full ``/dev/shm``
+        cannot back would kill the process at the write. Without the space (or the file),
+        frames go through the pipe as before."""
         self._shapes = shapes
-        size = _slot_bytes(int(np.prod(shapes[0])), 4 * int(np.prod(shapes[1])))
+        size = _slot_bytes(int(np.prod(shapes[0])), 4 * int(np.prod(shapes[1]))) * self.count
         shm = '/dev/shm'
         where = shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else None
-        fd, self._path = tempfile.mkstemp(prefix='rf_annotate_frames_', dir=where)
         try:
-            os.ftruncate(fd, size * self.count)
-        finally:
+            fd, path = tempfile.mkstemp(prefix='rf_annotate_frames_', dir=where)
+        except OSError:
+            return
+        try:
+            if hasattr(os, 'posix_fallocate'):
+                os.posix_fallocate(fd, 0, size)
+            else:
+                os.ftruncate(fd, size)
+        except OSError:
             os.close(fd)
-        self._map = np.memmap(self._path, dtype=np.uint8, mode='r+')
+            os.unlink(path)
+            return
+        os.close(fd)
+        self._path = path
+        self._map = np.memmap(path, dtype=np.uint8, mode='r+')
 
     def close(self) -> None:
         """Unmap and remove the file (the workers have stopped)."""

@@ -804,7 +804,6 @@ class InstanceRegistrar:
         cand.frames.append(int(frame_index) if frame_index is not None else cand.seen)
         cand.centroids.append(centroid)
 
-
     def _own_points(self, points: FloatArray, boxes: _Boxes, trees: list[SpatialIndex],
                     mine: int) -> FloatArray:
         """``points`` less those within ``inlier_distance_m`` of another established

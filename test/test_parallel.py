@@ -186,6 +186,29 @@ def test_frame_slots_copy_images_exactly_and_fall_back_to_the_frame():
     assert _slot_files() == before
 
 
+def test_frames_go_through_the_pipe_when_the_slots_have_no_space(monkeypatch):
+    import errno
+    import os
+
+    import numpy as np
+
+    from rf_annotate_core.parallel import _FrameSlots
+    from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
+
+    def full(*_a):
+        raise OSError(errno.ENOSPC, 'No space left on device')
+
+    monkeypatch.setattr(os, 'posix_fallocate', full, raising=False)
+    before = _slot_files()
+    slots = _FrameSlots(3)
+    frame = RGBDFrame(0, 1, np.zeros((4, 5, 3), np.uint8), np.ones((4, 5), np.float32),
+                      CameraIntrinsics(5.0, 5.0, 2.0, 2.0, 5, 4), np.eye(4), np.eye(4))
+    assert slots.put(frame) is frame
+    assert slots.put(frame) is frame
+    assert _slot_files() == before  # the file made for the slots is gone
+    slots.close()
+
+
 def test_threads_below_one_are_refused():
     with pytest.raises(ConfigError, match='at least 1, got 0'):
         check_threads(0)
