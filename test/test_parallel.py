@@ -153,18 +153,26 @@ def test_frames_reach_the_workers_through_slots_that_are_removed_after(monkeypat
         assert d.work.labels_z == here.prepare(f).labels_z
 
 
+def _small_frame(i: int, rng, h: int = 6, w: int = 8):
+    """A frame of random images, ``h`` x ``w``."""
+    import numpy as np
+
+    from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
+
+    return RGBDFrame(i, 1000 + i, rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
+                     rng.random((h, w), dtype=np.float32),
+                     CameraIntrinsics(5.0, 5.0, w / 2, h / 2, w, h), np.eye(4), np.eye(4))
+
+
 def test_frame_slots_copy_images_exactly_and_fall_back_to_the_frame():
     import numpy as np
 
     from rf_annotate_core.parallel import _FrameSlots
-    from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
 
     rng = np.random.default_rng(5)
 
     def frame(i, h=6, w=8):
-        return RGBDFrame(i, 1000 + i, rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
-                         rng.random((h, w), dtype=np.float32),
-                         CameraIntrinsics(5.0, 5.0, 4.0, 3.0, w, h), np.eye(4), np.eye(4))
+        return _small_frame(i, rng, h, w)
 
     before = _slot_files()
     slots = _FrameSlots(2)
@@ -193,7 +201,6 @@ def test_frames_go_through_the_pipe_when_the_slots_have_no_space(monkeypatch):
     import numpy as np
 
     from rf_annotate_core.parallel import _FrameSlots
-    from rf_annotate_core.types import CameraIntrinsics, RGBDFrame
 
     def full(*_a):
         raise OSError(errno.ENOSPC, 'No space left on device')
@@ -201,8 +208,7 @@ def test_frames_go_through_the_pipe_when_the_slots_have_no_space(monkeypatch):
     monkeypatch.setattr(os, 'posix_fallocate', full, raising=False)
     before = _slot_files()
     slots = _FrameSlots(3)
-    frame = RGBDFrame(0, 1, np.zeros((4, 5, 3), np.uint8), np.ones((4, 5), np.float32),
-                      CameraIntrinsics(5.0, 5.0, 2.0, 2.0, 5, 4), np.eye(4), np.eye(4))
+    frame = _small_frame(0, np.random.default_rng(6), 4, 5)
     assert slots.put(frame) is frame
     assert slots.put(frame) is frame
     assert _slot_files() == before  # the file made for the slots is gone

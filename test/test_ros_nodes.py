@@ -321,6 +321,8 @@ def test_reader_publishes_llrp_reads_through_faults(tmp_path):
         errors_ns.append(abs(cv.stamp_to_ns(r.stamp) - s.host_ns))
         assert errors_ns[-1] < 25_000_000, f'read {s} arrived with the stamp {r.stamp}'
         matched.add(id(r))
+        assert r.rssi == pytest.approx(s.rssi_cdbm / 100, abs=1e-4)
+        assert r.phase == pytest.approx((s.phase_steps * 2 * math.pi / 4096) % math.pi, abs=1e-5)
         assert r.phase_period == pytest.approx(math.pi)
     assert len(matched) == len(sent), 'two sent reads matched one published read'
     assert sorted(errors_ns)[int(0.95 * len(errors_ns))] < 8_000_000, sorted(errors_ns)[-20:]
