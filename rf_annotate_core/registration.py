@@ -642,8 +642,9 @@ class InstanceRegistrar:
 
     def _match(self, instances: list[FrameInstance], views: list[_View],
                ) -> tuple[list[int], set[int]]:
-        """Candidate id per instance (-1: none), full matches first, then part matches; and
-        the candidates matched by an instance with points on another established one."""
+        """Candidate id per instance (-1: none), full matches first, then part matches; and,
+        with ``exclusive_clouds``, the candidates matched by an instance with points on
+        another established one."""
         cfg = self.config
         n, m = len(instances), len(self._candidates)
         assigned = [-1] * n
@@ -668,6 +669,8 @@ class InstanceRegistrar:
             if assigned[i] < 0 and np.any(part_ok[i]):
                 j = int(np.argmax(np.where(part_ok[i], inlier[i], -1.0)))
                 assigned[i] = self._candidates[j].track_id
+        if not cfg.exclusive_clouds:
+            return assigned, set()
         column = {c.track_id: j for j, c in enumerate(self._candidates)}
         shared = {tid for i, tid in enumerate(assigned)
                   if tid >= 0 and conflict[i, column[tid]] > 0}
