@@ -652,21 +652,87 @@ def test_a_box_behind_another_is_not_joined_to_it_through_a_scrap_of_print():
         assert _cover(labels, ids, oid)[1:].max() >= WHOLE, oid
 
 
-def test_a_dark_glossy_box_seen_through_depth_holes_is_one_instance():
-    # a dark glossy box has depth on about half its pixels (the renderer's D435 faults), in
-    # blobs: its patches border the same holes, face the same way and lie on one plane there,
-    # so they are joined across them; without that step it is two to four pieces
+@pytest.fixture(scope='module')
+def dark_glossy_box() -> list[tuple[RGBDFrame, np.ndarray]]:
+    """Two views of a dark glossy printed box alone on the table."""
     dark = ArtworkConfig(printed_share=1.0, dark_share=1.0, glossy_share=1.0)
     size = (0.2, 0.16, 0.14)
     box = SimObject(1, 'cuboid', size, _standing('cuboid', size, (0.0, 0.0), TABLE_Z),
                     (128, 128, 128), artwork=draw_artwork(np.random.default_rng([3, 1]),
                                                           'cuboid', dark))
-    views = _views([box], [110.0, 290.0], distance=0.6, seed=3)
+    return _views([box], [110.0, 290.0], distance=0.6, seed=3)
+
+
+def test_a_dark_glossy_box_seen_through_depth_holes_is_one_instance(dark_glossy_box):
+    # a dark glossy box has depth on about half its pixels (the renderer's D435 faults), in
+    # blobs: its patches border the same holes, face the same way and lie on one plane there,
+    # so they are joined across them; without that step it is two to four pieces
     no_bridges = make_segmenter('surface', hole_angle_deg=0.0)
-    for frame, ids in views:
+    for frame, ids in dark_glossy_box:
         assert float(np.mean(frame.depth[ids == 1] > 0)) < 0.6  # holes on half of it
         assert _whole(make_segmenter('surface').segment(frame), ids, 1), frame.index
         assert not _whole(no_bridges.segment(frame), ids, 1), frame.index
+
+
+def test_the_holes_in_a_dark_glossy_boxs_depth_are_labelled_as_the_box(dark_glossy_box):
+    # the pixels without depth between the box's blobs of depth are the box's: its instance
+    # covers 0.81-0.84 of it with the step off and 0.90 with it (measured), and the step
+    # labels no more than a few pixels off the box (10 measured)
+    off = make_segmenter('surface', hole_span_px=0)
+    for frame, ids in dark_glossy_box:
+        labels = make_segmenter('surface').segment(frame)
+        covered = float(_cover(labels, ids, 1)[1:].max())
+        assert covered >= 0.88, frame.index
+        assert covered >= float(_cover(off.segment(frame), ids, 1)[1:].max()) + 0.04
+        assert int(np.count_nonzero((labels > 0) & (ids != 1))) <= 30
+
+
+def _between_by_hand(labels: np.ndarray, holes: np.ndarray, span: int) -> np.ndarray:
+    """The rule of ``_fill_between`` pixel by pixel: along the column, else along the row,
+    the nearest labelled pixels on both sides carry one label and are within ``span``."""
+    out = labels.copy()
+    h, w = labels.shape
+    for r in range(h):
+        for c in range(w):
+            if labels[r, c] or not holes[r, c]:
+                continue
+            for line, at in ((labels[:, c], r), (labels[r, :], c)):
+                before = [i for i in range(at) if line[i]]
+                after = [i for i in range(at + 1, line.size) if line[i]]
+                if (before and after and line[before[-1]] == line[after[0]]
+                        and at - before[-1] <= span and after[0] - at <= span):
+                    out[r, c] = line[before[-1]]
+                    break
+    return out
+
+
+def test_pixels_without_depth_between_pixels_of_one_object_become_its():
+    from rf_annotate_core.segmentation.surface import _fill_between
+
+    labels = np.zeros((12, 16), dtype=np.int32)
+    labels[2:10, 2:6] = 1
+    labels[2:10, 9:13] = 2
+    holes = np.zeros(labels.shape, dtype=bool)
+    labels[4:6, 3:5] = 0  # a hole inside object 1
+    holes[4:6, 3:5] = True
+    holes[2:10, 6:9] = True  # a hole between objects 1 and 2
+    holes[10:12, 9:13] = True  # the depth shadow below object 2
+    labels[7, 10:12] = 0  # a gap in object 2 with depth: the table seen through it
+    out = _fill_between(labels, holes, span=3)
+    assert (out[4:6, 3:5] == 1).all()
+    assert (out[2:10, 6:9] == 0).all()  # between two objects
+    assert (out[10:12, 9:13] == 0).all()  # beside one
+    assert (out[7, 10:12] == 0).all()
+    assert (_fill_between(labels, holes, span=1)[4:6, 3:5] == 0).all()  # 2 px from a side
+    assert (_fill_between(labels, holes, span=2)[4:6, 3:5] == 1).all()
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        labels = rng.integers(0, 4, size=(14, 18)).astype(np.int32)
+        labels[rng.random(labels.shape) < 0.5] = 0
+        holes = rng.random(labels.shape) < 0.6
+        span = int(rng.integers(1, 6))
+        assert np.array_equal(_fill_between(labels, holes, span),
+                              _between_by_hand(labels, holes, span))
 
 
 def test_patches_across_a_hole_are_paired_only_on_one_plane_and_in_one_colour():

@@ -29,7 +29,9 @@ patches do (LCCP, Stein et al. 2014), on a depth image of up to ``max_rows`` row
 6. noise (low bumps, flying-pixel strips, specks), things larger than any tabletop object and
    things off the table's outline are dropped; holes are filled and cut pixels, pixels
    without depth and the thin band above the plane are grown back; what is then still small
-   and low (a drifting patch of the support, the bevel of its edge) is dropped.
+   and low (a drifting patch of the support, the bevel of its edge) is dropped; last, a pixel
+   without depth that lies between two pixels of one object along its row or its column is
+   that object's (a glossy or dark face that the depth camera sees only in blobs).
 
 ``docs/segmentation.md`` has the measurements and what was tried.
 """
@@ -179,6 +181,11 @@ class SurfaceConfig:
         regrow_radius_px: Cut, invalid and near-plane pixels this close to an object may join it.
         regrow_colour_tolerance: Largest per-channel colour difference (0..255) of a grown pixel.
         regrow_depth_m: Largest depth difference of a grown pixel (with depth).
+        hole_span_px: An unlabelled pixel without depth whose nearest labelled pixels before
+            and after it along its column, or else along its row, belong to one object and
+            lie at most this far (px at 480 rows) is that object's: the holes a glossy or
+            dark face leaves in the depth, which growing from the edges does not reach; 0
+            turns it off.
         seed: Seed of the RANSAC sampling (deterministic per frame).
         max_rows: Frames with more rows are segmented at an integer fraction of their
             resolution (k = ceil(rows / max_rows)) and the labels scaled back up along the
@@ -250,6 +257,7 @@ class SurfaceConfig:
     regrow_radius_px: int = 6
     regrow_colour_tolerance: int = 40
     regrow_depth_m: float = 0.03
+    hole_span_px: int = 32
     seed: int = 0
     max_rows: int = 240
     decimate_fill_m: float = 0.0
@@ -262,7 +270,7 @@ class SurfaceConfig:
     def __post_init__(self) -> None:
         check_config(self)
         for name in ('decimate_fill_m', 'appendage_max_m', 'scrap_share', 'scrap_bridge_px',
-                     'hole_angle_deg', 'hole_offset_m', 'hole_colour'):
+                     'hole_angle_deg', 'hole_offset_m', 'hole_colour', 'hole_span_px'):
             if getattr(self, name) < 0:
                 msg = f'SurfaceConfig.{name} must be >= 0, got {getattr(self, name)}'
                 raise ConfigError(msg)
@@ -284,7 +292,8 @@ class SurfaceConfig:
 def _scaled(config: SurfaceConfig, height: int) -> SurfaceConfig:
     return scaled_pixels(config, height, {'normal_window_px': 2, 'normal_step_px': 1,
                                           'crease_step_px': 1, 'regrow_radius_px': 1,
-                                          'neck_px': 1, 'inside_reach_px': 1},
+                                          'neck_px': 1, 'inside_reach_px': 1,
+                                          'hole_span_px': 0},
                          proportional=('min_thickness_px',))
 
 
@@ -452,6 +461,8 @@ def _segment_scene(s: _Scene, cfg: SurfaceConfig, min_patch: int, min_area: int,
     grow = (s.above | s.near_plane | ~s.valid) & (objects == 0)
     out = relabel(_drop_scraps(regrow(objects, grow, s.z, s.valid, s.color, cfg), s, cfg,
                                max_scrap))
+    if cfg.hole_span_px > 0:
+        out = _fill_between(out, ~s.valid, cfg.hole_span_px)
     if trace is not None:
         trace.update(scene=s, pts=pts, normals=normals, cut=cut, patches=patches,
                      kept=objects, objects=out)
@@ -682,6 +693,53 @@ def _fill_holes(labels: LabelImage, valid: NDArray[np.bool_]) -> LabelImage:
         holes = ndimage.binary_fill_holes(mine) & ~mine & (labels[box] == 0)
         out[box][holes] = k
     return out
+
+
+def _fill_between(labels: LabelImage, holes: NDArray[np.bool_], span: int) -> LabelImage:
+    """Give each unlabelled ``holes`` pixel the object it lies between: the nearest labelled
+    pixels before and after it along its column, or else along its row, carry one label
+    and are each at most ``span`` pixels away. A hole beside an object (its depth shadow, the
+    room beyond it) or between two objects stays unlabelled."""
+    box = ndimage.find_objects((labels > 0).astype(np.int8))
+    if not box or box[0] is None:
+        return labels
+    todo = np.ascontiguousarray(holes[box[0]] & (labels[box[0]] == 0))
+    if not todo.any():
+        return labels
+    lab = np.ascontiguousarray(labels[box[0]])
+    filled = lab.copy()
+    for axis in (0, 1):  # along the columns first, then along the rows
+        along = np.ascontiguousarray(lab.T) if axis == 0 else lab
+        at = np.flatnonzero(todo.T if axis == 0 else todo)
+        if at.size == 0:
+            break
+        got = _between_along(along, at, span)
+        at, got = at[got > 0], got[got > 0]
+        if axis == 0:  # flat indices of the transposed image back to the image's
+            at = (at % lab.shape[0]) * lab.shape[1] + at // lab.shape[0]
+        filled.reshape(-1)[at] = got
+        todo.reshape(-1)[at] = False
+    out = labels.copy()
+    out[box[0]] = filled
+    return out
+
+
+def _between_along(lab: LabelImage, at: NDArray[np.intp], span: int) -> LabelImage:
+    """(len(at),) for the unlabelled pixels at flat indices ``at`` of ``lab`` (C order): the
+    label of the nearest labelled pixels before and after each along its row where both
+    carry it and lie at most ``span`` away, else 0."""
+    n = lab.shape[1]
+    idx = np.arange(n, dtype=np.int32)
+    has = lab > 0
+    before = np.maximum.accumulate(np.where(has, idx, np.int32(-1)), axis=1).reshape(-1)[at]
+    after = np.minimum.accumulate(np.where(has, idx, np.int32(n))[:, ::-1],
+                                  axis=1)[:, ::-1].reshape(-1)[at]
+    col = at % n
+    ok = (before >= 0) & (after < n) & (col - before <= span) & (after - col <= span)
+    flat = lab.reshape(-1)
+    start = at - col
+    lb = flat[start + np.maximum(before, 0)]
+    return np.where(ok & (lb == flat[start + np.minimum(after, n - 1)]), lb, 0)
 
 
 def _patches(core: NDArray[np.bool_], min_patch: int, neck_px: int) -> LabelImage:
