@@ -676,15 +676,51 @@ def test_a_dark_glossy_box_seen_through_depth_holes_is_one_instance(dark_glossy_
 
 def test_the_holes_in_a_dark_glossy_boxs_depth_are_labelled_as_the_box(dark_glossy_box):
     # the pixels without depth between the box's blobs of depth are the box's: its instance
-    # covers 0.81-0.84 of it with the step off and 0.90 with it (measured), and the step
-    # labels no more than a few pixels off the box (10 measured)
+    # covers 0.86 of it with the step off and 0.90-0.91 with it (0.81-0.84 with the
+    # outlines not closed either; measured), and the step labels no more than a few pixels
+    # off the box (10 measured)
     off = make_segmenter('surface', hole_span_px=0)
     for frame, ids in dark_glossy_box:
         labels = make_segmenter('surface').segment(frame)
         covered = float(_cover(labels, ids, 1)[1:].max())
         assert covered >= 0.88, frame.index
-        assert covered >= float(_cover(off.segment(frame), ids, 1)[1:].max()) + 0.04
+        assert covered >= float(_cover(off.segment(frame), ids, 1)[1:].max()) + 0.03
         assert int(np.count_nonzero((labels > 0) & (ids != 1))) <= 30
+
+
+def test_a_bowls_floor_seen_past_a_broken_rim_is_the_bowls():
+    # seen from this side the floor of a printed bowl stands too low to be an object's and
+    # its rim comes out broken, so the floor is not enclosed: the bowl's instance covered
+    # 0.56-0.57 of it before the outline was closed over the gaps and 0.96-0.97 after
+    # (measured); the pixels off the bowl labelled stay as they were (within 10 measured)
+    off = make_segmenter('surface', hole_close_px=0)
+    for seed in (0, 2):
+        bowl = [_object(1, 'bowl', (0.16, 0.06), (0.0, 0.0), seed=seed)]
+        frame, ids = _views(bowl, [30.0, 150.0, 270.0], elevation_deg=55.0, seed=seed)[2]
+        labels, before = make_segmenter('surface').segment(frame), off.segment(frame)
+        assert float(_cover(labels, ids, 1)[1:].max()) >= 0.93, seed
+        assert float(_cover(before, ids, 1)[1:].max()) <= 0.65, seed
+        stray = int(np.count_nonzero((labels > 0) & (ids != 1)))
+        assert stray <= int(np.count_nonzero((before > 0) & (ids != 1))) + 15, seed
+
+
+def test_holes_are_filled_once_an_outline_is_closed_over_its_gaps():
+    from rf_annotate_core.segmentation.surface import _fill_holes
+
+    yy, xx = np.mgrid[0:50, 0:50]
+    r = np.hypot(yy - 25, xx - 25)
+    labels = np.where((r >= 10) & (r < 18), 1, 0).astype(np.int32)  # a rim 8 px thick
+    labels[r < 4] = 2  # a can standing on the floor inside it
+    labels[22:28, 34:45] = 0  # a gap of 6 px in the rim
+    floor = (r < 10) & (r >= 4)
+    assert (_fill_holes(labels)[floor] == 0).all()  # not enclosed as it is
+    out = _fill_holes(labels, close_px=3)
+    # all of the floor but the few pixels in the mouth of the gap (which the closing covers,
+    # as it covers notches: those are left as they are)
+    assert float(np.mean(out[floor] == 1)) >= 0.95
+    assert (out[labels == 2] == 2).all()  # another object inside stays itself
+    assert (out[r >= 18] == 0).all()  # nothing beyond the rim
+    assert (_fill_holes(labels, close_px=2)[floor] == 0).all()  # over twice as wide
 
 
 def _between_by_hand(labels: np.ndarray, holes: np.ndarray, span: int) -> np.ndarray:

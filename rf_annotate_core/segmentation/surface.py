@@ -27,9 +27,10 @@ patches do (LCCP, Stein et al. 2014), on a depth image of up to ``max_rows`` row
    of its own, is parted by colour (two plain boxes standing flush: where geometry cannot
    decide, colour does, as region statistics; print leaves many small pieces and never is);
 6. noise (low bumps, flying-pixel strips, specks), things larger than any tabletop object and
-   things off the table's outline are dropped; holes are filled and cut pixels, pixels
-   without depth and the thin band above the plane are grown back; what is then still small
-   and low (a drifting patch of the support, the bevel of its edge) is dropped; last, a pixel
+   things off the table's outline are dropped; holes are filled (also those an outline
+   encloses once closed over narrow gaps) and cut pixels, pixels without depth and the thin
+   band above the plane are grown back; what is then still small and low (a drifting patch
+   of the support, the bevel of its edge) is dropped; last, a pixel
    without depth that lies between two pixels of one object along its row or its column is
    that object's (a glossy or dark face that the depth camera sees only in blobs).
 
@@ -181,6 +182,10 @@ class SurfaceConfig:
         regrow_radius_px: Cut, invalid and near-plane pixels this close to an object may join it.
         regrow_colour_tolerance: Largest per-channel colour difference (0..255) of a grown pixel.
         regrow_depth_m: Largest depth difference of a grown pixel (with depth).
+        hole_close_px: An object also gets the holes that its outline encloses once closed
+            over gaps up to about twice this wide (px at 480 rows; a bowl's floor seen past a
+            broken rim), not the pixels of the gaps themselves; 0 fills only the holes of
+            the outline as it is.
         hole_span_px: An unlabelled pixel without depth whose nearest labelled pixels before
             and after it along its column, or else along its row, belong to one object and
             lie at most this far (px at 480 rows) is that object's: the holes a glossy or
@@ -257,6 +262,7 @@ class SurfaceConfig:
     regrow_radius_px: int = 6
     regrow_colour_tolerance: int = 40
     regrow_depth_m: float = 0.03
+    hole_close_px: int = 8
     hole_span_px: int = 32
     seed: int = 0
     max_rows: int = 240
@@ -270,7 +276,8 @@ class SurfaceConfig:
     def __post_init__(self) -> None:
         check_config(self)
         for name in ('decimate_fill_m', 'appendage_max_m', 'scrap_share', 'scrap_bridge_px',
-                     'hole_angle_deg', 'hole_offset_m', 'hole_colour', 'hole_span_px'):
+                     'hole_angle_deg', 'hole_offset_m', 'hole_colour', 'hole_span_px',
+                     'hole_close_px'):
             if getattr(self, name) < 0:
                 msg = f'SurfaceConfig.{name} must be >= 0, got {getattr(self, name)}'
                 raise ConfigError(msg)
@@ -293,7 +300,7 @@ def _scaled(config: SurfaceConfig, height: int) -> SurfaceConfig:
     return scaled_pixels(config, height, {'normal_window_px': 2, 'normal_step_px': 1,
                                           'crease_step_px': 1, 'regrow_radius_px': 1,
                                           'neck_px': 1, 'inside_reach_px': 1,
-                                          'hole_span_px': 0},
+                                          'hole_span_px': 0, 'hole_close_px': 0},
                          proportional=('min_thickness_px',))
 
 
@@ -457,7 +464,7 @@ def _segment_scene(s: _Scene, cfg: SurfaceConfig, min_patch: int, min_area: int,
     objects = _drop_tiny(objects, s, cfg.min_object_extent_m)
     objects = _drop_thin(objects, cfg.min_thickness_px)
     objects = _drop_off_table(objects, s, cfg)
-    objects = _fill_holes(objects, s.valid)
+    objects = _fill_holes(objects, cfg.hole_close_px)
     grow = (s.above | s.near_plane | ~s.valid) & (objects == 0)
     out = relabel(_drop_scraps(regrow(objects, grow, s.z, s.valid, s.color, cfg), s, cfg,
                                max_scrap))
@@ -682,16 +689,28 @@ def _drop_thin(labels: LabelImage, min_thickness_px: float) -> LabelImage:
     return np.where(keep[labels], labels, 0).astype(np.int32)
 
 
-def _fill_holes(labels: LabelImage, valid: NDArray[np.bool_]) -> LabelImage:
+def _fill_holes(labels: LabelImage, close_px: int = 0) -> LabelImage:
     """Give each object the unlabelled pixels it encloses (a bowl's bottom, print the depth
-    camera could not see), but not another object inside it."""
+    camera could not see), but not another object inside it; with ``close_px``, also those
+    it encloses once its outline is closed (``close_px`` steps of dilation, then of erosion)
+    over gaps up to about twice that wide where the outline beside them is thicker (a bowl's
+    floor seen past a broken rim). The pixels the closing itself adds (the gap, notches in the
+    outline, where the table shows) are not given."""
     out = labels.copy()
+    h, w = labels.shape
+    r = close_px
     for k, box in enumerate(ndimage.find_objects(labels), start=1):
         if box is None:
             continue
+        if r > 0:
+            box = (slice(max(box[0].start - r, 0), min(box[0].stop + r, h)),
+                   slice(max(box[1].start - r, 0), min(box[1].stop + r, w)))
         mine = labels[box] == k
-        holes = ndimage.binary_fill_holes(mine) & ~mine & (labels[box] == 0)
-        out[box][holes] = k
+        holes = ndimage.binary_fill_holes(mine)
+        if r > 0:  # padded, so that the image's edge does not erode the closing
+            closed = ndimage.binary_closing(np.pad(mine, r), iterations=r)[r:-r, r:-r]
+            holes |= ndimage.binary_fill_holes(closed) & ~closed  # not the notches
+        out[box][holes & ~mine & (labels[box] == 0)] = k
     return out
 
 
