@@ -116,8 +116,7 @@ class _SlotFrame:
         if slots is None:
             slots = _MAPS[self.path] = np.memmap(self.path, dtype=np.uint8, mode='r')
         n_colour = int(np.prod(self.color_shape))
-        n_depth = 4 * int(np.prod(self.depth_shape))
-        row = slots[self.slot * _slot_bytes(n_colour, n_depth):][:n_colour + n_depth]
+        row = _slot_row(slots, self.slot, n_colour, 4 * int(np.prod(self.depth_shape)))
         color = np.array(row[:n_colour]).reshape(self.color_shape)
         depth = np.array(row[n_colour:]).view(np.float32).reshape(self.depth_shape)
         return dataclasses.replace(self.rest, color=color, depth=depth)
@@ -126,6 +125,12 @@ class _SlotFrame:
 def _slot_bytes(n_colour: int, n_depth: int) -> int:
     """A slot's size: a frame's images, rounded up to whole 64-byte lines."""
     return -(-(n_colour + n_depth) // 64) * 64
+
+
+def _slot_row(slots: NDArray[np.uint8], slot: int, n_colour: int, n_depth: int,
+              ) -> NDArray[np.uint8]:
+    """The bytes of slot ``slot`` that hold a frame's colour then depth bytes (a view)."""
+    return slots[slot * _slot_bytes(n_colour, n_depth):][:n_colour + n_depth]
 
 
 class _FrameSlots:
@@ -152,8 +157,7 @@ class _FrameSlots:
         if shapes != self._shapes or self._map is None or self._path is None:
             return frame
         slot = self.free.popleft()
-        size = _slot_bytes(color.size, 4 * depth.size)
-        row = self._map[slot * size:][:color.size + 4 * depth.size]
+        row = _slot_row(self._map, slot, color.size, 4 * depth.size)
         row[:color.size] = color.reshape(-1)
         row[color.size:] = np.ascontiguousarray(depth).reshape(-1).view(np.uint8)
         rest = dataclasses.replace(frame, color=_NO_COLOUR, depth=_NO_DEPTH)

@@ -705,8 +705,7 @@ class InstanceRegistrar:
         blockers = []
         close = np.flatnonzero(boxes.gaps(lo, hi) <= bound)
         # only points in a candidate's box grown by r can lie on it (inlier <= share)
-        reaches = np.all((pts[None] >= (boxes.lo[close] - r)[:, None])
-                         & (pts[None] <= (boxes.hi[close] + r)[:, None]), axis=2)
+        reaches = boxes.reach(pts, close, r)
         counts = np.count_nonzero(reaches, axis=1).tolist()
         for j, reach, count in zip(close.tolist(), reaches, counts):
             if not _PRUNE or count >= useful * pts.shape[0]:
@@ -816,11 +815,10 @@ class InstanceRegistrar:
         keep = np.ones(points.shape[0], dtype=bool)
         lo, hi = points.min(axis=0), points.max(axis=0)
         own = trees[mine]
-        for j in np.flatnonzero(boxes.established & (boxes.gaps(lo, hi) <= r)).tolist():
-            if j == mine:
-                continue
-            near = np.flatnonzero(np.all((points >= boxes.lo[j] - r)
-                                         & (points <= boxes.hi[j] + r), axis=1))
+        others = np.flatnonzero(boxes.established & (boxes.gaps(lo, hi) <= r))
+        others = others[others != mine]
+        for j, reach in zip(others.tolist(), boxes.reach(points, others, r)):
+            near = np.flatnonzero(reach)
             if near.size == 0:
                 continue
             on_other = near[nearest_distances(points[near], trees[j], r) < r]
@@ -955,6 +953,13 @@ class _Boxes:
     def gaps(self, lo: FloatArray, hi: FloatArray) -> FloatArray:
         """(m,) :func:`box_gap` from the box (lo, hi) to every candidate's box."""
         return box_gaps(lo, hi, self.lo, self.hi)
+
+    def reach(self, points: FloatArray, which: NDArray[np.intp], r: float,
+              ) -> NDArray[np.bool_]:
+        """(len(which), n) whether each point lies in the box of candidate ``which[i]``
+        grown by ``r`` (only such points can lie within ``r`` of it)."""
+        return np.all((points[None] >= (self.lo[which] - r)[:, None])
+                      & (points[None] <= (self.hi[which] + r)[:, None]), axis=2)
 
 
 def box_gaps(lo: FloatArray, hi: FloatArray, los: FloatArray, his: FloatArray) -> FloatArray:

@@ -697,14 +697,11 @@ def _fill_holes(labels: LabelImage, close_px: int = 0) -> LabelImage:
     floor seen past a broken rim). The pixels the closing itself adds (the gap, notches in the
     outline, where the table shows) are not given."""
     out = labels.copy()
-    h, w = labels.shape
     r = close_px
     for k, box in enumerate(ndimage.find_objects(labels), start=1):
         if box is None:
             continue
-        if r > 0:
-            box = (slice(max(box[0].start - r, 0), min(box[0].stop + r, h)),
-                   slice(max(box[1].start - r, 0), min(box[1].stop + r, w)))
+        box = _grown(box, r)
         mine = labels[box] == k
         holes = ndimage.binary_fill_holes(mine)
         if r > 0:  # padded, so that the image's edge does not erode the closing
@@ -714,18 +711,25 @@ def _fill_holes(labels: LabelImage, close_px: int = 0) -> LabelImage:
     return out
 
 
+def _grown(box: tuple[slice, slice], r: int) -> tuple[slice, slice]:
+    """A box from :func:`scipy.ndimage.find_objects` grown by ``r`` pixels on every side
+    (slicing stops at the image's far edges by itself)."""
+    return (slice(max(box[0].start - r, 0), box[0].stop + r),
+            slice(max(box[1].start - r, 0), box[1].stop + r))
+
+
 def _fill_between(labels: LabelImage, holes: NDArray[np.bool_], span: int) -> LabelImage:
     """Give each unlabelled ``holes`` pixel the object it lies between: the nearest labelled
     pixels before and after it along its column, or else along its row, carry one label
     and are each at most ``span`` pixels away. A hole beside an object (its depth shadow, the
     room beyond it) or between two objects stays unlabelled."""
-    box = ndimage.find_objects((labels > 0).astype(np.int8))
-    if not box or box[0] is None:
+    box = bounding_box(labels > 0, pad=0)
+    if box is None:
         return labels
-    todo = np.ascontiguousarray(holes[box[0]] & (labels[box[0]] == 0))
+    todo = np.ascontiguousarray(holes[box] & (labels[box] == 0))
     if not todo.any():
         return labels
-    lab = np.ascontiguousarray(labels[box[0]])
+    lab = np.ascontiguousarray(labels[box])
     filled = lab.copy()
     for axis in (0, 1):  # along the columns first, then along the rows
         along = np.ascontiguousarray(lab.T) if axis == 0 else lab
@@ -739,7 +743,7 @@ def _fill_between(labels: LabelImage, holes: NDArray[np.bool_], span: int) -> La
         filled.reshape(-1)[at] = got
         todo.reshape(-1)[at] = False
     out = labels.copy()
-    out[box[0]] = filled
+    out[box] = filled
     return out
 
 
@@ -1083,8 +1087,7 @@ def _join_insides(objects: LabelImage, s: _Scene, pts: NDArray[np.float32],
         if box is None or not concave[k]:
             continue
         r = cfg.inside_reach_px
-        grown = (slice(max(box[0].start - r, 0), box[0].stop + r),
-                 slice(max(box[1].start - r, 0), box[1].stop + r))
+        grown = _grown(box, r)
         near = objects[grown]
         mine = near == k
         rim = ndimage.binary_dilation(mine, iterations=r) & ~mine
