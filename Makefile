@@ -14,7 +14,7 @@ setup:
 demo: setup
 	@rm -rf $(DEMO_OUT)
 	$(VENV)/bin/rf-annotate annotate $(DEMO_BAG) --out $(DEMO_OUT)
-	$(VENV)/bin/rf-annotate evaluate $(DEMO_OUT)
+	$(VENV)/bin/rf-annotate evaluate $(DEMO_OUT) --figure $(DEMO_OUT)/pixels.png
 
 test: setup
 	@bash scripts/run_tests.sh

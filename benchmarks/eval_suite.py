@@ -114,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         p.error(str(err))
     from rf_annotate_core import evaluation as ev
+    from rf_annotate_core.report import write_pixel_figure
 
     matchers = args.matchers.split(',')
     specs = scene_specs(args.per_level, args.seed_base, args.frames, args.width, args.height,
@@ -141,7 +142,11 @@ def main(argv: list[str] | None = None) -> int:
         print(ev.format_scenes(scenes))
         print(ev.format_table_i(levels))
         print(ev.format_table_ii(levels))
+        print(ev.format_table_iii(levels))
         report['matchers'][m] = ev.report_json(scenes, ev.EvaluationConfig())
+        figure = write_pixel_figure(args.root / f'pixels-{m}.png', ev.pixel_rows(scenes),
+                                    title=f'Where the pixels of the tagged objects went ({m})')
+        print(f'figure: {figure}')
     (args.root / 'suite.json').write_text(json.dumps(report, indent=1) + '\n')
     print(f'\nscores written to {args.root / "suite.json"}')
     return 0

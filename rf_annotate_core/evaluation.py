@@ -21,6 +21,15 @@ is the share of samples whose mask F is at least 0.75.
 
 Clutter levels pool the scene-level counts of their scenes and average the frame-level
 scene means (every scene weighs the same, like the paper's five sequences per level).
+
+Where the pixels went (Table III, not in the paper): the pixels of the samples' tagged
+objects, each counted once as labelled with the object's EPC (*right*), with another EPC on a
+track that belongs to the object (*wrong tag*: the object's track took another tag), with
+another EPC on another object's track or on none (*other object*: the object was joined to
+another), unlabelled on a track without a tag (*untagged track*) or unlabelled off every track
+(*no track*: not segmented, or not registered); and the labelled pixels that lie off the
+object of their EPC, on the background or on another object (*spill*), as shares of the same
+object pixels. Levels pool the pixels of their scenes.
 """
 
 from __future__ import annotations
@@ -158,6 +167,58 @@ class AnnotationOutput:
         return _read_png16(png) if png.is_file() else None
 
 
+PIXEL_FATES = ('right', 'wrong_tag', 'other_object', 'untagged_track', 'no_track')
+"""Where a tagged object's pixel can go, in :class:`PixelFates`' order."""
+
+PIXEL_SPILLS = ('spill_background', 'spill_objects')
+"""Where a labelled pixel off its object can lie."""
+
+
+@dataclass(frozen=True)
+class PixelFates:
+    """Where the pixels of a scene's samples went (pixel counts; module docs, Table III).
+
+    Attributes:
+        right: Object pixels labelled with the object's EPC.
+        wrong_tag: Object pixels labelled with another EPC, on a track that belongs to the
+            object: the object's track took another tag.
+        other_object: Object pixels labelled with another EPC, on a track that belongs to
+            another object or to none: the object was joined to another one.
+        untagged_track: Object pixels unlabelled, on a track without a tag.
+        no_track: Object pixels unlabelled and on no track (without ``track_masks/``, every
+            unlabelled pixel).
+        spill_background: Background pixels labelled with an EPC.
+        spill_objects: Pixels of an object labelled with another object's (or a distractor's)
+            EPC.
+    """
+
+    right: int = 0
+    wrong_tag: int = 0
+    other_object: int = 0
+    untagged_track: int = 0
+    no_track: int = 0
+    spill_background: int = 0
+    spill_objects: int = 0
+
+    @property
+    def object_pixels(self) -> int:
+        """The tagged objects' pixels counted."""
+        return sum(getattr(self, k) for k in PIXEL_FATES)
+
+    def shares(self) -> dict[str, float]:
+        """Each count as a share of :attr:`object_pixels` (NaN without pixels)."""
+        n = self.object_pixels
+        return {k: getattr(self, k) / n if n else math.nan for k in (*PIXEL_FATES, *PIXEL_SPILLS)}
+
+    def px_shares(self) -> dict[str, float]:
+        """:meth:`shares` under the keys of the levels' values and the JSON (``px_<name>``)."""
+        return {f'px_{k}': v for k, v in self.shares().items()}
+
+    def __add__(self, other: PixelFates) -> PixelFates:
+        return PixelFates(*(getattr(self, k) + getattr(other, k)
+                            for k in (*PIXEL_FATES, *PIXEL_SPILLS)))
+
+
 @dataclass(frozen=True)
 class ObjectScore:
     """Scores of one tagged ground-truth object.
@@ -212,6 +273,7 @@ class SceneScore:
         frames: Output frames paired with a ground-truth frame.
         frames_unpaired: Output frames whose stamp has no ground-truth frame.
         objects: Per-object scores.
+        pixels: Where the samples' pixels went.
     """
 
     name: str
@@ -230,6 +292,7 @@ class SceneScore:
     frames: int
     frames_unpaired: int
     objects: tuple[ObjectScore, ...]
+    pixels: PixelFates = field(default_factory=PixelFates)
 
     @property
     def instance_recall(self) -> float:
@@ -255,6 +318,7 @@ class SceneScore:
             **_prf_json(self.mask, self.boundary), 'recall_at_75': self.recall_at,
             'samples': self.samples, 'frames': self.frames,
             'frames_unpaired': self.frames_unpaired,
+            'pixels': self.pixels.px_shares(),
             'objects': [{'object_id': o.object_id, 'epc': o.epc, 'samples': o.samples,
                          **_prf_json(o.mask, o.boundary), 'recall_at_75': o.recall_at,
                          'tracks': list(o.tracks), 'registered': o.registered,
@@ -396,16 +460,6 @@ def _mean_prf(scores: Sequence[PRF]) -> PRF:
     return PRF(*(float(v) for v in a.mean(axis=0)))
 
 
-def _add_counts(counts: dict[int, dict[int, int]], tracks: NDArray[np.uint16],
-                gt: NDArray[np.uint8]) -> None:
-    on = tracks > 0
-    pairs = tracks[on].astype(np.int64) * 256 + gt[on].astype(np.int64)
-    keys, n = np.unique(pairs, return_counts=True)
-    for key, count in zip(keys.tolist(), n.tolist(), strict=True):
-        per = counts.setdefault(key // 256, {})
-        per[key % 256] = per.get(key % 256, 0) + count
-
-
 def _check_shape(labels: NDArray[Any], gt: NDArray[Any], where: str) -> None:
     if labels.shape != gt.shape:
         msg = (f'{where}: mask has shape {labels.shape} but the ground truth has {gt.shape}; '
@@ -417,7 +471,7 @@ def _check_shape(labels: NDArray[Any], gt: NDArray[Any], where: str) -> None:
 class _Accumulator:
     mask: dict[int, list[PRF]] = field(default_factory=dict)
     boundary: dict[int, list[PRF]] = field(default_factory=dict)
-    counts: dict[int, dict[int, int]] = field(default_factory=dict)
+    fates: dict[tuple[int, bool, int, int], int] = field(default_factory=dict)
     frames: int = 0
     unpaired: int = 0
 
@@ -457,8 +511,57 @@ def _accumulate(output: AnnotationOutput, truth: GroundTruth, config: Evaluation
         tracks = output.tracks(image)
         if tracks is None:
             tracks = _tracks_from_labels(labels, track_of_label)
-        _add_counts(acc.counts, tracks, gt)
+        _add_fates(acc.fates, labels, tracks, gt, config.min_gt_pixels)
     return acc
+
+
+def _add_fates(fates: dict[tuple[int, bool, int, int], int], labels: NDArray[np.uint16],
+               tracks: NDArray[np.uint16], gt: NDArray[np.uint8], min_gt_pixels: int) -> None:
+    """Pixel counts of one frame by (object, scored in this frame, label, track), over the
+    pixels on an object, labelled or on a track (what the tracks' owners and Table III are
+    read from)."""
+    scored = np.bincount(gt.reshape(-1), minlength=256) >= min_gt_pixels
+    at = np.flatnonzero(((gt > 0) | (labels > 0) | (tracks > 0)).reshape(-1))
+    g = gt.reshape(-1)[at].astype(np.int64)
+    key = (g << 32) | (labels.reshape(-1)[at].astype(np.int64) << 16) \
+        | tracks.reshape(-1)[at].astype(np.int64)
+    keys, n = np.unique(key, return_counts=True)
+    for k, count in zip(keys.tolist(), n.tolist(), strict=True):
+        obj = k >> 32
+        triple = (obj, bool(scored[obj]), (k >> 16) & 0xFFFF, k & 0xFFFF)
+        fates[triple] = fates.get(triple, 0) + count
+
+
+def _track_counts(fates: Mapping[tuple[int, bool, int, int], int],
+                  ) -> dict[int, dict[int, int]]:
+    """Track -> (object -> pixels of the track on it, background 0 included), from the
+    pixel counts of :func:`_add_fates`."""
+    counts: dict[int, dict[int, int]] = {}
+    for (obj, _scored, _label, track), n in fates.items():
+        if track:
+            per = counts.setdefault(track, {})
+            per[obj] = per.get(obj, 0) + n
+    return counts
+
+
+def _pixel_fates(fates: Mapping[tuple[int, bool, int, int], int],
+                 object_of_label: Mapping[int, int], tagged: Iterable[int],
+                 owner: Mapping[int, int | None]) -> PixelFates:
+    """Classify the pixel counts of :func:`_add_fates` (module docs, Table III)."""
+    tagged_ids = set(tagged)
+    out = dict.fromkeys((*PIXEL_FATES, *PIXEL_SPILLS), 0)
+    for (obj, scored, label, track), n in fates.items():
+        if label and object_of_label.get(label) != obj:
+            out['spill_background' if obj == 0 else 'spill_objects'] += n
+        if not scored or obj not in tagged_ids:
+            continue
+        if label and object_of_label.get(label) == obj:
+            out['right'] += n
+        elif label:
+            out['wrong_tag' if owner.get(track) == obj else 'other_object'] += n
+        else:
+            out['untagged_track' if track else 'no_track'] += n
+    return PixelFates(**out)
 
 
 def _tracks_from_labels(labels: NDArray[np.uint16], track_of_label: Mapping[int, int | None],
@@ -510,11 +613,14 @@ def evaluate_scene(output: str | Path | AnnotationOutput, truth: GroundTruth, *,
         msg = (f'{out.path}: none of its {len(out.images)} frames has the stamp of a '
                'ground-truth frame; pair it with the recording it was annotated from')
         raise GroundTruthError(msg)
-    owner = majority_owner(acc.counts, background=0, min_purity=config.min_purity)
+    owner = majority_owner(_track_counts(acc.fates), background=0,
+                           min_purity=config.min_purity)
     tagged = {o.id for o in truth.objects if o.epc is not None}
     epc_object = {o.epc: o.id for o in truth.objects if o.epc is not None}
     samples_m = [m for ms in acc.mask.values() for m in ms]
     samples_b = [b for bs in acc.boundary.values() for b in bs]
+    object_of_label = {lab: epc_object[e] for lab, e in out.epc_of_label.items()
+                       if e in epc_object}
     bag_path = Path(bag) if bag is not None else (out.bag or out.path)
     return SceneScore(
         name=bag_path.name, output=out.path, bag=bag_path, clutter=truth.clutter,
@@ -525,7 +631,8 @@ def evaluate_scene(output: str | Path | AnnotationOutput, truth: GroundTruth, *,
         mask=_mean_prf(samples_m), boundary=_mean_prf(samples_b),
         recall_at=recall_at([m.f for m in samples_m], config.recall_threshold),
         samples=len(samples_m), frames=acc.frames, frames_unpaired=acc.unpaired,
-        objects=_object_scores(acc, out, truth, owner, config))
+        objects=_object_scores(acc, out, truth, owner, config),
+        pixels=_pixel_fates(acc.fates, object_of_label, tagged, owner))
 
 
 # --- aggregation and tables ------------------------------------------------------------------
@@ -550,6 +657,7 @@ def _level_values(scenes: Sequence[SceneScore]) -> dict[str, float]:
         'boundary_p': _nanmean(s.boundary.precision for s in scenes),
         'boundary_r': _nanmean(s.boundary.recall for s in scenes),
         'recall_at_75': _nanmean(s.recall_at for s in scenes),
+        **sum((s.pixels for s in scenes), PixelFates()).px_shares(),
     }
 
 
@@ -605,6 +713,47 @@ def format_table_ii(levels: Sequence[LevelScore]) -> str:
                              f'{v[3]:>7}{v[4]:>6}{v[5]:>6}  |{v[6]:>7}')
         lines.append('')
     return '\n'.join(lines)
+
+
+_FATE_TITLES = {'right': 'right', 'wrong_tag': 'wrong tag', 'other_object': 'other obj',
+                'untagged_track': 'untagged', 'no_track': 'no track',
+                'spill_background': 'on bg', 'spill_objects': 'on objs'}
+
+
+def format_table_iii(levels: Sequence[LevelScore]) -> str:
+    """Where the tagged objects' pixels went (module docs), per matcher and level."""
+    keys = (*PIXEL_FATES, *PIXEL_SPILLS)
+    head = f'{"condition":<20}' + ''.join(f'{_FATE_TITLES[k]:>10}' for k in keys[:5]) + '  |' \
+        + ''.join(f'{_FATE_TITLES[k]:>8}' for k in keys[5:])
+    lines = []
+    for matcher in sorted({lv.matcher for lv in levels}):
+        lines.append(f'Table III: where the pixels of the tagged objects went (matcher '
+                     f'{matcher or "?"}), shares of them; spill: labelled pixels off their object')
+        lines.append(head)
+        for lv in (lv for lv in levels if lv.matcher == matcher):
+            v = [_fmt(lv.values.get(f'px_{k}', math.nan)) for k in keys]
+            lines.append(f'{lv.clutter:<20}' + ''.join(f'{x:>10}' for x in v[:5]) + '  |'
+                         + ''.join(f'{x:>8}' for x in v[5:]))
+        lines.append('')
+    return '\n'.join(lines)
+
+
+def pixel_rows(scenes: Sequence[SceneScore], *, per_scene: bool = True,
+               ) -> list[tuple[str, dict[str, float]]]:
+    """(label, ``px_*`` shares) rows of Table III for
+    :func:`rf_annotate_core.report.write_pixel_figure`: per matcher, each scene (with
+    ``per_scene``) and then each level."""
+    rows: list[tuple[str, dict[str, float]]] = []
+    levels = aggregate(scenes)
+    for matcher in sorted({s.matcher for s in scenes}):
+        tag = f' ({matcher})' if len({s.matcher for s in scenes}) > 1 else ''
+        if per_scene:
+            rows += [(f'{s.name}{tag}', s.pixels.px_shares())
+                     for s in scenes if s.matcher == matcher]
+        rows += [(f'{lv.clutter} (all){tag}', {k: v for k, v in lv.values.items()
+                                                if k.startswith('px_')})
+                 for lv in levels if lv.matcher == matcher]
+    return rows
 
 
 def format_scenes(scenes: Sequence[SceneScore]) -> str:

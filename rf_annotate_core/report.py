@@ -9,7 +9,8 @@ with matplotlib's Agg canvas only (no pyplot, no window).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -197,11 +198,74 @@ def write_scene_report(path_png: str | Path, *, frame_stamps_ns: ArrayLike,
     _heat_map(fig, fig.add_subplot(grid[:, 1]), r, norm, chosen,
               [f'track {t}' for t in track_ids], [short_epc(e) for e in epcs])
     fig.suptitle(title or 'RF-Annotate matching report', fontsize=11)
-    out = Path(path_png)
+    return _save(fig, Path(path_png), 'Report')
+
+
+def _save(fig: Any, out: Path, what: str) -> Path:
+    """Write ``fig`` to ``out`` (parents created) as PNG; OutputError naming ``what``."""
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=DPI)
     except OSError as err:
-        msg = f'Report {out} cannot be written ({err.strerror})'
+        msg = f'{what} {out} cannot be written ({err.strerror})'
         raise OutputError(msg) from err
     return out
+
+
+FATE_COLOURS = {'right': '#3a9b3a', 'wrong_tag': '#d62728', 'other_object': '#ff7f0e',
+                'untagged_track': '#7fb3d5', 'no_track': '#b0b0b0'}
+"""Bar colour of each pixel fate (``rf_annotate_core.evaluation.PIXEL_FATES``)."""
+
+_FATE_NAMES = {'right': 'own EPC', 'wrong_tag': 'another EPC on own track (matching)',
+               'other_object': "another object's EPC (joined)",
+               'untagged_track': 'unlabelled, on an untagged track',
+               'no_track': 'unlabelled, on no track (segmentation, registration)'}
+
+
+def write_pixel_figure(path_png: str | Path, rows: Sequence[tuple[str, Mapping[str, float]]],
+                       title: str = '') -> Path:
+    """Draw where the tagged objects' pixels went: one stacked bar per row (150 dpi).
+
+    Args:
+        path_png: Where to write (parent directories are created).
+        rows: (label, shares) from top to bottom; shares hold ``px_<fate>`` for each fate of
+            :data:`FATE_COLOURS` and ``px_spill_background`` / ``px_spill_objects`` (NaN or
+            missing: an empty bar).
+        title: Optional heading.
+
+    Returns:
+        The written path.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    if not rows:
+        msg = 'write_pixel_figure: no rows to draw'
+        raise ConfigError(msg)
+    height = 1.35 + 0.32 * len(rows)
+    fig = Figure(figsize=(9.0, height), dpi=DPI)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.3, 0.5 / height, 0.58, 1.0 - 1.25 / height))
+    y = np.arange(len(rows))[::-1].astype(np.float64)
+    widths = np.array([[_share(shares, fate) for fate in FATE_COLOURS] for _l, shares in rows])
+    lefts = np.cumsum(widths, axis=1) - widths
+    for f, (fate, colour) in enumerate(FATE_COLOURS.items()):
+        ax.barh(y, widths[:, f], left=lefts[:, f], color=colour, height=0.7,
+                label=_FATE_NAMES[fate])
+    for k, (_label, shares) in enumerate(rows):
+        spill = _share(shares, 'spill_background') + _share(shares, 'spill_objects')
+        ax.text(1.02, y[k], f'{spill:.2f}', va='center', fontsize=7)
+    ax.text(1.02, y[0] + 0.75, 'spill', fontsize=7)
+    ax.set_yticks(y, [label for label, _shares in rows], fontsize=7)
+    ax.set_xlim(0.0, 1.0)
+    ax.set_xlabel("share of the tagged objects' pixels; spill: labelled pixels off their "
+                  'object, as a share of the same', fontsize=7)
+    ax.tick_params(axis='x', labelsize=7)
+    ax.legend(loc='lower center', bbox_to_anchor=(0.4, 1.0), ncol=3, fontsize=6, frameon=False)
+    fig.suptitle(title or 'Where the pixels of the tagged objects went', fontsize=9, y=0.995)
+    return _save(fig, Path(path_png), 'Figure')
+
+
+def _share(shares: Mapping[str, float], fate: str) -> float:
+    value = float(shares.get(f'px_{fate}', float('nan')))
+    return 0.0 if math.isnan(value) else value

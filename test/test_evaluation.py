@@ -11,15 +11,19 @@ import pytest
 from PIL import Image
 
 from rf_annotate_core.cli import main
-from rf_annotate_core.errors import GroundTruthError, OutputError
+from rf_annotate_core.errors import ConfigError, GroundTruthError, OutputError
 from rf_annotate_core.evaluation import (
     EvaluationConfig,
+    PixelFates,
+    _pixel_fates,
     aggregate,
     evaluate_scene,
     find_ground_truth,
     format_table_i,
     format_table_ii,
+    format_table_iii,
     load_output,
+    pixel_rows,
 )
 from rf_annotate_core.ground_truth import (
     GroundTruth,
@@ -173,6 +177,39 @@ def test_without_track_masks_instance_recall_is_unknown_but_precision_is_scored(
     assert score.matching_precision == pytest.approx(1 / 3)
 
 
+def test_the_pixels_of_the_hand_made_scene_are_counted_where_they_went(scene):
+    """Object 1 (225 px, seen in frames 0-1): 150 + 225 px labelled A1, 75 px unlabelled on
+    its track; object 2 (225 px, frames 0-2) unlabelled on tracks 2 and 4; A1 spills 75 px on
+    the background in frame 0, B2 100 px on object 3 and DD 25 px on the background in each
+    frame."""
+    out, bag = scene
+    score = evaluate_scene(out, find_ground_truth(bag), config=EXACT)
+    assert score.pixels == PixelFates(right=375, untagged_track=750, spill_background=150,
+                                      spill_objects=300)
+    assert score.pixels.object_pixels == 1125
+    assert score.pixels.shares()['right'] == pytest.approx(1 / 3)
+    shutil.rmtree(out / 'track_masks')  # every unlabelled pixel is then on no track
+    score = evaluate_scene(out, find_ground_truth(bag), config=EXACT)
+    assert score.pixels == PixelFates(right=375, no_track=750, spill_background=150,
+                                      spill_objects=300)
+
+
+def test_another_tag_is_a_wrong_tag_on_the_objects_own_track_and_another_object_elsewhere():
+    # (object, scored, label, track) -> pixels; label 1 is object 1's EPC, 2 object 2's;
+    # track 1 belongs to object 1, track 2 to object 2, track 5 to none
+    fates = {(1, True, 1, 1): 50, (1, True, 2, 1): 20, (1, True, 2, 2): 7, (1, True, 2, 5): 3,
+             (1, True, 0, 9): 4, (1, True, 0, 0): 6, (1, False, 1, 1): 1000,
+             (2, True, 1, 1): 11, (0, True, 2, 2): 13, (3, True, 1, 1): 17, (0, True, 0, 0): 99}
+    got = _pixel_fates(fates, {1: 1, 2: 2}, tagged=[1, 2], owner={1: 1, 2: 2, 5: None})
+    assert got == PixelFates(right=50, wrong_tag=20, other_object=10 + 11, untagged_track=4,
+                             no_track=6, spill_background=13, spill_objects=11 + 17 + 30)
+    # pixels of an object not scored in a frame (its 1000) count only where they spill
+    assert got.object_pixels == 50 + 20 + 21 + 4 + 6
+    assert sum(got.shares()[k] for k in ('right', 'wrong_tag', 'other_object', 'untagged_track',
+                                         'no_track')) == pytest.approx(1.0)
+    assert math.isnan(PixelFates().shares()['right'])
+
+
 def test_a_missing_mask_png_is_rebuilt_from_the_coco_rle(scene):
     out, bag = scene
     truth = find_ground_truth(bag)
@@ -223,6 +260,12 @@ def test_levels_pool_scene_counts_and_tables_show_the_paper_beside(tmp_path):
     assert levels[0].values['mask_f'] == pytest.approx(1 / 3)
     assert levels[1].paper['matching_precision'] == 0.88
     assert levels[2].paper['mask_f'] == 0.84
+    assert levels[0].values['px_right'] == pytest.approx(1 / 3)  # 375 of 1125 in each scene
+    assert levels[0].values['px_spill_objects'] == pytest.approx(300 / 1125)
+    table_iii = format_table_iii(levels)
+    assert 'Table III' in table_iii
+    assert 'wrong tag' in table_iii
+    assert '  0.33      0.00      0.00      0.67      0.00  |    0.13    0.27' in table_iii
     table_i, table_ii = format_table_i(levels), format_table_ii(levels)
     assert 'Instance recall' in table_i
     assert ' 0.50 / 0.96' in table_i
@@ -237,7 +280,10 @@ def test_evaluate_command_prints_tables_and_writes_json(scene, tmp_path, capsys)
     printed = capsys.readouterr().out
     assert 'Table I' in printed
     assert 'Table II' in printed
+    assert 'Table III' in printed
     data = json.loads(report.read_text())
+    assert data['scenes'][0]['pixels']['px_untagged_track'] == pytest.approx(2 / 3)
+    assert data['levels'][0]['px_right'] == pytest.approx(1 / 3)
     assert data['scenes'][0]['matching_precision'] == pytest.approx(1 / 3)
     assert data['levels'][0]['paper']['instance_recall'] == 0.96
     assert data['scenes'][0]['objects'][1]['registered'] is False
@@ -257,3 +303,46 @@ def test_evaluate_command_asks_for_bag_when_the_output_records_none(scene, capsy
     assert main(['evaluate', str(out)]) == 2
     assert 'records no "bag"; pass --bag BAG' in capsys.readouterr().err
     assert main(['evaluate', str(out), '--bag', str(bag)]) == 0
+
+
+def test_the_pixel_figure_draws_each_share_as_its_length_of_bar(tmp_path):
+    from rf_annotate_core.evaluation import PIXEL_FATES
+    from rf_annotate_core.report import FATE_COLOURS, write_pixel_figure
+
+    assert tuple(FATE_COLOURS) == PIXEL_FATES  # one colour per fate, in the table's order
+
+    shares = {'px_right': 0.5, 'px_wrong_tag': 0.25, 'px_no_track': 0.25,
+              'px_spill_objects': 0.1}
+    path = write_pixel_figure(tmp_path / 'sub' / 'pixels.png', [('a scene', shares)])
+    with Image.open(path) as img:
+        rgb = np.asarray(img.convert('RGB')).astype(int)
+        assert round(img.info['dpi'][0]) == 150
+    runs = {}
+    for fate in ('right', 'wrong_tag', 'no_track'):
+        want = np.array([int(FATE_COLOURS[fate][i:i + 2], 16) for i in (1, 3, 5)])
+        hit = np.all(np.abs(rgb - want) <= 2, axis=2)
+        row = int(np.argmax(hit.sum(axis=1)))  # the bar's row
+        runs[fate] = int(hit[row].sum())
+    total = sum(runs.values())
+    assert runs['right'] / total == pytest.approx(0.5, abs=0.02)
+    assert runs['wrong_tag'] / total == pytest.approx(0.25, abs=0.02)
+    assert runs['no_track'] / total == pytest.approx(0.25, abs=0.02)
+    with pytest.raises(ConfigError, match='no rows'):
+        write_pixel_figure(tmp_path / 'none.png', [])
+    (tmp_path / 'file').write_text('')
+    with pytest.raises(OutputError, match='cannot be written'):
+        write_pixel_figure(tmp_path / 'file' / 'pixels.png', [('a scene', shares)])
+
+
+def test_evaluate_command_draws_the_pixel_figure_with_a_bar_per_scene_and_level(scene, tmp_path,
+                                                                                capsys):
+    out, bag = scene
+    figure = tmp_path / 'pixels.png'
+    assert main(['evaluate', str(out), '--figure', str(figure)]) == 0
+    assert f'figure written to {figure}' in capsys.readouterr().out
+    assert figure.stat().st_size > 0
+    score = evaluate_scene(out, find_ground_truth(bag), config=EXACT)
+    rows = pixel_rows([score])
+    assert [label for label, _ in rows] == [score.name, 'free (all)']
+    assert rows[0][1]['px_right'] == pytest.approx(1 / 3)
+    assert rows[1][1]['px_untagged_track'] == pytest.approx(2 / 3)

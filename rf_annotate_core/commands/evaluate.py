@@ -9,7 +9,7 @@ from pathlib import Path
 from rf_annotate_core.errors import ConfigError, OutputError
 
 HELP = ("score annotation outputs against the simulator's ground truth "
-        "(the paper's Tables I and II)")
+        "(the paper's Tables I and II, and where the objects' pixels went)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--boundary-tolerance', type=float, default=None, metavar='PX',
                         help='boundary match distance (px); default 0.008 of the diagonal')
     parser.add_argument('--per-scene', action='store_true', help='also print one line per scene')
+    parser.add_argument('--figure', type=Path, default=None, metavar='PNG',
+                        help="draw Table III (where the tagged objects' pixels went) as bars, "
+                             'one per scene and one per level')
 
 
 def _bags(args: argparse.Namespace, recorded: list[Path | None]) -> list[Path]:
@@ -47,7 +50,7 @@ def _bags(args: argparse.Namespace, recorded: list[Path | None]) -> list[Path]:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Score each output, print Tables I and II beside the paper's numbers."""
+    """Score each output, print Tables I and II beside the paper's numbers, and Table III."""
     from rf_annotate_core import evaluation as ev
 
     config = ev.EvaluationConfig(min_gt_pixels=args.min_gt_pixels,
@@ -64,6 +67,11 @@ def run(args: argparse.Namespace) -> int:
         print()
     print(ev.format_table_i(levels))
     print(ev.format_table_ii(levels))
+    print(ev.format_table_iii(levels))
+    if args.figure is not None:
+        from rf_annotate_core.report import write_pixel_figure
+
+        print(f'figure written to {write_pixel_figure(args.figure, ev.pixel_rows(scenes))}')
     if args.json is not None:
         try:
             args.json.parent.mkdir(parents=True, exist_ok=True)
