@@ -723,22 +723,32 @@ def test_holes_are_filled_once_an_outline_is_closed_over_its_gaps():
     assert (_fill_holes(labels, close_px=2)[floor] == 0).all()  # over twice as wide
 
 
-def _between_by_hand(labels: np.ndarray, holes: np.ndarray, span: int) -> np.ndarray:
+def _between_by_hand(labels: np.ndarray, holes: np.ndarray, span: int,
+                     on_line: tuple[np.ndarray, float] | None = None) -> np.ndarray:
     """The rule of ``_fill_between`` pixel by pixel: along the column, else along the row,
-    the nearest labelled pixels on both sides carry one label and are within ``span``."""
+    the nearest labelled pixels on both sides carry one label and are within ``span`` (and,
+    with ``on_line``, have depth, the pixel's own within the tolerance of their line)."""
     out = labels.copy()
     h, w = labels.shape
+    z = np.zeros(labels.shape) if on_line is None else on_line[0]
     for r in range(h):
         for c in range(w):
             if labels[r, c] or not holes[r, c]:
                 continue
-            for line, at in ((labels[:, c], r), (labels[r, :], c)):
+            for line, depth, at in ((labels[:, c], z[:, c], r), (labels[r, :], z[r, :], c)):
                 before = [i for i in range(at) if line[i]]
                 after = [i for i in range(at + 1, line.size) if line[i]]
-                if (before and after and line[before[-1]] == line[after[0]]
+                if not (before and after and line[before[-1]] == line[after[0]]
                         and at - before[-1] <= span and after[0] - at <= span):
-                    out[r, c] = line[before[-1]]
-                    break
+                    continue
+                b, a = before[-1], after[0]
+                if on_line is not None:
+                    between = depth[b] + (depth[a] - depth[b]) * (at - b) / (a - b)
+                    if not (depth[b] > 0 and depth[a] > 0
+                            and abs(depth[at] - between) <= on_line[1]):
+                        continue
+                out[r, c] = line[b]
+                break
     return out
 
 
@@ -769,6 +779,43 @@ def test_pixels_without_depth_between_pixels_of_one_object_become_its():
         span = int(rng.integers(1, 6))
         assert np.array_equal(_fill_between(labels, holes, span),
                               _between_by_hand(labels, holes, span))
+        z = (0.6 + 0.002 * np.arange(18)[None, :] + rng.normal(0.0, 0.004, labels.shape))
+        z = np.where(rng.random(labels.shape) < 0.1, 0.0, z).astype(np.float32)
+        assert np.array_equal(_fill_between(labels, holes, span, (z, 0.005)),
+                              _between_by_hand(labels, holes, span, (z, 0.005)))
+
+
+def test_print_on_a_face_between_pixels_of_one_object_becomes_its_not_the_table_behind():
+    from rf_annotate_core.segmentation.surface import _fill_between
+
+    labels = np.zeros((11, 16), dtype=np.int32)
+    labels[[2, 5, 8], 2:14] = 1  # three rows of one object on a face leaning away
+    z = (0.6 + 0.01 * np.arange(16)[None, :] + np.zeros((11, 1))).astype(np.float32)
+    labels[[2, 5, 8], 5:9] = 0  # a gap in each row, with depth
+    z[5, 5:9] += 0.05  # row 5: the table seen through a handle, 5 cm behind
+    z[8, 4] = z[8, 9] = 0.0  # row 8: the pixels either side have no depth
+    holes = np.ones(labels.shape, dtype=bool)
+    out = _fill_between(labels, holes, 6, (z, 0.01))
+    assert (out[2, 5:9] == 1).all()  # print on the face
+    assert (out[5, 5:9] == 0).all()
+    assert (out[8, 5:9] == 0).all()
+    assert (_fill_between(labels, holes, 2, (z, 0.01))[2, 5:9] == 0).all()  # 4 px wide
+    z[2, 6] += 0.02  # a pixel 2 cm off the face
+    assert list(_fill_between(labels, holes, 6, (z, 0.01))[2, 5:9]) == [1, 0, 1, 1]
+
+
+@pytest.mark.parametrize('seed', [4, 6])
+def test_the_print_on_a_printed_box_is_labelled_as_the_box(segmenter, seed):
+    # the letters and thin bands whose colour regrowing does not take, between pixels of the
+    # box on its faces: covered 0.898 -> 0.919 and 0.889 -> 0.906 of the box from 20 degrees
+    # (measured), more from 140 degrees too, and no pixel off the box more
+    box = _object(1, 'cuboid', (0.2, 0.14, 0.16), (0.0, 0.0), seed=seed)
+    without = make_segmenter('surface', print_span_px=0)
+    for k, (frame, ids) in enumerate(_views([box], [20, 140])):
+        on, off = segmenter.segment(frame), without.segment(frame)
+        cover_on, cover_off = _cover(on, ids, 1)[1:].max(), _cover(off, ids, 1)[1:].max()
+        assert cover_on >= cover_off + (0.01 if k == 0 else 0.0), (cover_on, cover_off)
+        assert ((on > 0) & (ids != 1)).sum() <= ((off > 0) & (ids != 1)).sum()
 
 
 def test_patches_across_a_hole_are_paired_only_on_one_plane_and_in_one_colour():

@@ -32,7 +32,8 @@ patches do (LCCP, Stein et al. 2014), on a depth image of up to ``max_rows`` row
    band above the plane are grown back; what is then still small and low (a drifting patch
    of the support, the bevel of its edge) is dropped; last, a pixel
    without depth that lies between two pixels of one object along its row or its column is
-   that object's (a glossy or dark face that the depth camera sees only in blobs).
+   that object's (a glossy or dark face that the depth camera sees only in blobs), and so is
+   one with depth on the line between theirs (print on one face).
 
 ``docs/segmentation.md`` has the measurements and what was tried.
 """
@@ -191,6 +192,13 @@ class SurfaceConfig:
             lie at most this far (px at 480 rows) is that object's: the holes a glossy or
             dark face leaves in the depth, which growing from the edges does not reach; 0
             turns it off.
+        print_span_px: The same for an unlabelled pixel with depth above the support, up to
+            this far (px at 480 rows), when the depth of both labelled pixels is known and its
+            own lies within ``print_depth_m`` of the line between theirs: print (letters, thin
+            bands) on one face whose colour growing from the edges did not take and that the
+            outline does not enclose; the table seen between two parts of one object lies
+            behind that line; 0 turns it off.
+        print_depth_m: See ``print_span_px`` (m).
         seed: Seed of the RANSAC sampling (deterministic per frame).
         max_rows: Frames with more rows are segmented at an integer fraction of their
             resolution (k = ceil(rows / max_rows)) and the labels scaled back up along the
@@ -264,6 +272,8 @@ class SurfaceConfig:
     regrow_depth_m: float = 0.03
     hole_close_px: int = 8
     hole_span_px: int = 32
+    print_span_px: int = 12
+    print_depth_m: float = 0.01
     seed: int = 0
     max_rows: int = 240
     decimate_fill_m: float = 0.0
@@ -277,7 +287,7 @@ class SurfaceConfig:
         check_config(self)
         for name in ('decimate_fill_m', 'appendage_max_m', 'scrap_share', 'scrap_bridge_px',
                      'hole_angle_deg', 'hole_offset_m', 'hole_colour', 'hole_span_px',
-                     'hole_close_px'):
+                     'hole_close_px', 'print_span_px', 'print_depth_m'):
             if getattr(self, name) < 0:
                 msg = f'SurfaceConfig.{name} must be >= 0, got {getattr(self, name)}'
                 raise ConfigError(msg)
@@ -300,7 +310,8 @@ def _scaled(config: SurfaceConfig, height: int) -> SurfaceConfig:
     return scaled_pixels(config, height, {'normal_window_px': 2, 'normal_step_px': 1,
                                           'crease_step_px': 1, 'regrow_radius_px': 1,
                                           'neck_px': 1, 'inside_reach_px': 1,
-                                          'hole_span_px': 0, 'hole_close_px': 0},
+                                          'hole_span_px': 0, 'hole_close_px': 0,
+                                          'print_span_px': 0},
                          proportional=('min_thickness_px',))
 
 
@@ -470,6 +481,9 @@ def _segment_scene(s: _Scene, cfg: SurfaceConfig, min_patch: int, min_area: int,
                                max_scrap))
     if cfg.hole_span_px > 0:
         out = _fill_between(out, ~s.valid, cfg.hole_span_px)
+    if cfg.print_span_px > 0:  # on one face: depth on the line between the two ends
+        out = _fill_between(out, s.valid & s.above, cfg.print_span_px,
+                            (s.z, cfg.print_depth_m))
     if trace is not None:
         trace.update(scene=s, pts=pts, normals=normals, cut=cut, patches=patches,
                      kept=objects, objects=out)
@@ -718,11 +732,14 @@ def _grown(box: tuple[slice, slice], r: int) -> tuple[slice, slice]:
             slice(max(box[1].start - r, 0), box[1].stop + r))
 
 
-def _fill_between(labels: LabelImage, holes: NDArray[np.bool_], span: int) -> LabelImage:
+def _fill_between(labels: LabelImage, holes: NDArray[np.bool_], span: int,
+                  on_line: tuple[NDArray[np.float32], float] | None = None) -> LabelImage:
     """Give each unlabelled ``holes`` pixel the object it lies between: the nearest labelled
     pixels before and after it along its column, or else along its row, carry one label
     and are each at most ``span`` pixels away. A hole beside an object (its depth shadow, the
-    room beyond it) or between two objects stays unlabelled."""
+    room beyond it) or between two objects stays unlabelled. With ``on_line`` = (depth,
+    tolerance), the two pixels must have depth and the pixel's own must lie within the
+    tolerance of the straight line between theirs (one face between them)."""
     box = bounding_box(labels > 0, pad=0)
     if box is None:
         return labels
@@ -730,13 +747,17 @@ def _fill_between(labels: LabelImage, holes: NDArray[np.bool_], span: int) -> La
     if not todo.any():
         return labels
     lab = np.ascontiguousarray(labels[box])
+    z, tolerance = (None, 0.0) if on_line is None else (
+        np.ascontiguousarray(on_line[0][box]), on_line[1])
     filled = lab.copy()
     for axis in (0, 1):  # along the columns first, then along the rows
         along = np.ascontiguousarray(lab.T) if axis == 0 else lab
         at = np.flatnonzero(todo.T if axis == 0 else todo)
         if at.size == 0:
             break
-        got = _between_along(along, at, span)
+        line = None if z is None else (np.ascontiguousarray(z.T) if axis == 0 else z,
+                                       tolerance)
+        got = _between_along(along, at, span, line)
         at, got = at[got > 0], got[got > 0]
         if axis == 0:  # flat indices of the transposed image back to the image's
             at = (at % lab.shape[0]) * lab.shape[1] + at // lab.shape[0]
@@ -747,10 +768,13 @@ def _fill_between(labels: LabelImage, holes: NDArray[np.bool_], span: int) -> La
     return out
 
 
-def _between_along(lab: LabelImage, at: NDArray[np.intp], span: int) -> LabelImage:
+def _between_along(lab: LabelImage, at: NDArray[np.intp], span: int,
+                   on_line: tuple[NDArray[np.float32], float] | None = None) -> LabelImage:
     """(len(at),) for the unlabelled pixels at flat indices ``at`` of ``lab`` (C order): the
     label of the nearest labelled pixels before and after each along its row where both
-    carry it and lie at most ``span`` away, else 0."""
+    carry it and lie at most ``span`` away (with ``on_line`` = (depth, tolerance), where also
+    both have depth and the pixel's lies within the tolerance of the line between theirs),
+    else 0."""
     n = lab.shape[1]
     idx = np.arange(n, dtype=np.int32)
     has = lab > 0
@@ -761,8 +785,15 @@ def _between_along(lab: LabelImage, at: NDArray[np.intp], span: int) -> LabelIma
     ok = (before >= 0) & (after < n) & (col - before <= span) & (after - col <= span)
     flat = lab.reshape(-1)
     start = at - col
-    lb = flat[start + np.maximum(before, 0)]
-    return np.where(ok & (lb == flat[start + np.minimum(after, n - 1)]), lb, 0)
+    first, last = start + np.maximum(before, 0), start + np.minimum(after, n - 1)
+    lb = flat[first]
+    ok &= lb == flat[last]
+    if on_line is not None:
+        z, tolerance = on_line[0].reshape(-1), on_line[1]
+        z0, z1 = z[first], z[last]
+        t = (col - before) / np.maximum(after - before, 1)
+        ok &= (z0 > 0) & (z1 > 0) & (np.abs(z[at] - (z0 + (z1 - z0) * t)) <= tolerance)
+    return np.where(ok, lb, 0)
 
 
 def _patches(core: NDArray[np.bool_], min_patch: int, neck_px: int) -> LabelImage:
