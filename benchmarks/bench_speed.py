@@ -600,7 +600,8 @@ def print_matchers(scene: Scene, runs: dict[str, Run | str]) -> dict[str, Any]:
     """Matching's share of the processing of one recording, per matcher."""
     print(f'\n=== matching share per matcher on {scene.name} (one core each, target < '
           f'{100 * MATCHING_TARGET:.0f} %)', flush=True)
-    rows, report = [], {}
+    rows: list[list[str]] = []
+    report: dict[str, Any] = {}
     for name, run in runs.items():
         if not isinstance(run, Run):
             rows.append([name, '-', '-', '-', run])

@@ -143,6 +143,13 @@ class CoherenceConfig:
             hold a track against a tag read hundreds of times that fits it a little worse;
             0 gives every tag the full score.
         min_informative_reads: Fewest reads in counted stretches for a tag to be matched.
+        max_loss_per_read: A tag may take a track only where its log-likelihood ratio there is
+            at least ``-max_loss_per_read`` times its counted reads, or ``-loss_slack``: a fit
+            that much worse a read than the tag's free position says the tag is elsewhere,
+            however few its reads (a distractor 35 cm from a track lost 47 units over 221
+            reads there, above the -60 of "on no track"); 0 turns it off.
+        loss_slack: A loss up to this (log-likelihood units) is never too much a read: a tag
+            read a few dozen times loses a few units on its own track by chance.
         hidden_face_sigma_m: A tag whose free position p* is known to within this (the
             largest standard deviation, from the Fisher information and ``temperature``, m),
             lies inside a track's vertical prism (the convex hull of the cloud's footprint on
@@ -200,6 +207,8 @@ class CoherenceConfig:
     distractor_llr: float = 60.0
     distractor_reads: float = 150.0
     min_informative_reads: float = 20.0
+    max_loss_per_read: float = 0.08
+    loss_slack: float = 10.0
     hidden_face_sigma_m: float = 0.025
     hidden_face_margin_m: float = 0.01
     hidden_face_gap_m: float = 0.015
@@ -226,8 +235,10 @@ class CoherenceConfig:
                    f'temperature > 0, got {self.surface_tolerance_m}, {self.distractor_llr}, '
                    f'{self.temperature}')
             raise ConfigError(msg)
-        if self.distractor_reads < 0:
-            msg = f'CoherenceConfig.distractor_reads must be >= 0, got {self.distractor_reads}'
+        if min(self.distractor_reads, self.max_loss_per_read, self.loss_slack) < 0:
+            msg = (f'CoherenceConfig needs distractor_reads, max_loss_per_read and loss_slack '
+                   f'>= 0, got {self.distractor_reads}, {self.max_loss_per_read} and '
+                   f'{self.loss_slack}')
             raise ConfigError(msg)
         if min(self.hidden_face_sigma_m, self.hidden_face_margin_m, self.hidden_face_gap_m) < 0:
             msg = (f'CoherenceConfig needs hidden_face_sigma_m, hidden_face_margin_m and '
@@ -1217,7 +1228,9 @@ class CoherentMatcher:
         s = self.scores(inputs)
         k, m = s.llr.shape
         usable = s.n_reads >= cfg.min_informative_reads
-        allowed = np.isfinite(s.llr) & usable[None, :]
+        scored = np.isfinite(s.llr) & usable[None, :]
+        bound = np.maximum(cfg.max_loss_per_read * s.n_reads, cfg.loss_slack)
+        allowed = scored & (s.llr >= -bound[None, :]) if cfg.max_loss_per_read > 0 else scored
         llr = np.where(allowed, s.llr, 0.0)
         none = none_scores(s.n_reads, cfg)
         chosen, total = assign_with_none(llr, allowed, none) if k and m else ([], 0.0)
@@ -1226,17 +1239,17 @@ class CoherentMatcher:
                  for i, j in chosen]
         matched_tracks = {p.track_index for p in pairs}
         matched_tags = {p.tag_index for p in pairs}
-        track_reason = {i: (REASON_LOST if allowed[i].any() else REASON_NO_OVERLAP)
+        track_reason = {i: (REASON_LOST if scored[i].any() else REASON_NO_OVERLAP)
                         for i in range(k) if i not in matched_tracks}
         tag_reason = {}
         for j in range(m):
             if j in matched_tags:
                 continue
-            if not allowed[:, j].any():
+            if not scored[:, j].any():
                 tag_reason[j] = (no_evidence_reason(inputs, j) if s.n_reads[j] == 0
                                  else REASON_NO_OVERLAP)
-            elif llr[:, j].max() < none[j]:
-                tag_reason[j] = REASON_NO_TRACK
+            elif not allowed[:, j].any() or llr[allowed[:, j], j].max() < none[j]:
+                tag_reason[j] = REASON_NO_TRACK  # every track it reaches fits it too badly
             else:
                 tag_reason[j] = REASON_LOST
         return MatchResult(

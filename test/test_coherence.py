@@ -213,6 +213,35 @@ def test_a_tag_with_few_reads_scores_no_track_in_proportion_to_them():
     assert total == pytest.approx(-29.0)
 
 
+def test_a_tag_that_loses_much_a_read_on_every_track_takes_none_of_them(monkeypatch):
+    """The scores of textured 21000+ `stacked-1-fixed`: tag 0 (150 reads) fits track 0 at
+    -38.4, -0.26 a read (its own object has no track: it was joined to the box on it); tag 1
+    (45 reads, "on no track" worth only -18) fits track 0 at -4 here (-0.49 there), -0.09 a
+    read but within the slack of 10. Without the bound tag 0 takes the track (-38.4 - 18
+    beats -4 - 60); with it, tag 1 does."""
+    inputs, _ = three_tags()
+    llr = np.array([[-38.4, -4.0, -90.0], [-100.0, -30.0, 0.0], [-100.0, -30.0, -50.0]])
+    scores = coherence.CoherenceScores(llr, np.ones_like(llr), np.array([150.0, 45.0, 500.0]))
+    monkeypatch.setattr(CoherentMatcher, 'scores', lambda self, inputs: scores)
+
+    def pairs(**options):
+        result = CoherentMatcher(config=CoherenceConfig(**options)).match(inputs, MatchConfig())
+        return [(p.track_index, p.tag_index) for p in result.pairs], result
+
+    got, result = pairs()
+    assert got == [(0, 1), (1, 2)]
+    assert result.reason_of_tag(0) == REASON_NO_TRACK
+    assert result.reward_matrix[0, 0] == pytest.approx(-60.0)  # shown as "on no track"
+    assert pairs(max_loss_per_read=0.0)[0] == [(0, 0), (1, 2)]
+    assert pairs(max_loss_per_read=0.3)[0] == [(0, 0), (1, 2)]  # -0.26 a read is allowed
+    got, result = pairs(loss_slack=0.0)  # -4 over 45 reads is then too much as well
+    assert got == [(1, 2)]
+    assert result.reason_of_tag(1) == REASON_NO_TRACK
+    for bad in ({'max_loss_per_read': -0.1}, {'loss_slack': -1.0}):
+        with pytest.raises(ConfigError, match='max_loss_per_read'):
+            CoherenceConfig(**bad)
+
+
 @pytest.mark.parametrize('seed', [5, 6, 7, 8, 9])
 def test_a_tag_read_a_few_dozen_times_does_not_take_a_track_from_its_tag(seed):
     """Fixed channel: the track's tag sits 6 mm beyond the cloud's surface tolerance (LLR -12
