@@ -51,14 +51,15 @@ points into the track at its best place there costs up to that log-likelihood. A
 fixed channel pins to within ``hidden_face_sigma_m`` inside a track's vertical prism but a
 few cm off its cloud is on a face the camera never saw: that pair scores as if p* were on
 the cloud. The assignment maximises the sum of LLRs with the Hungarian algorithm over the
-tracks plus one "on no track" option per tag at ``-distractor_llr`` (less for a tag with fewer than
-``distractor_reads`` reads, in proportion): a distractor tag, whose reads fit a
-place no track reaches far better than any track, stays unmatched instead of stealing a
-track. The confidence of a pair is the posterior probability of the chosen assignment
-against its best rival without that pair (another track, another tag, or none), from
-their log-likelihood difference divided by ``temperature`` (the likelihood counts every
-read as independent; multipath is correlated over a few hundred reads, which the
-temperature allows for).
+tracks plus one "on no track" option per tag at ``-distractor_llr`` (less for a tag with
+fewer than ``distractor_reads`` reads, in proportion, and less for a tag whose reads leave
+its free position loose, by the log of the volume they leave open: ``spread_weight``): a
+distractor tag, whose reads fit a place no track reaches far better than any track, or fit
+several tracks by chance, stays unmatched instead of stealing a track. The confidence of a
+pair is the posterior probability of the chosen assignment against its best rival without
+that pair (another track, another tag, or none), from their log-likelihood difference
+divided by ``temperature`` (the likelihood counts every read as independent; multipath is
+correlated over a few hundred reads, which the temperature allows for).
 """
 
 from __future__ import annotations
@@ -142,6 +143,18 @@ class CoherenceConfig:
             tag read a few dozen times cannot show a track is wrong for it, and should not
             hold a track against a tag read hundreds of times that fits it a little worse;
             0 gives every tag the full score.
+        spread_weight: Weight of the free position's spread in the "on no track" score: a
+            tag whose reads leave its free position p* loose (the product of its three
+            standard deviations, from the Fisher information and ``temperature``, above
+            ``spread_sigma_m`` cubed) scores "on no track" higher by ``spread_weight`` times
+            the log of the ratio. It is the Occam factor of the hypothesis "the tag is
+            somewhere else", which grows with the volume the reads leave open: a tag read at
+            long range or through the table fits several tracks by chance, and should not
+            take one from a tag that the reads pin to it (on 63 textured scenes a distractor
+            took a track from its tag five times, three of them loose by 100-1000x); 0 turns
+            it off.
+        spread_sigma_m: See ``spread_weight`` (m, the geometric mean of the three standard
+            deviations).
         min_informative_reads: Fewest reads in counted stretches for a tag to be matched.
         max_loss_per_read: A tag may take a track only where its log-likelihood ratio there is
             at least ``-max_loss_per_read`` times its counted reads, or ``-loss_slack``: a fit
@@ -206,6 +219,8 @@ class CoherenceConfig:
     back_floor: float = 1.0
     distractor_llr: float = 60.0
     distractor_reads: float = 150.0
+    spread_weight: float = 1.0
+    spread_sigma_m: float = 0.005
     min_informative_reads: float = 20.0
     max_loss_per_read: float = 0.08
     loss_slack: float = 10.0
@@ -235,10 +250,12 @@ class CoherenceConfig:
                    f'temperature > 0, got {self.surface_tolerance_m}, {self.distractor_llr}, '
                    f'{self.temperature}')
             raise ConfigError(msg)
-        if min(self.distractor_reads, self.max_loss_per_read, self.loss_slack) < 0:
-            msg = (f'CoherenceConfig needs distractor_reads, max_loss_per_read and loss_slack '
-                   f'>= 0, got {self.distractor_reads}, {self.max_loss_per_read} and '
-                   f'{self.loss_slack}')
+        if min(self.distractor_reads, self.max_loss_per_read, self.loss_slack,
+               self.spread_weight) < 0 or self.spread_sigma_m <= 0:
+            msg = (f'CoherenceConfig needs distractor_reads, max_loss_per_read, loss_slack and '
+                   f'spread_weight >= 0 and spread_sigma_m > 0, got {self.distractor_reads}, '
+                   f'{self.max_loss_per_read}, {self.loss_slack}, {self.spread_weight} and '
+                   f'{self.spread_sigma_m}')
             raise ConfigError(msg)
         if min(self.hidden_face_sigma_m, self.hidden_face_margin_m, self.hidden_face_gap_m) < 0:
             msg = (f'CoherenceConfig needs hidden_face_sigma_m, hidden_face_margin_m and '
@@ -1052,12 +1069,35 @@ def assign_with_none(llr: FloatArray, allowed: NDArray[np.bool_],
     return pairs, total
 
 
-def none_scores(n_reads: NDArray[np.floating], config: CoherenceConfig) -> FloatArray:
-    """(M,) score of leaving each tag on no track (see ``CoherenceConfig.distractor_reads``)."""
+def none_scores(n_reads: NDArray[np.floating], config: CoherenceConfig,
+                spread: NDArray[np.floating] | None = None) -> FloatArray:
+    """(M,) score of leaving each tag on no track (<= 0): ``-distractor_llr``, less by
+    ``spread_weight`` times a loose tag's excess ``spread`` (the tag's :func:`free_spread`;
+    None: not counted), and that in proportion for a tag with fewer than
+    ``distractor_reads`` reads."""
     n = np.asarray(n_reads, dtype=np.float64)
-    if config.distractor_reads <= 0:
-        return np.full(n.shape, -config.distractor_llr)
-    return -config.distractor_llr * np.minimum(1.0, n / config.distractor_reads)
+    full = np.full(n.shape, config.distractor_llr)
+    if spread is not None and config.spread_weight > 0:
+        excess = np.asarray(spread, np.float64) - 3.0 * math.log(config.spread_sigma_m)
+        full -= config.spread_weight * np.where(np.isfinite(excess), np.maximum(excess, 0.0),
+                                                0.0)
+    share = (np.minimum(1.0, n / config.distractor_reads) if config.distractor_reads > 0
+             else np.ones(n.shape))
+    return -share * np.maximum(full, 0.0)
+
+
+def free_spread(fits: Sequence[TagFit | None], temperature: float) -> FloatArray:
+    """(M,) log of the product of the three standard deviations (m) of each tag's free
+    position, from its Fisher information and ``temperature`` (NaN: no fit, or a direction
+    the reads do not constrain at all)."""
+    out = np.full(len(fits), np.nan)
+    for j, fit in enumerate(fits):
+        if fit is None:
+            continue
+        ev = np.linalg.eigvalsh(np.asarray(fit.information, np.float64))
+        if ev[0] > 0:
+            out[j] = 0.5 * float(np.log(temperature / ev).sum())
+    return out
 
 
 def _up_frame(up: NDArray[np.floating]) -> FloatArray:
@@ -1232,7 +1272,8 @@ class CoherentMatcher:
         bound = np.maximum(cfg.max_loss_per_read * s.n_reads, cfg.loss_slack)
         allowed = scored & (s.llr >= -bound[None, :]) if cfg.max_loss_per_read > 0 else scored
         llr = np.where(allowed, s.llr, 0.0)
-        none = none_scores(s.n_reads, cfg)
+        spread = free_spread(s.fits, cfg.temperature) if len(s.fits) == m else None
+        none = none_scores(s.n_reads, cfg, spread)
         chosen, total = assign_with_none(llr, allowed, none) if k and m else ([], 0.0)
         pairs = [Assignment(i, j, float(llr[i, j]), float(s.coherence[i, j]),
                             pair_confidence(llr, allowed, none, total, (i, j), cfg.temperature))
@@ -1264,10 +1305,10 @@ class CoherentMatcher:
 __all__ = [
     'REASON_BELOW', 'REASON_NO_TRACK', 'CoherenceConfig', 'CoherenceScores', 'CoherentMatcher',
     'TagEvidence', 'TagFit', 'TrackSurface', 'assign_with_none', 'candidate_points',
-    'cap_level', 'coherence_at', 'coherences_at', 'estimate_kappa', 'fit_tag', 'hidden_face_track',
-    'inside_prism', 'log_likelihood', 'none_scores', 'orientation_log_likelihood',
-    'pair_confidence', 'prepare_tag', 'refine_position', 'refine_positions', 'search_grid',
-    'track_surface',
+    'cap_level', 'coherence_at', 'coherences_at', 'estimate_kappa', 'fit_tag', 'free_spread',
+    'hidden_face_track', 'inside_prism', 'log_likelihood', 'none_scores',
+    'orientation_log_likelihood', 'pair_confidence', 'prepare_tag', 'refine_position',
+    'refine_positions', 'search_grid', 'track_surface',
 ]
 
 register_matcher(CoherentMatcher())

@@ -13,8 +13,10 @@ from rf_annotate_core.coherence import (
     REASON_NO_TRACK,
     CoherenceConfig,
     CoherentMatcher,
+    TagFit,
     _segments,
     assign_with_none,
+    free_spread,
     log_likelihood,
     none_scores,
     pair_confidence,
@@ -211,6 +213,70 @@ def test_a_tag_with_few_reads_scores_no_track_in_proportion_to_them():
     pairs, total = assign_with_none(llr, allowed, np.array([-60.0, -9.0]))
     assert pairs == [(0, 0)]
     assert total == pytest.approx(-29.0)
+
+
+def loose_fit(sigmas_m, temperature, n_reads=100):
+    """A tag fit whose free position has standard deviations ``sigmas_m`` along axes turned
+    off the world's (its information is temperature / sigma^2 in that frame)."""
+    turn = np.linalg.qr(np.array([[1.0, 0.3, -0.2], [0.1, 1.0, 0.4], [0.2, -0.5, 1.0]]))[0]
+    information = turn @ np.diag(temperature / np.square(sigmas_m)) @ turn.T
+    return TagFit(np.zeros(3), 0.0, 1.0, information, np.zeros(2), np.zeros((2, 3)), n_reads)
+
+
+def test_a_loose_tag_scores_no_track_higher_by_the_volume_its_reads_leave_open():
+    cfg = CoherenceConfig(distractor_llr=60.0, distractor_reads=300.0, spread_weight=1.0,
+                          spread_sigma_m=0.005)
+    t = cfg.temperature
+    fits = [loose_fit([0.05, 0.05, 0.05], t), loose_fit([0.002, 0.004, 0.001], t), None,
+            loose_fit([0.5, 0.4, 0.3], t)]
+    spread = free_spread(fits, t)
+    assert spread[:2] == pytest.approx([3 * np.log(0.05), np.log(8e-9)], abs=1e-9)
+    assert np.isnan(spread[2])
+    flat = fits[0].information.copy()
+    flat[:, 0] = flat[0, :] = 0.0  # a direction the reads do not constrain
+    assert np.isnan(free_spread([dataclasses.replace(fits[0], information=flat)], t)[0])
+    n = np.array([600.0, 600.0, 600.0, 600.0, 150.0])
+    # 5 cm each way: 1000x the volume of 5 mm each way, log 1000 = 6.91 less
+    got = none_scores(n, cfg, np.append(spread, spread[0]))
+    assert got == pytest.approx([-60.0 + 3 * np.log(10.0), -60.0, -60.0,
+                                 -60.0 + np.log(0.06 / 0.005 ** 3),
+                                 (-60.0 + 3 * np.log(10.0)) / 2])
+    heavy = dataclasses.replace(cfg, spread_weight=10.0)  # never above 0: 69 > 60 is 0
+    assert none_scores(n[:1], heavy, spread[:1]) == pytest.approx([0.0])
+    assert none_scores(n, cfg) == pytest.approx([-60.0, -60.0, -60.0, -60.0, -30.0])
+    off = dataclasses.replace(cfg, spread_weight=0.0)
+    assert none_scores(n, off, np.append(spread, spread[0])) == pytest.approx(
+        [-60.0, -60.0, -60.0, -60.0, -30.0])
+    for bad in ({'spread_weight': -1.0}, {'spread_sigma_m': 0.0}):
+        with pytest.raises(ConfigError, match='spread'):
+            CoherenceConfig(**bad)
+
+
+def test_a_loose_distractor_does_not_take_a_track_from_a_tag_its_reads_pin_there(monkeypatch):
+    """The scores of textured 51000+ `touching-1-fixed` (200 frames): the track's own tag A
+    (1515 reads, free position known to 0.5 x 0.4 x 0.1 cm) fits it at -7.6 (it fits the
+    neighbour's track, which its tag C takes, as well); a distractor B under the table (159
+    reads, 17.5 x 5.8 x 0.8 cm) fits it at -3.4. With the same "on no track" score for both,
+    B takes the track; counting how loose B is, A does."""
+    inputs, _ = three_tags()
+    t = CoherenceConfig().temperature
+    llr = np.array([[-7.6, -3.4, -150.0], [-2.0, -40.0, 0.0], [-200.0, -200.0, -200.0]])
+    fits = (loose_fit([0.005, 0.004, 0.001], t, 1515), loose_fit([0.175, 0.058, 0.008], t, 159),
+            loose_fit([0.01, 0.007, 0.001], t, 997))
+    scores = coherence.CoherenceScores(llr, np.ones_like(llr), np.array([1515.0, 159.0, 997.0]),
+                                       fits)
+    monkeypatch.setattr(CoherentMatcher, 'scores', lambda self, inputs: scores)
+
+    def pairs(**options):
+        result = CoherentMatcher(config=CoherenceConfig(**options)).match(inputs, MatchConfig())
+        return sorted((p.track_index, p.tag_index) for p in result.pairs), result
+
+    got, result = pairs()
+    assert got == [(0, 0), (1, 2)]
+    # the rival is B's pair instead: -3.4 - 60 against -7.6 - (60 - log(B's volume / 5 mm^3))
+    gap = -7.6 - (60.0 - np.log(0.175 * 0.058 * 0.008 / 0.005 ** 3)) + 3.4 + 60.0
+    assert result.pairs[0].confidence == pytest.approx(1.0 / (1.0 + np.exp(-gap / t)))
+    assert pairs(spread_weight=0.0)[0] == [(0, 1), (1, 2)]
 
 
 def test_a_tag_that_loses_much_a_read_on_every_track_takes_none_of_them(monkeypatch):
