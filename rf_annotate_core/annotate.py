@@ -23,7 +23,13 @@ from rf_annotate_core.bagio import Recording, SyncConfig, TopicConfig
 from rf_annotate_core.errors import BagError
 from rf_annotate_core.output import LabelMap, OutputDirectory
 from rf_annotate_core.parallel import FramePool, check_threads
-from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator, SceneResult, reprojector
+from rf_annotate_core.pipeline import (
+    PipelineConfig,
+    SceneAnnotator,
+    SceneResult,
+    reprojector,
+    split_frame,
+)
 from rf_annotate_core.registration import FrameInstance, Track
 from rf_annotate_core.reprojection import Reprojector, paint_epc_labels, paint_labels
 from rf_annotate_core.salvage import Salvage
@@ -283,10 +289,11 @@ def write_output(out: Path, bag: Path, annotator: SceneAnnotator, result: SceneR
             report = pool.submit(draw_report, od.path('report.png'),
                                  **_report_inputs(annotator, result))
         tracks_file = None
-        if not result.frame_tracks and annotator.records:
+        if annotator.records and (not result.frame_tracks
+                                  or annotator.config.split_within_m > 0):
             tracks_file = stack.enter_context(_tracks_file(annotator.config, result.tracks))
         jobs = (FrameJob(rec.index, rec.stamp_ns, rec.shape, rec.labels_z,
-                         result.frame_tracks[rec.index] if tracks_file is None else None,
+                         result.frame_tracks[rec.index] if result.frame_tracks else None,
                          thumbs.pop(rec.index, None), rec.index in on_sheet, od.path(),
                          rec.instances if tracks_file is not None else (), tracks_file)
                 for rec in annotator.records)
@@ -386,22 +393,35 @@ def _tracks_file(config: PipelineConfig, tracks: Sequence[Track]) -> Iterator[Pa
         Path(name).unlink(missing_ok=True)
 
 
-_REPROJECTOR: tuple[Path, Reprojector] | None = None
-"""The reprojection of this process's last tracks file (a worker builds it once)."""
+_REPROJECTOR: tuple[Path, PipelineConfig, Reprojector] | None = None
+"""The settings and reprojection of this process's last tracks file (built once)."""
 
 
-def _frame_tracks(job: FrameJob) -> dict[int, int]:
-    """The job's instance label -> track id map, reprojected here when it has none."""
+def _reprojection(job: FrameJob) -> tuple[PipelineConfig, Reprojector]:
+    """The settings and the reprojection of the job's tracks file (built once a process)."""
     global _REPROJECTOR
-    if job.frame_tracks is not None:
-        return job.frame_tracks
     if job.tracks_file is None:
         raise ValueError(f'frame {job.index}: neither a track map nor a tracks file')
     if _REPROJECTOR is None or _REPROJECTOR[0] != job.tracks_file:
         with job.tracks_file.open('rb') as f:
             config, tracks = pickle.load(f)
-        _REPROJECTOR = (job.tracks_file, reprojector(config, tracks))
-    return _REPROJECTOR[1].assign(list(job.instances))
+        _REPROJECTOR = (job.tracks_file, config, reprojector(config, tracks))
+    return _REPROJECTOR[1], _REPROJECTOR[2]
+
+
+def _frame_labels(job: FrameJob) -> tuple[NDArray[np.uint16], dict[int, int]]:
+    """The job's segmentation and instance label -> track id map: reprojected here when it
+    has no map, and with the instances that straddle two tracks split where it has a tracks
+    file (:func:`~rf_annotate_core.pipeline.split_frame`)."""
+    seg = np.frombuffer(zlib.decompress(job.labels_z), dtype=np.uint16).reshape(job.shape)
+    if job.tracks_file is None:
+        if job.frame_tracks is None:
+            raise ValueError(f'frame {job.index}: neither a track map nor a tracks file')
+        return seg, job.frame_tracks
+    config, reproject = _reprojection(job)
+    tracks = (job.frame_tracks if job.frame_tracks is not None
+              else reproject.assign(list(job.instances)))
+    return split_frame(config, reproject, seg, job.instances, tracks)
 
 
 def write_frame(job: FrameJob, scene: SceneLabels,
@@ -409,8 +429,7 @@ def write_frame(job: FrameJob, scene: SceneLabels,
     """Write one frame's label PNGs and overlay; its COCO image, its annotations (ids from 1)
     and its contact-sheet thumbnail (None: not on the sheet). Runs in a worker with
     ``--threads``; the same function in the parent otherwise, so the files are the same."""
-    frame_tracks = _frame_tracks(job)
-    seg = np.frombuffer(zlib.decompress(job.labels_z), dtype=np.uint16).reshape(job.shape)
+    seg, frame_tracks = _frame_labels(job)
     labels = paint_epc_labels(seg, frame_tracks, scene.label_of_track)
     name = f'{job.index:06d}.png'
     out_mod.write_png16(job.out / out_mod.MASKS / name, labels)

@@ -482,6 +482,23 @@ def _cloud(points: NDArray[np.floating]) -> NDArray[np.float64]:
     return np.ascontiguousarray(points, dtype=np.float64).reshape(-1)
 
 
+def _uv(pixels: NDArray[np.float32] | None) -> NDArray[np.float32]:
+    if pixels is None:
+        return np.zeros(0, dtype=np.float32)
+    return np.ascontiguousarray(pixels, dtype=np.float32).reshape(-1)
+
+
+def _pixels(flat: Any, points: int, where: str) -> NDArray[np.float32] | None:
+    """A FrameInstance's ``pixels`` as (points, 2) u v, None where the message has none."""
+    if not len(flat):
+        return None
+    arr = np.frombuffer(flat, dtype=np.float32)
+    if arr.size != 2 * points:
+        msg = f'{where}: {arr.size} pixel coordinates for {points} points (u v per point)'
+        raise MessageError(msg)
+    return arr.reshape(-1, 2).copy()
+
+
 def _points(flat: Any, where: str) -> NDArray[np.float64]:
     arr = np.frombuffer(flat, dtype=np.float64) if len(flat) else np.zeros(0)
     if arr.size % 3:
@@ -516,7 +533,8 @@ def frame_instances_msg(*, header: Any, frame_index: int, world_frame: str, fram
     instances = [inst_cls(label=int(inst.label), candidate_id=int(cid),
                           pixel_count=int(inst.pixel_count),
                           centroid=_point_msg(inst.centroid, factory),
-                          points=_cloud(inst.points_world)) for inst, cid in matched]
+                          points=_cloud(inst.points_world),
+                          pixels=_uv(inst.pixels_uv)) for inst, cid in matched]
     track_mask = paint_labels(labels, {int(inst.label): int(cid) for inst, cid in matched})
     return factory(FRAME_INSTANCES)(
         header=header, frame_index=int(frame_index), world_frame=world_frame,
@@ -556,15 +574,22 @@ def frame_labels_and_instances(msg: Any, topic: str = '/rf_annotate/frame_instan
     Raises:
         MessageError: The label image or a cloud is malformed.
     """
-    from rf_annotate_core.registration import FrameInstance
 
     labels = image_to_labels(msg.labels, f'{topic} labels')
-    instances = tuple(
-        FrameInstance(frame_index=int(msg.frame_index), label=int(m.label),
-                      points_world=_points(m.points, f'{topic} instance {m.label}'),
-                      centroid=np.array([m.centroid.x, m.centroid.y, m.centroid.z]),
-                      pixel_count=int(m.pixel_count)) for m in msg.instances)
+    instances = tuple(_frame_instance(msg, m, topic) for m in msg.instances)
     return labels, instances
+
+
+def _frame_instance(msg: Any, m: Any, topic: str) -> FrameInstance:
+    from rf_annotate_core.registration import FrameInstance
+
+    where = f'{topic} instance {m.label}'
+    points = _points(m.points, where)
+    return FrameInstance(frame_index=int(msg.frame_index), label=int(m.label),
+                         points_world=points,
+                         centroid=np.array([m.centroid.x, m.centroid.y, m.centroid.z]),
+                         pixel_count=int(m.pixel_count),
+                         pixels_uv=_pixels(getattr(m, 'pixels', ()), points.shape[0], where))
 
 
 def tracks_msg(tracks: Sequence[Track], *, stamp_ns: int, world_frame: str, frames: int,

@@ -150,6 +150,16 @@ def xyz_image(depth: NDArray[np.floating], intrinsics: CameraIntrinsics) -> NDAr
     return np.stack([x, y, d], axis=-1).astype(np.float32)
 
 
+def image_positions(points_world: NDArray[np.floating], t_camera_world: FloatArray,
+                    intrinsics: CameraIntrinsics) -> NDArray[np.float32]:
+    """(N, 2) pixel (u, v) of world points seen by a camera at ``t_camera_world`` (the inverse
+    of its pose), float32; points behind the camera get NaN."""
+    p = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    uv, front = project(p @ t_camera_world[:3, :3].T + t_camera_world[:3, 3], intrinsics)
+    uv[~front] = np.nan
+    return uv.astype(np.float32)
+
+
 def project(points_camera: NDArray[np.floating], intrinsics: CameraIntrinsics,
             ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Project (N, 3) camera-frame points to pixel (u, v); also a mask of points in front."""

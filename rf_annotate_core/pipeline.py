@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.geometry import image_positions, invert
 from rf_annotate_core.matching import (
     MatchConfig,
     Matcher,
@@ -41,7 +42,7 @@ from rf_annotate_core.registration import (
     joined_counts,
     prepare_instances,
 )
-from rf_annotate_core.reprojection import Reprojector, paint_epc_labels
+from rf_annotate_core.reprojection import Reprojector, paint_epc_labels, split_mixed
 from rf_annotate_core.segmentation import DEFAULT_SEGMENTER, Segmenter, make_segmenter
 from rf_annotate_core.types import FloatArray, RGBDFrame, TagReads
 
@@ -67,6 +68,15 @@ class PipelineConfig:
             it is labelled with (paper III-D) (m).
         reproject_samples: Points of each frame instance kept for the reprojection (a seeded
             sample; 0 keeps all), so memory grows by a few kB per frame, not by the clouds.
+        split_within_m: A frame instance whose points lie partly off its track (at least
+            ``split_off_own_m`` from it) and within this of another track (m) is split
+            between them (:func:`~rf_annotate_core.reprojection.split_mixed`): one segment
+            over two touching objects in a frame where the tracks keep them apart; 0 turns it
+            off.
+        split_off_own_m: See ``split_within_m`` (m).
+        split_min_share: Least share of an instance's points for another track to take a part
+            of it.
+        split_min_points: Least number of its points for the same.
         antenna_boresight: The antenna's boresight in its own frame (the tag reads'
             ``header.frame_id``): +x by REP 103. The matcher's RSSI beam model turns it with
             each frame's antenna pose. (0, 0, 0) says it is unknown: the beam is then taken
@@ -82,12 +92,22 @@ class PipelineConfig:
     match: MatchConfig = field(default_factory=MatchConfig)
     reproject_max_distance_m: float = 0.03
     reproject_samples: int = 256
+    split_within_m: float = 0.01
+    split_off_own_m: float = 0.02
+    split_min_share: float = 0.15
+    split_min_points: int = 12
     antenna_boresight: tuple[float, float, float] = (1.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if self.reproject_samples < 0 or not self.reproject_max_distance_m > 0:
             msg = ('PipelineConfig: reproject_samples must be >= 0 and reproject_max_distance_m '
                    f'> 0, got {self.reproject_samples} and {self.reproject_max_distance_m}')
+            raise ConfigError(msg)
+        if min(self.split_within_m, self.split_off_own_m, self.split_min_share,
+               self.split_min_points) < 0 or self.split_min_share > 1:
+            msg = ('PipelineConfig: split_within_m, split_off_own_m, split_min_points must be '
+                   f'>= 0 and split_min_share in [0, 1], got {self.split_within_m}, '
+                   f'{self.split_off_own_m}, {self.split_min_points}, {self.split_min_share}')
             raise ConfigError(msg)
         bore = np.asarray(self.antenna_boresight, dtype=np.float64)
         if bore.shape != (3,) or not np.all(np.isfinite(bore)):
@@ -296,6 +316,18 @@ def reprojector(config: PipelineConfig, tracks: Sequence[Track]) -> Reprojector:
                        index=config.registration.index)
 
 
+def split_frame(config: PipelineConfig, reprojector: Reprojector, seg: NDArray[np.integer],
+                instances: Sequence[FrameInstance], tracks: Mapping[int, int],
+                ) -> tuple[NDArray[np.uint16], dict[int, int]]:
+    """One frame's segmentation and label -> track map with the instances that straddle two
+    tracks split between them (``config.split_*``; unchanged with ``split_within_m`` = 0)."""
+    if not config.split_within_m > 0:
+        return np.asarray(seg, dtype=np.uint16), dict(tracks)
+    return split_mixed(seg, list(instances), tracks, reprojector,
+                       within_m=config.split_within_m, off_own_m=config.split_off_own_m,
+                       min_share=config.split_min_share, min_points=config.split_min_points)
+
+
 class SceneAnnotator:
     """Streaming RF-Annotate pipeline for one scene (see module docs)."""
 
@@ -307,6 +339,7 @@ class SceneAnnotator:
         self.registrar = InstanceRegistrar(self.config.registration)
         self.records: list[FrameRecord] = []
         self._reads: list[TagReads] = []
+        self._split: tuple[SceneResult, Reprojector] | None = None
         self.timings: defaultdict[str, float] = defaultdict(float)
         """Seconds spent per stage (segmentation, registration, profiles, matching,
         reprojection)."""
@@ -354,20 +387,26 @@ class SceneAnnotator:
         record = FrameRecord(
             index=len(self.records), stamp_ns=frame.stamp_ns, shape=prepared.shape,
             labels_z=prepared.labels_z,
-            instances=self.thinned(frame.index, [inst for inst, _cid in matched]),
+            instances=self.thinned(frame.index, [inst for inst, _cid in matched], frame),
             t_world_camera=frame.t_world_camera, t_world_antenna=frame.t_world_antenna)
         self.records.append(record)
         return record
 
-    def thinned(self, index: int, instances: list[FrameInstance]) -> tuple[FrameInstance, ...]:
+    def thinned(self, index: int, instances: list[FrameInstance],
+                frame: RGBDFrame | None = None) -> tuple[FrameInstance, ...]:
         """The instances of frame ``index`` as a frame record keeps them: at most
-        ``reproject_samples`` points each (a sample seeded by the frame index)."""
+        ``reproject_samples`` points each (a sample seeded by the frame index), and with
+        ``frame`` where each point lies in its image (``pixels_uv``)."""
         n = self.config.reproject_samples
-        if n == 0 or all(i.points_world.shape[0] <= n for i in instances):
+        if n and any(i.points_world.shape[0] > n for i in instances):
+            rng = np.random.default_rng([self.config.registration.seed, max(index, 0)])
+            instances = [dataclasses.replace(i, points_world=cap_points(i.points_world, n, rng))
+                         for i in instances]
+        if frame is None:
             return tuple(instances)
-        rng = np.random.default_rng([self.config.registration.seed, max(index, 0)])
-        return tuple(dataclasses.replace(inst, points_world=cap_points(inst.points_world, n, rng))
-                     for inst in instances)
+        t_camera_world = invert(frame.t_world_camera)
+        return tuple(dataclasses.replace(i, pixels_uv=image_positions(
+            i.points_world, t_camera_world, frame.intrinsics)) for i in instances)
 
     def add_reads(self, reads: TagReads) -> None:
         """Add tag reads (any batch size, any order)."""
@@ -439,6 +478,9 @@ class SceneAnnotator:
     def labelled_mask(self, record: FrameRecord, result: SceneResult,
                       seg: NDArray[np.uint16] | None = None) -> NDArray[np.uint16]:
         """(H, W) EPC labels of one frame (0 = unlabelled); ``seg``: its labels, if decoded."""
-        return paint_epc_labels(record.labels() if seg is None else seg,
-                                result.frame_tracks[record.index], result.label_of_track)
-
+        if self._split is None or self._split[0] is not result:
+            self._split = (result, self.reprojector(result.tracks))
+        seg, tracks = split_frame(self.config, self._split[1],
+                                  record.labels() if seg is None else seg, record.instances,
+                                  result.frame_tracks[record.index])
+        return paint_epc_labels(seg, tracks, result.label_of_track)

@@ -264,6 +264,8 @@ class FrameInstance:
         points_world: (n, 3) voxel-downsampled world points (m).
         centroid: (3,) mean of ``points_world`` (m).
         pixel_count: Pixels carrying ``label`` in the segmentation image.
+        pixels_uv: (n, 2) where each of ``points_world`` lies in the image (u, v, px; float32),
+            None where not known (the reprojection then labels the region whole).
     """
 
     frame_index: int
@@ -271,6 +273,7 @@ class FrameInstance:
     points_world: FloatArray
     centroid: FloatArray
     pixel_count: int
+    pixels_uv: NDArray[np.float32] | None = None
 
 
 @dataclass(frozen=True)

@@ -70,6 +70,36 @@ class Reprojector:
             out[inst.label] = best_id
         return out
 
+    def sample_tracks(self, inst: FrameInstance, track_id: int, *, within_m: float,
+                      off_own_m: float) -> NDArray[np.int64]:
+        """(n,) the track of each of the instance's points: for a point at least
+        ``off_own_m`` from track ``track_id`` (the instance's own), the nearest other track
+        within ``within_m`` of it; else ``track_id``."""
+        pts = inst.points_world
+        out = np.full(pts.shape[0], track_id, dtype=np.int64)
+        if not pts.size:
+            return out
+        own = [i for i, t in enumerate(self._tracks) if t.track_id == track_id]
+        if own:
+            d_own = np.asarray(self._trees[own[0]].query(pts, distance_upper_bound=off_own_m)[0])
+            away = d_own >= off_own_m
+        else:
+            away = np.ones(pts.shape[0], dtype=bool)
+        if not away.any():
+            return out
+        far = pts[away]
+        best = np.full(far.shape[0], within_m)
+        got = np.full(far.shape[0], track_id, dtype=np.int64)
+        gaps = box_gaps(far.min(axis=0), far.max(axis=0), self._lo, self._hi)
+        for track, tree, gap in zip(self._tracks, self._trees, gaps.tolist()):
+            if gap >= within_m or track.track_id == track_id:
+                continue
+            d = np.asarray(tree.query(far, distance_upper_bound=within_m)[0])
+            closer = d < best
+            best[closer], got[closer] = d[closer], track.track_id
+        out[away] = got
+        return out
+
 
 def assign_instances_to_tracks(instances: list[FrameInstance], tracks: list[Track], *,
                                max_distance_m: float = 0.02, trim: float = 0.1,
@@ -91,6 +121,51 @@ def assign_instances_to_tracks(instances: list[FrameInstance], tracks: list[Trac
     """
     return Reprojector(tracks, max_distance_m=max_distance_m, trim=trim,
                        index=index).assign(instances)
+
+
+def split_mixed(seg_labels: NDArray[np.integer], instances: list[FrameInstance],
+                track_of_label: Mapping[int, int], reprojector: Reprojector, *,
+                within_m: float, off_own_m: float, min_share: float, min_points: int,
+                ) -> tuple[NDArray[np.uint16], dict[int, int]]:
+    """Split the frame instances that straddle two tracks (one segment over two touching
+    objects in this frame, while the tracks keep them apart) along the tracks.
+
+    An instance is split where at least ``min_share`` of its points, and ``min_points``, lie
+    at least ``off_own_m`` from its own track and within ``within_m`` of another; each of its
+    pixels then takes the track of the nearest of its points in the image (their
+    ``pixels_uv``; an instance without them is left whole), the pixels of each other track a
+    new label.
+
+    Returns:
+        The segmentation labels and the label -> track map, both unchanged where nothing
+        straddles.
+    """
+    out, tracks = None, dict(track_of_label)
+    next_label = int(seg_labels.max(initial=0)) + 1
+    for inst in instances:
+        own = track_of_label.get(inst.label, 0)
+        if own == 0 or inst.pixels_uv is None or inst.points_world.shape[0] < min_points:
+            continue
+        per = reprojector.sample_tracks(inst, own, within_m=within_m, off_own_m=off_own_m)
+        others, counts = np.unique(per[per != own], return_counts=True)
+        keep = (counts >= min_points) & (counts >= min_share * per.size)
+        if not keep.any() or next_label + len(others) > _UINT16_MAX:
+            continue
+        if out is None:
+            out = np.array(seg_labels, dtype=np.uint16)
+        rows, cols = np.nonzero(out == inst.label)
+        seen = np.isfinite(inst.pixels_uv).all(axis=1)
+        if rows.size == 0 or not seen.any():
+            continue
+        nearest = cKDTree(inst.pixels_uv[seen]).query(np.stack([cols, rows], axis=1))[1]
+        got = per[seen][nearest]
+        for other in others[keep].tolist():
+            hit = got == other
+            if hit.any():
+                out[rows[hit], cols[hit]] = next_label
+                tracks[next_label] = other
+                next_label += 1
+    return (np.asarray(seg_labels, dtype=np.uint16) if out is None else out), tracks
 
 
 def paint_epc_labels(seg_labels: NDArray[np.integer], track_of_label: Mapping[int, int],

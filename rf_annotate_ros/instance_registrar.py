@@ -114,7 +114,7 @@ class InstanceRegistrarNode(Node):
         labels = self.annotator.segmenter.segment(frame)
         registrar = self.annotator.registrar
         matched = registrar.match_frame(frame, labels)
-        kept = self.annotator.thinned(frame.index, [inst for inst, _cid in matched])
+        kept = self.annotator.thinned(frame.index, [inst for inst, _cid in matched], frame)
         matched = [(inst, cid) for inst, (_full, cid) in zip(kept, matched)]
         self.world_frame = str(msg.world_frame)
         self.pub_instances.publish(cv.frame_instances_msg(

@@ -30,6 +30,7 @@ from rf_annotate_core.pipeline import (
     SceneAnnotator,
     SceneResult,
     match_scene,
+    split_frame,
 )
 from rf_annotate_core.registration import FrameInstance, Track
 from rf_annotate_core.reprojection import Reprojector, paint_epc_labels
@@ -329,12 +330,12 @@ class MatcherNode(Node):
                       seg: NDArray[np.uint16], result: SceneResult | None) -> NDArray[np.uint16]:
         if result is None:
             return np.zeros(seg.shape, dtype=np.uint16)
-        if index < len(result.frame_tracks):
-            tracks_of = result.frame_tracks[index]
-        else:
-            if self._reprojector is None or self._reprojector[0] is not result:
-                self._reprojector = (result, self.annotator.reprojector(result.tracks))
-            tracks_of = self._reprojector[1].assign(list(instances))
+        if self._reprojector is None or self._reprojector[0] is not result:
+            self._reprojector = (result, self.annotator.reprojector(result.tracks))
+        reproject = self._reprojector[1]
+        tracks_of = (result.frame_tracks[index] if index < len(result.frame_tracks)
+                     else reproject.assign(list(instances)))
+        seg, tracks_of = split_frame(self.annotator.config, reproject, seg, instances, tracks_of)
         return paint_epc_labels(seg, tracks_of, result.label_of_track)
 
     def _publish_frame(self, index: int, instances: tuple[FrameInstance, ...],

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from test_registration import INTR, OBJECTS, SCENE, nearest_object, sequence
 from test_segmentation import camera_at
 
 from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.geometry import image_positions, invert
 from rf_annotate_core.registration import (
     FrameInstance,
     InstanceRegistrar,
@@ -15,7 +18,12 @@ from rf_annotate_core.registration import (
     Track,
     backproject_instances,
 )
-from rf_annotate_core.reprojection import assign_instances_to_tracks, paint_labels
+from rf_annotate_core.reprojection import (
+    Reprojector,
+    assign_instances_to_tracks,
+    paint_labels,
+    split_mixed,
+)
 
 
 @pytest.fixture(scope='module')
@@ -108,3 +116,59 @@ def test_a_reprojector_built_once_assigns_as_the_one_shot_function(tracks: list[
         assert reprojector.assign(instances) == assign_instances_to_tracks(
             instances, tracks, max_distance_m=0.02)
         assert reprojector.assign(instances) == {1 + j: t.track_id for j, t in enumerate(tracks)}
+
+
+def test_an_instance_over_two_tracks_is_split_along_them(tracks: list[Track]) -> None:
+    """One segment over all of object 1 and a strip of object 2 (a frame where the
+    segmenter joined two objects the tracks keep apart): the strip goes to object 2's track,
+    the rest stays object 1's."""
+    frame, truth = SCENE.render(camera_at(0.6), INTR, index=53)
+    rows = np.arange(truth.shape[0])[:, None]
+    on_2 = np.nonzero(truth == 2)[0]
+    strip = (truth == 2) & (rows < np.percentile(on_2, 25))
+    labels = np.where((truth == 1) | strip, 4, 0).astype(np.int32)
+    labels[truth == 3] = 6
+    instances = backproject_instances(frame, labels, RegistrationConfig())
+    reproject = Reprojector(tracks, max_distance_m=0.02)
+    track_of = {nearest_object(t): t.track_id for t in tracks}
+    assigned = reproject.assign(instances)
+    assert assigned == {4: track_of[1], 6: track_of[3]}
+    t_camera_world = invert(frame.t_world_camera)
+
+    def seen(instances: list[FrameInstance]) -> list[FrameInstance]:
+        return [dataclasses.replace(i, pixels_uv=image_positions(i.points_world, t_camera_world,
+                                                                 INTR)) for i in instances]
+
+    instances = seen(instances)
+    split = {'within_m': 0.01, 'off_own_m': 0.02, 'min_points': 5}
+    seg, got = split_mixed(labels, instances, assigned, reproject, min_share=0.05,
+                           **split)
+    assert got == {4: track_of[1], 6: track_of[3], 7: track_of[2]}
+    assert np.array_equal(seg[labels == 6], np.full((labels == 6).sum(), 6))
+    # the strip's pixels go to the new label; a few at its edge may stay (nearest point)
+    assert np.mean(seg[strip] == 7) > 0.9
+    assert np.mean(seg[truth == 1] == 4) > 0.97
+    # no instance straddles: nothing changes, and a too-high share keeps the join
+    whole = np.where(truth > 0, truth, 0).astype(np.int32)
+    parts = seen(backproject_instances(frame, whole, RegistrationConfig()))
+    same, kept = split_mixed(whole, parts, reproject.assign(parts), reproject, min_share=0.05,
+                             **split)
+    assert np.array_equal(same, whole)
+    assert kept == reproject.assign(parts)
+    joined, kept = split_mixed(labels, instances, assigned, reproject, min_share=0.5, **split)
+    assert np.array_equal(joined, labels)
+    assert kept == assigned
+    # without image positions an instance is labelled whole
+    blind = [dataclasses.replace(i, pixels_uv=None) for i in instances]
+    joined, kept = split_mixed(labels, blind, assigned, reproject, min_share=0.05, **split)
+    assert np.array_equal(joined, labels)
+    assert kept == assigned
+
+
+@pytest.mark.parametrize('bad', [{'split_within_m': -0.01}, {'split_min_share': 1.5},
+                                 {'split_min_points': -1}])
+def test_the_split_settings_are_checked(bad: dict[str, float]) -> None:
+    from rf_annotate_core.pipeline import PipelineConfig
+
+    with pytest.raises(ConfigError, match='split_within_m'):
+        PipelineConfig(**bad)  # type: ignore[arg-type]

@@ -4,3 +4,4 @@ uint32 candidate_id           # instance candidate it was registered to (>= 1; s
 uint32 pixel_count            # pixels of the region
 geometry_msgs/Point centroid  # mean of the points, world frame (m)
 float64[] points              # voxel-downsampled world cloud, x y z per point (m)
+float32[] pixels              # where each point lies in the colour image, u v per point (px); empty: unknown

@@ -178,6 +178,17 @@
       # Points of each frame instance kept for the reprojection (a seeded sample; 0 keeps all), so
       # memory grows by a few kB per frame, not by the clouds.
       reproject_samples: 256
+      # A frame instance whose points lie partly off its track (at least ``split_off_own_m`` from
+      # it) and within this of another track (m) is split between them
+      # (:func:`~rf_annotate_core.reprojection.split_mixed`): one segment over two touching
+      # objects in a frame where the tracks keep them apart; 0 turns it off.
+      split_within_m: 0.01
+      # See ``split_within_m`` (m).
+      split_off_own_m: 0.02
+      # Least share of an instance's points for another track to take a part of it.
+      split_min_share: 0.15
+      # Least number of its points for the same.
+      split_min_points: 12
       # The antenna's boresight in its own frame (the tag reads' ``header.frame_id``): +x by REP
       # 103. The matcher's RSSI beam model turns it with each frame's antenna pose. (0, 0, 0) says
       # it is unknown: the beam is then taken to aim at the middle of the tracks.
