@@ -397,15 +397,13 @@ _REPROJECTOR: tuple[Path, PipelineConfig, Reprojector] | None = None
 """The settings and reprojection of this process's last tracks file (built once)."""
 
 
-def _reprojection(job: FrameJob) -> tuple[PipelineConfig, Reprojector]:
-    """The settings and the reprojection of the job's tracks file (built once a process)."""
+def _reprojection(tracks_file: Path) -> tuple[PipelineConfig, Reprojector]:
+    """The settings and the reprojection of a tracks file (built once a process)."""
     global _REPROJECTOR
-    if job.tracks_file is None:
-        raise ValueError(f'frame {job.index}: neither a track map nor a tracks file')
-    if _REPROJECTOR is None or _REPROJECTOR[0] != job.tracks_file:
-        with job.tracks_file.open('rb') as f:
+    if _REPROJECTOR is None or _REPROJECTOR[0] != tracks_file:
+        with tracks_file.open('rb') as f:
             config, tracks = pickle.load(f)
-        _REPROJECTOR = (job.tracks_file, config, reprojector(config, tracks))
+        _REPROJECTOR = (tracks_file, config, reprojector(config, tracks))
     return _REPROJECTOR[1], _REPROJECTOR[2]
 
 
@@ -418,7 +416,7 @@ def _frame_labels(job: FrameJob) -> tuple[NDArray[np.uint16], dict[int, int]]:
         if job.frame_tracks is None:
             raise ValueError(f'frame {job.index}: neither a track map nor a tracks file')
         return seg, job.frame_tracks
-    config, reproject = _reprojection(job)
+    config, reproject = _reprojection(job.tracks_file)
     tracks = (job.frame_tracks if job.frame_tracks is not None
               else reproject.assign(list(job.instances)))
     return split_frame(config, reproject, seg, job.instances, tracks)

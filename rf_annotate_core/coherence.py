@@ -1092,12 +1092,18 @@ def free_spread(fits: Sequence[TagFit | None], temperature: float) -> FloatArray
     the reads do not constrain at all)."""
     out = np.full(len(fits), np.nan)
     for j, fit in enumerate(fits):
-        if fit is None:
-            continue
-        ev = np.linalg.eigvalsh(np.asarray(fit.information, np.float64))
-        if ev[0] > 0:
-            out[j] = 0.5 * float(np.log(temperature / ev).sum())
+        var = None if fit is None else position_variances(fit, temperature)
+        if var is not None:
+            out[j] = 0.5 * float(np.log(var).sum())
     return out
+
+
+def position_variances(fit: TagFit, temperature: float) -> FloatArray | None:
+    """(3,) variances (m^2) of a tag's free position along the axes of its Fisher
+    information, ``temperature`` / eigenvalue (None: a direction the reads do not
+    constrain at all)."""
+    ev = np.linalg.eigvalsh(np.asarray(fit.information, np.float64))
+    return None if ev[0] <= 0 else temperature / ev
 
 
 def _up_frame(up: NDArray[np.floating]) -> FloatArray:
@@ -1142,8 +1148,8 @@ def hidden_face_track(fit: TagFit, surfaces: list[TrackSurface], llr: FloatArray
     """
     if config.hidden_face_sigma_m <= 0:
         return None
-    weakest = float(np.linalg.eigvalsh(fit.information)[0])
-    if weakest <= 0 or math.sqrt(config.temperature / weakest) > config.hidden_face_sigma_m:
+    var = position_variances(fit, config.temperature)
+    if var is None or math.sqrt(float(var.max())) > config.hidden_face_sigma_m:
         return None
     hits = [i for i, surf in enumerate(surfaces)
             if surf.tree is not None and np.isfinite(llr[i])
@@ -1307,8 +1313,8 @@ __all__ = [
     'TagEvidence', 'TagFit', 'TrackSurface', 'assign_with_none', 'candidate_points',
     'cap_level', 'coherence_at', 'coherences_at', 'estimate_kappa', 'fit_tag', 'free_spread',
     'hidden_face_track', 'inside_prism', 'log_likelihood', 'none_scores',
-    'orientation_log_likelihood', 'pair_confidence', 'prepare_tag', 'refine_position',
-    'refine_positions', 'search_grid', 'track_surface',
+    'orientation_log_likelihood', 'pair_confidence', 'position_variances', 'prepare_tag',
+    'refine_position', 'refine_positions', 'search_grid', 'track_surface',
 ]
 
 register_matcher(CoherentMatcher())

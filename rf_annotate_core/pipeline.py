@@ -339,7 +339,7 @@ class SceneAnnotator:
         self.registrar = InstanceRegistrar(self.config.registration)
         self.records: list[FrameRecord] = []
         self._reads: list[TagReads] = []
-        self._split: tuple[SceneResult, Reprojector] | None = None
+        self._reprojection: tuple[SceneResult, Reprojector] | None = None
         self.timings: defaultdict[str, float] = defaultdict(float)
         """Seconds spent per stage (segmentation, registration, profiles, matching,
         reprojection)."""
@@ -475,12 +475,16 @@ class SceneAnnotator:
         """The reprojection (paper III-D) onto ``tracks`` with this pipeline's settings."""
         return reprojector(self.config, tracks)
 
+    def reprojection_of(self, result: SceneResult) -> Reprojector:
+        """The reprojection onto ``result``'s tracks, built once for the latest result."""
+        if self._reprojection is None or self._reprojection[0] is not result:
+            self._reprojection = (result, self.reprojector(result.tracks))
+        return self._reprojection[1]
+
     def labelled_mask(self, record: FrameRecord, result: SceneResult,
                       seg: NDArray[np.uint16] | None = None) -> NDArray[np.uint16]:
         """(H, W) EPC labels of one frame (0 = unlabelled); ``seg``: its labels, if decoded."""
-        if self._split is None or self._split[0] is not result:
-            self._split = (result, self.reprojector(result.tracks))
-        seg, tracks = split_frame(self.config, self._split[1],
+        seg, tracks = split_frame(self.config, self.reprojection_of(result),
                                   record.labels() if seg is None else seg, record.instances,
                                   result.frame_tracks[record.index])
         return paint_epc_labels(seg, tracks, result.label_of_track)

@@ -33,7 +33,7 @@ from rf_annotate_core.pipeline import (
     split_frame,
 )
 from rf_annotate_core.registration import FrameInstance, Track
-from rf_annotate_core.reprojection import Reprojector, paint_epc_labels
+from rf_annotate_core.reprojection import paint_epc_labels
 from rf_annotate_ros import qos
 from rf_annotate_ros._node_utils import (
     BackgroundWorker,
@@ -170,7 +170,6 @@ class MatcherNode(Node):
         self.frames: list[_Frame] = []
         self.result: SceneResult | None = None
         self.solved_frames = 0
-        self._reprojector: tuple[SceneResult, Reprojector] | None = None
         self.final_frames = -1
         self.last_frame_time = time.monotonic()
         self.colours: OrderedDict[int, Any] = OrderedDict()
@@ -330,9 +329,7 @@ class MatcherNode(Node):
                       seg: NDArray[np.uint16], result: SceneResult | None) -> NDArray[np.uint16]:
         if result is None:
             return np.zeros(seg.shape, dtype=np.uint16)
-        if self._reprojector is None or self._reprojector[0] is not result:
-            self._reprojector = (result, self.annotator.reprojector(result.tracks))
-        reproject = self._reprojector[1]
+        reproject = self.annotator.reprojection_of(result)
         tracks_of = (result.frame_tracks[index] if index < len(result.frame_tracks)
                      else reproject.assign(list(instances)))
         seg, tracks_of = split_frame(self.annotator.config, reproject, seg, instances, tracks_of)
