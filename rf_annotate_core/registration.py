@@ -161,6 +161,11 @@ class RegistrationConfig:
         drop_after_frames: A candidate seen in fewer than ``min_seen_frames`` frames and missed
             in this many frames where it should have been visible is forgotten while streaming
             (it could no longer reach ``min_visible_fraction``); 0 keeps every candidate.
+        one_instance_while_young: A candidate seen in fewer than ``min_seen_frames`` frames
+            takes at most one instance a frame: another that lies on it (a part match) starts a
+            candidate of its own. A candidate started from a segment that joined two touching
+            objects would otherwise take both objects' segments as its parts once they are
+            parted, and the second object would never get a track.
         exclusive_clouds: A candidate takes into its cloud only the points of a matched
             instance that lie on no other established candidate, or on it as well: where the
             segmenter joined two objects in a frame (a box and the box on it), the part of the
@@ -206,6 +211,7 @@ class RegistrationConfig:
     join_min_together: int = 3
     drop_after_frames: int = 30
     exclusive_clouds: bool = False
+    one_instance_while_young: bool = True
     seed: int = 0
     brute_force: bool = False
 
@@ -667,17 +673,34 @@ class InstanceRegistrar:
         for i, j in zip(*linear_sum_assignment(cost)):
             if full_ok[i, j]:
                 assigned[i] = self._candidates[j].track_id
-        part_ok = clean & (inlier >= cfg.min_part_inlier_fraction)
-        for i in range(n):
-            if assigned[i] < 0 and np.any(part_ok[i]):
-                j = int(np.argmax(np.where(part_ok[i], inlier[i], -1.0)))
-                assigned[i] = self._candidates[j].track_id
+        self._assign_parts(instances, assigned, clean & (inlier >= cfg.min_part_inlier_fraction),
+                           inlier)
         if not cfg.exclusive_clouds:
             return assigned, set()
         column = {c.track_id: j for j, c in enumerate(self._candidates)}
         shared = {tid for i, tid in enumerate(assigned)
                   if tid >= 0 and conflict[i, column[tid]] > 0}
         return assigned, shared
+
+    def _assign_parts(self, instances: list[FrameInstance], assigned: list[int],
+                      part_ok: NDArray[np.bool_], inlier: FloatArray) -> None:
+        """Give each instance left without a full match the candidate that holds most of its
+        points, where one holds enough (``part_ok``); with ``one_instance_while_young``, a
+        candidate seen in fewer than ``min_seen_frames`` frames takes one instance a frame
+        (its full match, else the largest), and the others start candidates of their own."""
+        cfg = self.config
+        young = cfg.one_instance_while_young
+        taken = {tid for tid in assigned if tid >= 0}
+        parts = [(i, int(np.argmax(np.where(part_ok[i], inlier[i], -1.0))))
+                 for i in range(len(instances)) if assigned[i] < 0 and np.any(part_ok[i])]
+        if young:
+            parts.sort(key=lambda p: -instances[p[0]].points_world.shape[0])
+        for i, j in parts:
+            cand = self._candidates[j]
+            if young and cand.seen < cfg.min_seen_frames and cand.track_id in taken:
+                continue
+            assigned[i] = cand.track_id
+            taken.add(cand.track_id)
 
     def _scores(self, inst: FrameInstance, views: list[_View], boxes: _Boxes | None = None,
                 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:

@@ -237,6 +237,21 @@ def test_two_objects_segmented_as_one_in_a_few_frames_stay_two_tracks() -> None:
     assert {t.seen_count for t in tracks} == {17, 20}
 
 
+@pytest.mark.parametrize('young', [False, True])
+def test_two_objects_segmented_as_one_in_the_first_frame_get_two_tracks(young: bool) -> None:
+    """Objects 1 and 3 are one segment in the first frame only: the candidate started there
+    holds both surfaces, so afterwards object 3's own segments lie on it. Taking one instance
+    a frame while it is young, object 3 starts a track of its own; without, it has none."""
+    reg = InstanceRegistrar(RegistrationConfig(one_instance_while_young=young))
+    for frame, truth in sequence(20):
+        labels = truth.copy()
+        if frame.index == 0:
+            labels[labels == 3] = 1
+        reg.add_frame(frame, labels)
+    objects = sorted(nearest_object(t) for t in reg.tracks())
+    assert objects == ([1, 2, 3] if young else [1, 2])
+
+
 @pytest.mark.parametrize('exclusive', [False, True])
 def test_a_candidate_takes_in_no_points_of_another_object_its_segments_took(
         exclusive: bool) -> None:
@@ -263,7 +278,7 @@ def test_a_candidate_takes_in_no_points_of_another_object_its_segments_took(
         assert on_blue > 50
 
 
-def test_the_exclusive_clouds_option_reaches_the_registration() -> None:
+def test_the_registration_options_reach_the_registration() -> None:
     from rf_annotate_core.cli import build_parser
     from rf_annotate_core.commands.annotate import pipeline_settings
 
@@ -275,6 +290,10 @@ def test_the_exclusive_clouds_option_reaches_the_registration() -> None:
             config, _options = pipeline_settings(args, progress=False)
             assert config.registration.exclusive_clouds is want
             assert config.registration.join_pieces is True
+            assert config.registration.one_instance_while_young is True
+        args = build_parser().parse_args([command, 'bag', *dest, '--no-one-instance-while-young'])
+        config, _options = pipeline_settings(args, progress=False)
+        assert config.registration.one_instance_while_young is False
 
 
 def cube_surface(centre: tuple[float, float, float], side: float, spacing: float = 0.004,

@@ -59,6 +59,12 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
                              'objects in a frame, the other one does not become part of it '
                              '(default: off; see docs/segmentation.md, Tracks that keep to '
                              'their object)')
+    parser.add_argument('--one-instance-while-young', action=argparse.BooleanOptionalAction,
+                        default=True,
+                        help='a track seen in fewer than 3 frames takes one segment a frame; '
+                             'another segment lying on it starts a track of its own (two '
+                             'objects joined in the first frames, parted after; default: on; '
+                             'see docs/segmentation.md)')
     parser.add_argument('--min-confidence', type=float, default=0.0, metavar='C',
                         help='leave tags and tracks unmatched where the assignment confidence is '
                              'below C (0-1; default 0 keeps every assignment)')
@@ -107,7 +113,8 @@ def _config(args: argparse.Namespace) -> Any:
     return PipelineConfig(segmenter=args.segmenter or DEFAULT_SEGMENTER,
                           registration=RegistrationConfig(
                               join_pieces=args.join_pieces,
-                              exclusive_clouds=args.exclusive_clouds),
+                              exclusive_clouds=args.exclusive_clouds,
+                              one_instance_while_young=args.one_instance_while_young),
                           segmenter_options=options,
                           matcher=args.matcher,
                           matcher_options=key_values(args.matcher_option, '--matcher-option'),

@@ -122,6 +122,12 @@
         # on another established candidate (its conflict, below ``max_conflict_fraction``, was not
         # 0).
         exclusive_clouds: false
+        # A candidate seen in fewer than ``min_seen_frames`` frames takes at most one instance a
+        # frame: another that lies on it (a part match) starts a candidate of its own. A candidate
+        # started from a segment that joined two touching objects would otherwise take both
+        # objects' segments as its parts once they are parted, and the second object would never
+        # get a track.
+        one_instance_while_young: true
         # Seed of the point sub-sampling.
         seed: 0
         # Nearest neighbours by exhaustive search instead of KD-trees (the reference path of the
