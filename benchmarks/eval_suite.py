@@ -56,7 +56,8 @@ def simulate(bag: Path, kw: dict[str, Any]) -> None:
 def annotate(bag: Path, out_root: Path, matchers: list[str],
              segmenter_options: dict[str, object] | None = None,
              segmenter: str | None = None, join_pieces: bool = True,
-             exclusive_clouds: bool = False) -> dict[str, float]:
+             exclusive_clouds: bool = False,
+             one_instance_while_young: bool = True) -> dict[str, float]:
     """Register once, match with every matcher, write one output per matcher."""
     from rf_annotate_core.annotate import AnnotateOptions, write_output
     from rf_annotate_core.bagio import Recording
@@ -69,7 +70,8 @@ def annotate(bag: Path, out_root: Path, matchers: list[str],
     annotator = SceneAnnotator(PipelineConfig(
         segmenter=segmenter or DEFAULT_SEGMENTER, segmenter_options=segmenter_options or {},
         registration=RegistrationConfig(join_pieces=join_pieces,
-                                        exclusive_clouds=exclusive_clouds)))
+                                        exclusive_clouds=exclusive_clouds,
+                                        one_instance_while_young=one_instance_while_young)))
     with Recording(bag) as rec:
         annotator.add_reads(rec.static_scene().reads)
         for frame in rec.frames():
@@ -103,6 +105,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--exclusive-clouds', action=argparse.BooleanOptionalAction, default=False,
                    help="a track's cloud takes in no points of another established track "
                         '(default: off, as annotate)')
+    p.add_argument('--one-instance-while-young', action=argparse.BooleanOptionalAction,
+                   default=True,
+                   help='a track seen in fewer than 3 frames takes one segment a frame '
+                        '(default: on, as annotate)')
     p.add_argument('--segmenter-option', action='append', default=[], metavar='KEY=VALUE',
                    help='segmenter option, repeatable (e.g. max_rows=240)')
     args = p.parse_args(argv)
@@ -130,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
                                 [matchers] * len(bags), [seg_options] * len(bags),
                                 [args.segmenter] * len(bags),
                                 [args.join_pieces] * len(bags),
-                                [args.exclusive_clouds] * len(bags)))
+                                [args.exclusive_clouds] * len(bags),
+                                [args.one_instance_while_young] * len(bags)))
     print(f'annotated in {time.perf_counter() - t1:.0f} s '
           f'({sum(t["seconds"] for t in timings) / len(bags):.1f} s per scene)', flush=True)
     report: dict[str, Any] = {'scenes': [n for n, _ in specs], 'matchers': {}}
