@@ -161,11 +161,6 @@ class RegistrationConfig:
         drop_after_frames: A candidate seen in fewer than ``min_seen_frames`` frames and missed
             in this many frames where it should have been visible is forgotten while streaming
             (it could no longer reach ``min_visible_fraction``); 0 keeps every candidate.
-        one_instance_while_young: A candidate seen in fewer than ``min_seen_frames`` frames
-            takes at most one instance a frame: another that lies on it (a part match) starts a
-            candidate of its own. A candidate started from a segment that joined two touching
-            objects would otherwise take both objects' segments as its parts once they are
-            parted, and the second object would never get a track.
         exclusive_clouds: A candidate takes into its cloud only the points of a matched
             instance that lie on no other established candidate, or on it as well: where the
             segmenter joined two objects in a frame (a box and the box on it), the part of the
@@ -173,6 +168,11 @@ class RegistrationConfig:
             profile towards the other's and let more of the other's segments match it later.
             Checked only where the instance's sample had points on another established
             candidate (its conflict, below ``max_conflict_fraction``, was not 0).
+        one_instance_while_young: A candidate seen in fewer than ``min_seen_frames`` frames
+            takes at most one instance a frame: another that lies on it (a part match) starts a
+            candidate of its own. A candidate started from a segment that joined two touching
+            objects would otherwise take both objects' segments as its parts once they are
+            parted, and the second object would never get a track.
         seed: Seed of the point sub-sampling.
         brute_force: Nearest neighbours by exhaustive search instead of KD-trees (the
             reference path of the speed benchmark; same answers, much slower).
