@@ -154,8 +154,7 @@ def image_positions(points_world: NDArray[np.floating], t_camera_world: FloatArr
                     intrinsics: CameraIntrinsics) -> NDArray[np.float32]:
     """(N, 2) pixel (u, v) of world points seen by a camera at ``t_camera_world`` (the inverse
     of its pose), float32; points behind the camera get NaN."""
-    p = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
-    uv, front = project(p @ t_camera_world[:3, :3].T + t_camera_world[:3, 3], intrinsics)
+    uv, front = project(apply(t_camera_world, np.reshape(points_world, (-1, 3))), intrinsics)
     uv[~front] = np.nan
     return uv.astype(np.float32)
 

@@ -21,6 +21,7 @@ from rf_annotate_core.registration import (
     SpatialIndex,
     Track,
     box_gaps,
+    nearest_distances,
     trimmed_chamfer,
 )
 from rf_annotate_core.types import FloatArray
@@ -81,8 +82,7 @@ class Reprojector:
             return out
         own = [i for i, t in enumerate(self._tracks) if t.track_id == track_id]
         if own:
-            d_own = np.asarray(self._trees[own[0]].query(pts, distance_upper_bound=off_own_m)[0])
-            away = d_own >= off_own_m
+            away = nearest_distances(pts, self._trees[own[0]], off_own_m) >= off_own_m
         else:
             away = np.ones(pts.shape[0], dtype=bool)
         if not away.any():
@@ -94,7 +94,7 @@ class Reprojector:
         for track, tree, gap in zip(self._tracks, self._trees, gaps.tolist()):
             if gap >= within_m or track.track_id == track_id:
                 continue
-            d = np.asarray(tree.query(far, distance_upper_bound=within_m)[0])
+            d = nearest_distances(far, tree, within_m)
             closer = d < best
             best[closer], got[closer] = d[closer], track.track_id
         out[away] = got
