@@ -26,7 +26,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import pytest
 
@@ -410,7 +410,45 @@ class Graph:
             time.sleep(0.02)
         time.sleep(MATCH_SETTLE_S)
 
-    def fail(self, message: str) -> None:
+    def call(self, srv_type: Any, service: str, request: Any, timeout_s: float = 60.0,
+             resend_after_s: float | None = None) -> Any:
+        """Call ``service`` from the probe and return the response, else fail with the logs.
+
+        ``wait_for_service`` can say yes before the server has matched the client's response
+        reader; a request sent then is lost for good (a DDS discovery race). So the call
+        waits :data:`MATCH_SETTLE_S` after discovery, and, for a request that may be sent
+        twice (``resend_after_s``), sends it again from a new client when unanswered.
+        """
+        deadline = time.monotonic() + timeout_s
+        tries = 0
+        response = None
+        while response is None and time.monotonic() < deadline:
+            tries += 1
+            response = self._call_once(srv_type, service, request, deadline, resend_after_s)
+        if response is None:
+            self.fail(f'{service} did not answer within {timeout_s:.0f} s ({tries} requests)')
+        return response
+
+    def _call_once(self, srv_type: Any, service: str, request: Any, deadline: float,
+                   wait_s: float | None) -> Any:
+        """One request from a new client; its response, or None when none came in time."""
+        client = self.node.create_client(srv_type, service)
+        try:
+            if not client.wait_for_service(timeout_sec=max(0.1, deadline - time.monotonic())):
+                self.fail(f'{service}: no server')
+            time.sleep(MATCH_SETTLE_S)
+            answered = threading.Event()
+            future = client.call_async(request)
+            future.add_done_callback(lambda _f: answered.set())
+            left = max(0.1, deadline - time.monotonic())
+            if answered.wait(left if wait_s is None else min(wait_s, left)):
+                return future.result()
+            client.remove_pending_request(future)
+            return None
+        finally:
+            self.node.destroy_client(client)
+
+    def fail(self, message: str) -> NoReturn:
         """Fail the test, with every process log."""
         logs = '\n'.join(f'----- {p.name} -----\n{p.log()}' for p in self.processes)
         pytest.fail(f'{message}\n{logs}')

@@ -73,16 +73,9 @@ def _mean_f(masks, stamps, truth, epc_of_label):
 def _finalize(g):
     from rf_annotate_msgs.srv import Finalize
 
-    client = g.node.create_client(Finalize, '/rf_annotate/finalize')
-    if not client.wait_for_service(timeout_sec=20.0):
-        g.fail('the matcher offers no /rf_annotate/finalize service')
-    future = client.call_async(Finalize.Request(reset=False))
-    deadline = time.monotonic() + 60.0
-    while not future.done() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    if not future.done():
-        g.fail('/rf_annotate/finalize did not answer within 60 s')
-    return future.result()
+    # without a reset, a second finalize gives the same answer: it may be sent again
+    return g.call(Finalize, '/rf_annotate/finalize', Finalize.Request(reset=False),
+                  timeout_s=60.0, resend_after_s=20.0)
 
 
 @ros_test

@@ -487,13 +487,9 @@ def test_matcher_solves_like_the_offline_pipeline_and_drops_malformed_input(
             g.fail(f'{len(live.messages)} of {len(frames)} live masks arrived')
         if not _wait_until(lambda: any(m.frames > 1 for m in solves.messages), 30.0):
             g.fail(f'no live solve on more than one frame came back from the {worker} worker')
-        client = g.node.create_client(Finalize, '/rf_annotate/finalize')
-        assert client.wait_for_service(timeout_sec=10.0)
-        future = client.call_async(Finalize.Request(reset=True))
-        deadline = time.monotonic() + 30.0
-        while not future.done() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        response = future.result()
+        # a reset may not be sent twice: one request, sent once the server has settled
+        response = g.call(Finalize, '/rf_annotate/finalize', Finalize.Request(reset=True),
+                          timeout_s=30.0)
         if not final.wait_for(len(frames), 30.0):
             g.fail(f'{len(final.messages)} of {len(frames)} final masks arrived')
         assert node.alive
@@ -618,23 +614,14 @@ def test_matcher_node_refuses_a_misspelled_matcher_option_and_names_it(tmp_path)
         assert good.alive, good.log()
 
 
-def _parameters(g, node: str, names: list[str], timeout_s: float = 30.0) -> list:
+def _parameters(g, node: str, names: list[str]) -> list:
     """Values of ``names`` as the running ``node`` holds them (its get_parameters service)."""
-    import threading
-
     from rcl_interfaces.srv import GetParameters
     from rclpy.parameter import parameter_value_to_python
 
-    client = g.node.create_client(GetParameters, f'/{node}/get_parameters')
-    try:
-        assert client.wait_for_service(timeout_sec=timeout_s), f'/{node}/get_parameters'
-        done = threading.Event()
-        future = client.call_async(GetParameters.Request(names=names))
-        future.add_done_callback(lambda _f: done.set())
-        assert done.wait(timeout_s), f'/{node}/get_parameters did not answer'
-        return [parameter_value_to_python(v) for v in future.result().values]
-    finally:
-        g.node.destroy_client(client)
+    response = g.call(GetParameters, f'/{node}/get_parameters',
+                      GetParameters.Request(names=names), resend_after_s=5.0)
+    return [parameter_value_to_python(v) for v in response.values]
 
 
 @ros_test
