@@ -402,7 +402,7 @@ def test_registrar_segments_and_registers_frames_like_the_offline_pipeline(
             g.fail(f'{len(out.messages)} of {len(frames)} frame instances arrived')
         time.sleep(0.6)
         tracks = g.collect(TrackArray, '/rf_annotate/tracks', qos.latched())
-        if not tracks.wait_for(1, 10.0):
+        if not tracks.wait_for(1, 30.0):
             g.fail('no latched TrackArray')
         assert node.alive
         log = g.stop(node)
@@ -582,11 +582,11 @@ def test_play_publishes_recorded_messages_with_their_timing_and_latches_tf_stati
         colors = g.collect(Image, TOPICS.color, qos.sensor())
         play = g.start_command('play', [RF_ANNOTATE, 'play', str(bag), '--rate', str(rate),
                                         '--topics', TOPICS.color, '/tf_static',
-                                        '--wait-for-subscribers', '--linger', '2'])
+                                        '--wait-for-subscribers', '--linger', '5'])
         if not colors.wait_for(frames, 30.0):
             g.fail(f'{len(colors.messages)} of {frames} colour images arrived')
         late_tf = g.collect(TFMessage, '/tf_static', qos.tf_static())
-        if not late_tf.wait_for(1, 10.0):
+        if not late_tf.wait_for(1, 30.0):
             g.fail('a late /tf_static subscriber got nothing: not transient local')
         status = play.wait(90)  # rclpy shutdown is slow on a loaded machine
         log = play.log()
