@@ -91,11 +91,12 @@ def test_graph_on_a_shipped_bag_equals_offline_and_meets_the_mask_floors(tmp_pat
 
         from rf_annotate_ros import qos
 
-        live = g.collect(Image, '/rf_annotate/labelled_mask', qos.output())
+        # the probe keeps every message of a stream (a starved probe must not lose any)
+        live = g.collect(Image, '/rf_annotate/labelled_mask', qos.output(300))
         live_instances = g.collect(LabelledInstanceArray, '/rf_annotate/labelled_instances',
-                                   qos.output())
+                                   qos.output(300))
         final = g.collect(Image, '/rf_annotate/final/labelled_mask', qos.output(300))
-        overlays = g.collect(Image, '/rf_annotate/overlay', qos.output())
+        overlays = g.collect(Image, '/rf_annotate/overlay', qos.output(300))
         assignments = g.collect(AssignmentArray, '/rf_annotate/assignments', qos.latched())
         nodes = {
             'matcher': g.start_node('matcher', {'republish_final': True,

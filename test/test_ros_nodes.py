@@ -450,9 +450,9 @@ def test_matcher_solves_like_the_offline_pipeline_and_drops_malformed_input(
 
         node = g.start_node('matcher', {'republish_final': True, 'finalize_after_idle_s': 0.0,
                                         'solve_every_frames': 15, 'live_solve_worker': worker})
-        live = g.collect(Image, '/rf_annotate/labelled_mask', qos.output())
+        live = g.collect(Image, '/rf_annotate/labelled_mask', qos.output(300))
         solves = g.collect(AssignmentArray, '/rf_annotate/assignments', qos.latched())
-        final = g.collect(Image, '/rf_annotate/final/labelled_mask', qos.output())
+        final = g.collect(Image, '/rf_annotate/final/labelled_mask', qos.output(300))
         pub_tracks = g.publisher(TrackArray, '/rf_annotate/tracks', qos.latched())
         pub_reads = g.publisher(TagReadArray, '/rfid/tag_reads', qos.internal())
         pub_inst = g.publisher(FrameInstances, '/rf_annotate/frame_instances', qos.internal(300))
@@ -541,7 +541,7 @@ def test_matcher_takes_colour_frames_and_draws_overlays_only_while_the_overlay_i
         subscribed_unwatched = g.node.count_subscribers('/rf_annotate/frame')
         overlays = []
         watcher = g.node.create_subscription(Image, '/rf_annotate/overlay', overlays.append,
-                                             qos.output())
+                                             qos.output(300))
         if not _wait_until(lambda: g.node.count_subscribers('/rf_annotate/frame') == 1, 10.0):
             g.fail('the matcher did not subscribe to /rf_annotate/frame for a watched overlay')
         pub_frame = g.publisher(RGBDFrame, '/rf_annotate/frame', qos.internal(300))
@@ -555,7 +555,7 @@ def test_matcher_takes_colour_frames_and_draws_overlays_only_while_the_overlay_i
                 header=cv.make_header(frame.stamp_ns, CAMERA, f), frame_index=k,
                 world_frame=WORLD, frame=frame, labels=seg,
                 matched=[(inst, 1) for inst in records[k].instances], factory=f))
-        got_overlays = _wait_until(lambda: len(overlays) == len(frames), 20.0)
+        got_overlays = _wait_until(lambda: len(overlays) == len(frames), 60.0)
         g.node.destroy_subscription(watcher)
         unsubscribed = _wait_until(
             lambda: g.node.count_subscribers('/rf_annotate/frame') == 0, 10.0)
