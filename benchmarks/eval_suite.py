@@ -22,7 +22,10 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rf_annotate_core.registration import RegistrationConfig
 
 LEVELS = ('free', 'touching', 'stacked')
 
@@ -55,10 +58,10 @@ def simulate(bag: Path, kw: dict[str, Any]) -> None:
 
 def annotate(bag: Path, out_root: Path, matchers: list[str],
              segmenter_options: dict[str, object] | None = None,
-             segmenter: str | None = None, join_pieces: bool = True,
-             exclusive_clouds: bool = False,
-             one_instance_while_young: bool = True) -> dict[str, float]:
-    """Register once, match with every matcher, write one output per matcher."""
+             segmenter: str | None = None,
+             registration: RegistrationConfig | None = None) -> dict[str, float]:
+    """Register once (``registration``: None for the defaults), match with every matcher,
+    write one output per matcher."""
     from rf_annotate_core.annotate import AnnotateOptions, write_output
     from rf_annotate_core.bagio import Recording
     from rf_annotate_core.pipeline import PipelineConfig, SceneAnnotator
@@ -69,9 +72,7 @@ def annotate(bag: Path, out_root: Path, matchers: list[str],
 
     annotator = SceneAnnotator(PipelineConfig(
         segmenter=segmenter or DEFAULT_SEGMENTER, segmenter_options=segmenter_options or {},
-        registration=RegistrationConfig(join_pieces=join_pieces,
-                                        exclusive_clouds=exclusive_clouds,
-                                        one_instance_while_young=one_instance_while_young)))
+        registration=registration or RegistrationConfig()))
     with Recording(bag) as rec:
         annotator.add_reads(rec.static_scene().reads)
         for frame in rec.frames():
@@ -87,6 +88,12 @@ def annotate(bag: Path, out_root: Path, matchers: list[str],
 
 def main(argv: list[str] | None = None) -> int:
     """Run the suite and print Table I and II per matcher."""
+    from rf_annotate_core.commands.annotate import (
+        add_registration_arguments,
+        key_values,
+        registration_config,
+    )
+
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     p.add_argument('--root', type=Path, required=True)
     p.add_argument('--per-level', type=int, default=5)
@@ -99,20 +106,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--plain', action='store_true',
                    help='plain scenes (flat-coloured cuboids and cylinders) instead of textured')
     p.add_argument('--segmenter', default=None, help='segmenter name (default: the default)')
-    p.add_argument('--join-pieces', action=argparse.BooleanOptionalAction, default=True,
-                   help='merge untagged pieces joined on one smooth convex surface in most '
-                        'views (default: on, as annotate)')
-    p.add_argument('--exclusive-clouds', action=argparse.BooleanOptionalAction, default=False,
-                   help="a track's cloud takes in no points of another established track "
-                        '(default: off, as annotate)')
-    p.add_argument('--one-instance-while-young', action=argparse.BooleanOptionalAction,
-                   default=True,
-                   help='a track seen in fewer than 3 frames takes one segment a frame '
-                        '(default: on, as annotate)')
+    add_registration_arguments(p)
     p.add_argument('--segmenter-option', action='append', default=[], metavar='KEY=VALUE',
                    help='segmenter option, repeatable (e.g. max_rows=240)')
     args = p.parse_args(argv)
-    from rf_annotate_core.commands.annotate import key_values
     from rf_annotate_core.errors import ConfigError
 
     try:
@@ -135,9 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         timings = list(pool.map(annotate, bags, [args.root / 'out'] * len(bags),
                                 [matchers] * len(bags), [seg_options] * len(bags),
                                 [args.segmenter] * len(bags),
-                                [args.join_pieces] * len(bags),
-                                [args.exclusive_clouds] * len(bags),
-                                [args.one_instance_while_young] * len(bags)))
+                                [registration_config(args)] * len(bags)))
     print(f'annotated in {time.perf_counter() - t1:.0f} s '
           f'({sum(t["seconds"] for t in timings) / len(bags):.1f} s per scene)', flush=True)
     report: dict[str, Any] = {'scenes': [n for n, _ in specs], 'matchers': {}}

@@ -47,6 +47,25 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar=('X', 'Y', 'Z'),
                         help="the antenna's boresight in its own frame (default +x, REP 103; "
                              '0 0 0: unknown, taken to aim at the scene)')
+    add_registration_arguments(parser)
+    parser.add_argument('--min-confidence', type=float, default=0.0, metavar='C',
+                        help='leave tags and tracks unmatched where the assignment confidence is '
+                             'below C (0-1; default 0 keeps every assignment)')
+    parser.add_argument('--no-overlays', action='store_true', help='skip the overlay pictures')
+    parser.add_argument('--overlay-stride', type=int, default=5, help='overlay every n-th frame')
+    parser.add_argument('--no-report', action='store_true', help='skip report.png')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--strict', action='store_true',
+                        help='refuse a recording that was not closed (no metadata.yaml, an mcap '
+                             'file cut short) instead of reading it up to its last complete '
+                             'chunk')
+    add_topic_arguments(parser)
+
+
+def add_registration_arguments(parser: argparse.ArgumentParser) -> None:
+    """The registration's options (``--join-pieces``, ``--exclusive-clouds``,
+    ``--one-instance-while-young``), shared by ``annotate``, ``batch`` and the benchmarks;
+    :func:`registration_config` reads them back."""
     parser.add_argument('--join-pieces', action=argparse.BooleanOptionalAction, default=True,
                         help='after the first matching, merge tracks that meet on one smooth '
                              'convex surface in 30 %% or more of the views where both are seen '
@@ -65,18 +84,16 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
                              'another segment lying on it starts a track of its own (two '
                              'objects joined in the first frames, parted after; default: on; '
                              'see docs/segmentation.md)')
-    parser.add_argument('--min-confidence', type=float, default=0.0, metavar='C',
-                        help='leave tags and tracks unmatched where the assignment confidence is '
-                             'below C (0-1; default 0 keeps every assignment)')
-    parser.add_argument('--no-overlays', action='store_true', help='skip the overlay pictures')
-    parser.add_argument('--overlay-stride', type=int, default=5, help='overlay every n-th frame')
-    parser.add_argument('--no-report', action='store_true', help='skip report.png')
-    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
-    parser.add_argument('--strict', action='store_true',
-                        help='refuse a recording that was not closed (no metadata.yaml, an mcap '
-                             'file cut short) instead of reading it up to its last complete '
-                             'chunk')
-    add_topic_arguments(parser)
+
+
+def registration_config(args: argparse.Namespace) -> Any:
+    """The :class:`~rf_annotate_core.registration.RegistrationConfig` of
+    :func:`add_registration_arguments`'s options."""
+    from rf_annotate_core.registration import RegistrationConfig
+
+    return RegistrationConfig(join_pieces=args.join_pieces,
+                              exclusive_clouds=args.exclusive_clouds,
+                              one_instance_while_young=args.one_instance_while_young)
 
 
 def add_topic_arguments(parser: argparse.ArgumentParser) -> None:
@@ -107,14 +124,10 @@ def _config(args: argparse.Namespace) -> Any:
     options = key_values(args.segmenter_option, '--segmenter-option')
     if args.model is not None:
         options['model'] = str(args.model)
-    from rf_annotate_core.registration import RegistrationConfig
     from rf_annotate_core.segmentation import DEFAULT_SEGMENTER
 
     return PipelineConfig(segmenter=args.segmenter or DEFAULT_SEGMENTER,
-                          registration=RegistrationConfig(
-                              join_pieces=args.join_pieces,
-                              exclusive_clouds=args.exclusive_clouds,
-                              one_instance_while_young=args.one_instance_while_young),
+                          registration=registration_config(args),
                           segmenter_options=options,
                           matcher=args.matcher,
                           matcher_options=key_values(args.matcher_option, '--matcher-option'),
