@@ -9,7 +9,6 @@ import os
 import pickle
 import tempfile
 import time
-import zlib
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +26,7 @@ from rf_annotate_core.pipeline import (
     PipelineConfig,
     SceneAnnotator,
     SceneResult,
+    decompress_labels,
     reprojector,
     split_frame,
 )
@@ -411,7 +411,7 @@ def _frame_labels(job: FrameJob) -> tuple[NDArray[np.uint16], dict[int, int]]:
     """The job's segmentation and instance label -> track id map: reprojected here when it
     has no map, and with the instances that straddle two tracks split where it has a tracks
     file (:func:`~rf_annotate_core.pipeline.split_frame`)."""
-    seg = np.frombuffer(zlib.decompress(job.labels_z), dtype=np.uint16).reshape(job.shape)
+    seg = decompress_labels(job.labels_z, job.shape)
     if job.tracks_file is None:
         if job.frame_tracks is None:
             raise ValueError(f'frame {job.index}: neither a track map nor a tracks file')

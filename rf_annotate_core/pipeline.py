@@ -149,7 +149,7 @@ class FrameRecord:
         index: Frame index in the sequence.
         stamp_ns: Colour stamp (ns).
         shape: (H, W) of the image.
-        labels_z: zlib-compressed (H, W) uint16 segmentation labels.
+        labels_z: zlib-compressed (H, W) segmentation labels (:func:`compress_labels`).
         instances: Downsampled world clouds of the frame's instances.
         t_world_camera: (4, 4) camera pose.
         t_world_antenna: (4, 4) antenna pose.
@@ -175,14 +175,30 @@ class FrameRecord:
 
     def labels(self) -> NDArray[np.uint16]:
         """The (H, W) segmentation label image."""
-        raw = np.frombuffer(zlib.decompress(self.labels_z), dtype=np.uint16)
-        return raw.reshape(self.shape)
+        return decompress_labels(self.labels_z, self.shape)
 
 
 def compress_labels(labels: NDArray[np.integer]) -> tuple[bytes, tuple[int, int]]:
-    """An (H, W) segmentation as a :class:`FrameRecord` keeps it: uint16, zlib level 1."""
-    seg = np.ascontiguousarray(labels, dtype=np.uint16)
+    """An (H, W) segmentation as a :class:`FrameRecord` keeps it: one byte a pixel when
+    every label is below 256 (half the bytes to compress, the same labels), else two;
+    zlib level 1."""
+    lab = np.asarray(labels)
+    small = lab.size == 0 or int(lab.max()) < 256
+    seg = np.ascontiguousarray(lab, dtype=np.uint8 if small else np.uint16)
     return zlib.compress(seg.tobytes(), 1), (int(seg.shape[0]), int(seg.shape[1]))
+
+
+def decompress_labels(labels_z: bytes, shape: tuple[int, int]) -> NDArray[np.uint16]:
+    """The (H, W) uint16 labels of :func:`compress_labels` (its size says one or two bytes
+    a pixel)."""
+    raw = zlib.decompress(labels_z)
+    pixels = shape[0] * shape[1]
+    if len(raw) == pixels:
+        return np.frombuffer(raw, dtype=np.uint8).astype(np.uint16).reshape(shape)
+    if len(raw) != 2 * pixels:
+        msg = f'compressed labels hold {len(raw)} bytes, not one or two a pixel of {shape}'
+        raise ConfigError(msg)
+    return np.frombuffer(raw, dtype=np.uint16).reshape(shape)
 
 
 @dataclass(frozen=True)
@@ -191,7 +207,7 @@ class PreparedFrame:
     between processes.
 
     Attributes:
-        labels_z: Its segmentation, uint16, zlib-compressed (as :class:`FrameRecord` keeps it).
+        labels_z: Its segmentation, compressed as :class:`FrameRecord` keeps it.
         shape: (H, W) of the segmentation.
         registration: Its instances and joints.
         seconds: Time spent segmenting and back-projecting (s).

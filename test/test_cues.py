@@ -216,3 +216,44 @@ def test_registration_trees_give_the_distances_of_a_balanced_tree() -> None:
     plain = cKDTree(cloud).query(queries, distance_upper_bound=0.05)[0]
     np.testing.assert_allclose(fast, plain, rtol=0, atol=1e-12)
     assert np.isfinite(fast).sum() > 300
+
+
+@pytest.mark.parametrize('dtype', [np.float32, np.float64])
+def test_row_percentiles_are_numpys_to_the_bit(dtype: type) -> None:
+    rng = np.random.default_rng(7)
+    for trial in range(400):
+        n = int(rng.integers(1, 2500))
+        values = (rng.normal(size=(3, n)) * rng.uniform(0.01, 3.0)).astype(dtype)
+        if trial % 5 == 0:  # ties, as depths quantised to the millimetre give
+            values = np.round(values, 1)
+        trim = float(rng.integers(1, 30))
+        for qs in ((10.0, 90.0), (2.0, 98.0), (trim, 100.0 - trim)):
+            want = np.percentile(values, list(qs), axis=1)
+            got = cues.row_percentiles(values, qs)
+            assert got.dtype == want.dtype
+            assert np.array_equal(got, want), (trial, n, qs)
+
+
+def test_filled_holes_are_scipys() -> None:
+    rng = np.random.default_rng(8)
+    for trial in range(300):
+        h, w = (int(v) for v in rng.integers(1, 70, 2))
+        mask = rng.random((h, w)) < rng.uniform(0.05, 0.95)
+        if trial % 2:
+            mask = ndimage.binary_closing(mask)
+        assert np.array_equal(cues.filled_holes(mask), ndimage.binary_fill_holes(mask)), trial
+    ring = np.zeros((9, 9), dtype=bool)
+    ring[2:7, 2:7] = True
+    ring[4, 4] = False
+    assert cues.filled_holes(ring).sum() == 25  # the hole is filled
+    assert not cues.filled_holes(np.zeros((4, 5), dtype=bool)).any()
+
+
+def test_kept_labels_zero_the_labels_left_out() -> None:
+    rng = np.random.default_rng(9)
+    labels = rng.integers(0, 40, (50, 60)).astype(np.int32)
+    keep = rng.random(40) < 0.5
+    keep[0] = True  # label 0 stays 0 whatever keep says of it
+    got = cues.kept_labels(labels, keep)
+    assert got.dtype == np.int32
+    assert np.array_equal(got, np.where(keep[labels], labels, 0))

@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import filecmp
 import tempfile
+import zlib
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import BAGS
 
@@ -218,3 +220,25 @@ def test_frames_go_through_the_pipe_when_the_slots_have_no_space(monkeypatch):
 def test_threads_below_one_are_refused():
     with pytest.raises(ConfigError, match='at least 1, got 0'):
         check_threads(0)
+
+
+@pytest.mark.parametrize('top', [0, 255, 256, 4000])
+def test_compressed_labels_come_back_the_same(top: int) -> None:
+    from rf_annotate_core.pipeline import compress_labels, decompress_labels
+
+    rng = np.random.default_rng(top)
+    labels = rng.integers(0, top + 1, (48, 64)).astype(np.int32)
+    labels[0, 0] = top
+    data, shape = compress_labels(labels)
+    back = decompress_labels(data, shape)
+    assert back.dtype == np.uint16
+    assert shape == (48, 64)
+    assert np.array_equal(back, labels)
+    assert len(zlib.decompress(data)) == labels.size * (1 if top < 256 else 2)
+
+
+def test_compressed_labels_of_another_size_are_refused() -> None:
+    from rf_annotate_core.pipeline import decompress_labels
+
+    with pytest.raises(ConfigError, match='not one or two a pixel'):
+        decompress_labels(zlib.compress(b'\x00' * 10), (4, 4))

@@ -4,6 +4,7 @@ edges, and the clean-up of connected components (drop, regrow, renumber)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -74,7 +75,7 @@ class Rays:
                   z: NDArray[np.floating]) -> NDArray[np.floating]:
         """(3, n) camera-frame points of the pixels (``rows``, ``cols``) at depths ``z``
         (those of :meth:`points` there, in ``z``'s precision, without the rest)."""
-        return np.stack([self.ru[0, cols] * z, self.rv[rows, 0] * z, z])
+        return np.stack([self.ru[0].take(cols) * z, self.rv[:, 0].take(rows) * z, z])
 
     def height(self, z: NDArray[np.float32], plane: Plane) -> NDArray[np.float32]:
         n = plane.normal.astype(np.float32)
@@ -290,13 +291,58 @@ def flat_across(normals: NDArray[np.float32], step: int, axis: int, cos_limit: n
     return out
 
 
+def row_percentiles(values: NDArray[np.floating], qs: Sequence[float]) -> NDArray[np.float64]:
+    """(len(qs), rows) percentiles ``qs`` of each row of the (rows, n) ``values`` (n >= 1):
+    ``np.percentile(values, qs, axis=1)`` with its default linear method, the same
+    arithmetic and so the same bits, at about half its cost on a few hundred values (it is
+    called for every patch of every frame)."""
+    n = values.shape[1]
+    at = []
+    for q in qs:
+        virtual = (n - 1) * (q / 100)
+        below = math.floor(virtual)
+        at.append((below, min(below + 1, n - 1), virtual - below))
+    kth = sorted({0, n - 1, *(i for lo, hi, _ in at for i in (lo, hi))})
+    part = np.partition(values, kth, axis=1)
+    rows = []
+    for lo, hi, gamma in at:
+        a, b = part.take(lo, axis=1), part.take(hi, axis=1)
+        diff = (b - a).astype(np.float64)  # the difference in the values' own precision
+        rows.append(b.astype(np.float64) - diff * (1 - gamma) if gamma >= 0.5
+                    else a.astype(np.float64) + diff * gamma)
+    return np.stack(rows)
+
+
+def filled_holes(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """``mask`` with the pixels it encloses: ``scipy.ndimage.binary_fill_holes`` with its
+    default (4-connected) structure, as one labelling of the pixels outside the mask instead
+    of a dilation from the border repeated until nothing changes."""
+    outside, n = ndimage.label(~mask)
+    if n == 0:
+        return mask.copy()
+    reaches_border = np.zeros(n + 1, dtype=bool)
+    for edge in (outside[0], outside[-1], outside[:, 0], outside[:, -1]):
+        reaches_border[edge] = True
+    reaches_border[0] = False  # label 0: the mask itself
+    return ~reaches_border.take(outside)
+
+
+def kept_labels(labels: LabelImage, keep: NDArray[np.bool_]) -> LabelImage:
+    """``labels`` with those where ``keep`` (indexed by label) is False set to 0, as int32:
+    one gather through a lookup table (``np.where(keep[labels], labels, 0)`` takes two
+    passes and an index gather that costs about twice as much)."""
+    lut = np.where(keep, np.arange(keep.size, dtype=np.int32), np.int32(0))
+    lut[0] = 0
+    return lut.take(labels)
+
+
 def drop_small(labels: LabelImage, min_area: int) -> LabelImage:
     if labels.max() == 0:
         return labels
     area = np.bincount(labels.ravel())
     lut = np.where(area >= min_area, np.arange(area.size, dtype=np.int32), np.int32(0))
     lut[0] = 0
-    return lut[labels]
+    return lut.take(labels)
 
 
 def drop_large(labels: LabelImage, z: NDArray[np.float32], rays: Rays, max_extent: float,
@@ -348,7 +394,7 @@ def relabel(labels: LabelImage) -> LabelImage:
     present = np.bincount(labels.ravel()) > 0
     present[0] = False
     lut = np.cumsum(present, dtype=np.int32) * present
-    return lut[labels].astype(np.int32, copy=False)
+    return lut.take(labels)
 
 
 def split_standing(seeds: LabelImage, pts: NDArray[np.float32], normals: NDArray[np.float32],

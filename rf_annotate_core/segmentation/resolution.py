@@ -88,7 +88,7 @@ def upsample_labels(labels: LabelImage, frame: RGBDFrame, small: RGBDFrame,
     rows = np.stack([r, r, next_row[r], next_row[r]]) * ws
     corners = rows + np.stack([c, next_col[c], c, next_col[c]])  # (4, n) flat sample ids
     z = np.asarray(frame.depth, dtype=np.float32).reshape(-1)[flat]
-    zs = np.asarray(small.depth, dtype=np.float32).reshape(-1)[corners]
+    zs = np.asarray(small.depth, dtype=np.float32).reshape(-1).take(corners)
     seen, seen_s = z > 0, zs > 0
     dz = np.where(seen & seen_s, np.abs(z - zs),
                   np.where(seen == seen_s, np.float32(0.0), np.float32(_UPSAMPLE_MISSING_DEPTH_M)))
@@ -103,7 +103,7 @@ def upsample_labels(labels: LabelImage, frame: RGBDFrame, small: RGBDFrame,
     dc = dc16.astype(np.float32)
     cost = dz / np.float32(_UPSAMPLE_DEPTH_UNIT_M) + dc / np.float32(_UPSAMPLE_COLOUR_UNIT)
     best = np.argmin(cost, axis=0)  # the first of equal costs, as before
-    out.reshape(-1)[flat] = lab.reshape(-1)[corners[best, np.arange(flat.size)]]
+    out.reshape(-1)[flat] = lab.reshape(-1).take(np.take_along_axis(corners, best[None], 0)[0])
     return out
 
 

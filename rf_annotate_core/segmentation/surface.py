@@ -40,7 +40,6 @@ patches do (LCCP, Stein et al. 2014), on a depth image of up to ``max_rows`` row
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 from dataclasses import dataclass, fields
@@ -62,8 +61,11 @@ from rf_annotate_core.segmentation.cues import (
     dot,
     drop_large,
     drop_small,
+    filled_holes,
+    kept_labels,
     regrow,
     relabel,
+    row_percentiles,
     scaled_pixels,
     smoothed_depth,
     split_standing,
@@ -570,10 +572,10 @@ def _colour_groups(mine: NDArray[np.bool_], edges: NDArray[np.bool_],
         return None
     lut = np.zeros(n + 1, dtype=np.int32)
     lut[big] = [names.index(g) + 1 for g in group]
-    seeds = lut[pieces]
+    seeds = lut.take(pieces)
     rows, cols = ndimage.distance_transform_edt(seeds == 0, return_distances=False,
                                                 return_indices=True)
-    return seeds[rows, cols], len(names)
+    return seeds.reshape(-1).take(rows * seeds.shape[1] + cols), len(names)
 
 
 def _level(normals: NDArray[np.float32], s: _Scene, cfg: SurfaceConfig) -> NDArray[np.bool_]:
@@ -601,7 +603,7 @@ def _stands_alone(groups: LabelImage, n: int, s: _Scene, normals: NDArray[np.flo
         hg = height[(groups == g) & valid]
         if hg.size < cfg.seam_min_px:
             return False
-        low[g], high[g] = np.percentile(hg, [10.0, 90.0])
+        low[g], high[g] = row_percentiles(hg.reshape(1, -1), (10.0, 90.0))[:, 0]
     overs = {g: [o for o in range(1, n + 1) if o != g
                  and shapes.share_over(g, o, cfg.stack_margin_m) >= cfg.stack_share]
              for g in range(1, n + 1)}
@@ -638,7 +640,7 @@ def _drop_scraps(labels: LabelImage, s: _Scene, cfg: SurfaceConfig,
     p90[:q.size] = q
     drop = small & (p90 < cfg.scrap_height_m)  # NaN (no valid pixel): kept
     drop[0] = False
-    return np.where(drop[labels], 0, labels).astype(np.int32)
+    return kept_labels(labels, ~drop)
 
 
 def _extents(labels: LabelImage, s: _Scene, trim: float = 10.0,
@@ -659,7 +661,7 @@ def _extents(labels: LabelImage, s: _Scene, trim: float = 10.0,
         cols += box[1].start
         zk = s.z[rows, cols]
         p = s.rays.points_at(rows, cols, zk)
-        lo, hi = np.percentile(p, [trim, 100.0 - trim], axis=1)
+        lo, hi = row_percentiles(p, (trim, 100.0 - trim))
         out[k] = float(np.linalg.norm(hi - lo))
     return out
 
@@ -671,7 +673,7 @@ def _drop_tiny(labels: LabelImage, s: _Scene, min_extent: float) -> LabelImage:
         return labels
     keep = _extents(labels, s) >= min_extent
     keep[0] = False
-    return np.where(keep[labels], labels, 0).astype(np.int32)
+    return kept_labels(labels, keep)
 
 
 def _drop_thin(labels: LabelImage, min_thickness_px: float) -> LabelImage:
@@ -700,7 +702,7 @@ def _drop_thin(labels: LabelImage, min_thickness_px: float) -> LabelImage:
         inner = ndimage.binary_erosion(inner, structure=disc, border_value=1)
     keep = np.bincount(labels[inner], minlength=int(labels.max()) + 1) > 0
     keep[0] = False
-    return np.where(keep[labels], labels, 0).astype(np.int32)
+    return kept_labels(labels, keep)
 
 
 def _fill_holes(labels: LabelImage, close_px: int = 0) -> LabelImage:
@@ -717,10 +719,10 @@ def _fill_holes(labels: LabelImage, close_px: int = 0) -> LabelImage:
             continue
         box = _grown(box, r)
         mine = labels[box] == k
-        holes = ndimage.binary_fill_holes(mine)
+        holes = filled_holes(mine)
         if r > 0:  # padded, so that the image's edge does not erode the closing
             closed = ndimage.binary_closing(np.pad(mine, r), iterations=r)[r:-r, r:-r]
-            holes |= ndimage.binary_fill_holes(closed) & ~closed  # not the notches
+            holes |= filled_holes(closed) & ~closed  # not the notches
         out[box][holes & ~mine & (labels[box] == 0)] = k
     return out
 
@@ -810,8 +812,9 @@ def _patches(core: NDArray[np.bool_], min_patch: int, neck_px: int) -> LabelImag
         return relabel(drop_small(pieces.astype(np.int32), min_patch))
     seeds, n_seeds = ndimage.label(ndimage.binary_erosion(core, iterations=neck_px))
     _, (iy, ix) = ndimage.distance_transform_edt(seeds == 0, return_indices=True)
-    nearest = seeds[iy, ix]
-    same = pieces[iy, ix] == pieces
+    at = iy * core.shape[1] + ix  # flat gathers: (row, column) ones cost about 4x as much
+    nearest = seeds.reshape(-1).take(at)
+    same = pieces.reshape(-1).take(at) == pieces
     # a pixel whose nearest seed lies in another region keeps its region (offset past seeds)
     patches = np.where(core, np.where(same & (nearest > 0), nearest, n_seeds + pieces), 0)
     return relabel(drop_small(patches.astype(np.int32), min_patch))
@@ -847,22 +850,22 @@ def _label_quantiles(labels: LabelImage, values: NDArray[np.floating],
     """:func:`_label_quantile` for each of ``qs``, from one sort."""
     inside = np.flatnonzero(labels)
     vals = np.asarray(values).reshape(-1)[inside]
-    return _sorted_quantiles(labels, inside, vals, np.argsort(vals), qs)
+    return _sorted_quantiles(labels.reshape(-1)[inside], int(labels.max()), vals,
+                             np.argsort(vals), qs)
 
 
-def _sorted_quantiles(labels: NDArray[np.integer[Any]], inside: NDArray[np.int64],
-                      vals: NDArray[np.floating], by_value: NDArray[np.int64],
+def _sorted_quantiles(labels: NDArray[np.integer[Any]], n: int, vals: NDArray[np.floating],
+                      by_value: NDArray[np.int64],
                       qs: tuple[float, ...]) -> list[NDArray[np.float64]]:
-    """:func:`_label_quantiles` of ``vals`` at the labelled pixels ``inside`` (flat
-    indices), given ``by_value``, the order that sorts ``vals``."""
-    n = int(labels.max())
+    """:func:`_label_quantiles` of ``vals`` at the labelled pixels whose labels (1..``n``)
+    are ``labels``, given ``by_value``, the order that sorts ``vals``."""
     outs = [np.full(n + 1, np.nan) for _ in qs]
-    if inside.size == 0:
+    if labels.size == 0:
         return outs
     # sorted by value (any order among equal values: the quantile is a value), then stably
     # by label, which NumPy does as a radix sort on 16-bit labels: the order of lexsort's
     # (label, value) at a tenth of its cost
-    labs = labels.reshape(-1)[inside].astype(np.uint16 if n < 1 << 16 else np.int64)
+    labs = labels.astype(np.uint16 if n < 1 << 16 else np.int64)
     order = by_value[np.argsort(labs[by_value], kind='stable')]
     sorted_lab = labs[order]
     sorted_vals = vals[order]
@@ -894,7 +897,7 @@ def _drop_low(labels: LabelImage, s: _Scene, cfg: SurfaceConfig) -> LabelImage:
         return labels
     keep = _label_quantile(labels, s.height, 0.5) >= cfg.min_object_height_m
     keep[0] = False
-    return relabel(np.where(keep[labels], labels, 0).astype(np.int32))
+    return relabel(kept_labels(labels, keep))
 
 
 def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
@@ -925,7 +928,7 @@ def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     smooth = _scraps_join_one(smooth, pixels, np.bincount(patches.reshape(-1)), cfg.scrap_share,
                               cfg.scrap_bridge_px)
     lut = _union_lut(patches, smooth, order.bounds(patch_lut), cfg.max_object_extent_m)
-    surfaces = lut[patches].astype(np.int32)
+    surfaces = lut.astype(np.int32).take(patches)
     n = int(lut.max())
     if trace is not None:
         trace['surfaces'] = surfaces
@@ -976,10 +979,10 @@ def _across_holes(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
         return np.stack([np.bincount(inverse, weights=v, minlength=keys.size)
                          for v in values]) / counts
 
-    normal = band_mean(normals.reshape(3, -1)[:, at])
+    normal = band_mean(normals.reshape(3, -1).take(at, axis=1))
     normal /= np.maximum(np.linalg.norm(normal, axis=0), 1e-9)
-    point = band_mean(pts.reshape(3, -1)[:, at])
-    colour = band_mean(s.color.reshape(-1, 3)[at].T.astype(np.float64))
+    point = band_mean(pts.reshape(3, -1).take(at, axis=1))
+    colour = band_mean(s.color.reshape(-1, 3).take(at, axis=0).T.astype(np.float64))
     # every two bands of one hole
     bands = np.flatnonzero(counts >= min_contact)
     hole = keys[bands] // n
@@ -988,7 +991,7 @@ def _across_holes(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     firsts, seconds = [], []
     for i, j in zip(starts.tolist(), ends.tolist()):
         if j - i >= 2:
-            u, v = np.triu_indices(j - i, 1)
+            u, v = _pairs_of(j - i)
             firsts.append(bands[i + u])
             seconds.append(bands[i + v])
     if not firsts:
@@ -1005,6 +1008,15 @@ def _across_holes(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
         out.append(((int(min(a, b)), int(max(a, b))), int(min(counts[x], counts[y]))))
     return out
 
+
+
+@functools.lru_cache(maxsize=64)
+def _pairs_of(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """``np.triu_indices(n, 1)``: every two of ``n`` things, kept (holes border a few
+    patches each, and a frame has dozens of holes)."""
+    u, v = np.triu_indices(n, 1)
+    u.flags.writeable = v.flags.writeable = False
+    return u, v
 
 def _scraps_join_one(pairs: list[tuple[int, int]], pixels: dict[tuple[int, int], int],
                      area: NDArray[np.int64], scrap_share: float,
@@ -1185,7 +1197,7 @@ def _union(labels: LabelImage, pairs: list[tuple[int, int]],
            bounds: tuple[FloatArray, FloatArray] | None = None,
            max_extent: float = np.inf) -> LabelImage:
     """Labels renumbered 1..N after joining the given pairs (:func:`_union_lut`)."""
-    return _union_lut(labels, pairs, bounds, max_extent)[labels].astype(np.int32)
+    return _union_lut(labels, pairs, bounds, max_extent).astype(np.int32).take(labels)
 
 
 def _union_lut(labels: LabelImage, pairs: list[tuple[int, int]],
@@ -1235,10 +1247,12 @@ class _PointOrder:
     the bounds of the patches and of any unions of them (:meth:`bounds`)."""
 
     def __init__(self, patches: LabelImage, s: _Scene) -> None:
-        pts = s.rays.points(s.z)
-        self.labels = np.where(s.valid, patches, 0)
-        self.inside = np.flatnonzero(self.labels)
-        self.values = [pts[d].reshape(-1)[self.inside] for d in range(3)]
+        labels = np.where(s.valid, patches, 0)
+        self.inside = np.flatnonzero(labels)
+        self.labels = labels.reshape(-1)[self.inside]  # the patch of each of them
+        rows, cols = np.divmod(self.inside, patches.shape[1])
+        pts = s.rays.points_at(rows, cols, s.z.reshape(-1)[self.inside])
+        self.values = list(pts)
         self.by_value = [np.argsort(v) for v in self.values]
 
     def bounds(self, lut: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
@@ -1246,14 +1260,14 @@ class _PointOrder:
         (their 2nd and 98th percentiles along x, y, z, so that flying pixels do not count; 0
         for absent labels)."""
         labels = lut[self.labels]
-        lo_hi = [_sorted_quantiles(labels, self.inside, v, o, (0.02, 0.98))
+        n = int(labels.max()) if labels.size else 0
+        lo_hi = [_sorted_quantiles(labels, n, v, o, (0.02, 0.98))
                  for v, o in zip(self.values, self.by_value)]
         lo = np.stack([q[0] for q in lo_hi], axis=1)
         hi = np.stack([q[1] for q in lo_hi], axis=1)
         return np.nan_to_num(lo), np.nan_to_num(hi)
 
 
-@dataclass
 class _Seam:
     """The pixel pairs across the seam between two patches ``a`` < ``b``.
 
@@ -1264,29 +1278,34 @@ class _Seam:
             of the bands either side of the seam (``crease_step_px`` from it) are not convex,
             (n_a - n_b) . (x_a - x_b) <= 0, and the normals differ by more than
             ``seam_angle_deg`` (LCCP's convexity and sanity test, on seam bands).
-        side_a: Flat pixel index on the ``a`` side of each pair.
-        side_b: Flat pixel index on the ``b`` side of each pair.
-        cont: Whether each pair is continuous.
+
+    The pairs themselves are entries ``start:stop`` of arrays shared by all the seams of
+    one round (flat pixel index on the ``a`` side and on the ``b`` side, whether each is
+    continuous), read only where a seam's pixels are asked for (a few hundred seams a frame,
+    most never asked).
     """
 
-    continuous: int = 0
-    jump: int = 0
-    concave: bool = False
-    side_a: NDArray[np.int64] = dataclasses.field(
-        default_factory=lambda: np.zeros(0, np.int64))
-    side_b: NDArray[np.int64] = dataclasses.field(
-        default_factory=lambda: np.zeros(0, np.int64))
-    cont: NDArray[np.bool_] = dataclasses.field(default_factory=lambda: np.zeros(0, bool))
+    __slots__ = ('_cont', '_side_a', '_side_b', '_start', '_stop', 'concave', 'continuous',
+                 'jump')
+
+    def __init__(self, continuous: int, jump: int, concave: bool, side_a: NDArray[np.int64],
+                 side_b: NDArray[np.int64], cont: NDArray[np.bool_], start: int,
+                 stop: int) -> None:
+        self.continuous, self.jump, self.concave = continuous, jump, concave
+        self._side_a, self._side_b, self._cont = side_a, side_b, cont
+        self._start, self._stop = start, stop
 
     @property
     def pixels_a(self) -> NDArray[np.int64]:
         """Flat pixel index on the ``a`` side of each continuous pair."""
-        return self.side_a[self.cont]
+        at = slice(self._start, self._stop)
+        return self._side_a[at][self._cont[at]]
 
     @property
     def pixels_b(self) -> NDArray[np.int64]:
         """Flat pixel index on the ``b`` side of each continuous pair."""
-        return self.side_b[self.cont]
+        at = slice(self._start, self._stop)
+        return self._side_b[at][self._cont[at]]
 
 
 @dataclass(frozen=True)
@@ -1327,13 +1346,15 @@ def _seam_pairs(patches: LabelImage, s: _Scene, cfg: SurfaceConfig) -> _SeamPair
     # within a continuous step per pixel between them: the cut pixels of the surface behind
     # an occluding edge do not become the front patch's (which would make the pairs between
     # them and the patch behind continuous, a seam that is not there)
-    z_near = s.z[iy, ix]
+    h, w = patches.shape
+    nearest = iy * w + ix  # flat gathers: (row, column) ones cost about 4x as much
+    zf = s.z.reshape(-1)
+    z_near = zf.take(nearest)
     agree = (np.abs(s.z - z_near) <= np.maximum(dist, 1)
              * _seam_step(cfg, np.maximum(s.z, z_near)))
-    owner = np.where(s.above & (dist <= cfg.crease_step_px + 1) & agree, patches[iy, ix], 0)
-    h, w = patches.shape
+    owner = np.where(s.above & (dist <= cfg.crease_step_px + 1) & agree,
+                     patches.reshape(-1).take(nearest), 0)
     flat_owner = owner.reshape(-1)
-    zf = s.z.reshape(-1)
     parts: list[tuple[NDArray[np.int64], ...]] = []
     reach = max(1, cfg.crease_step_px)
     for axis in (0, 1):
@@ -1379,7 +1400,7 @@ def _seams(pairs: _SeamPairs, lut: NDArray[np.int64], pts: NDArray[np.float32],
 
     def band_sum(values: NDArray[np.float32], at: NDArray[np.int64]) -> NDArray[np.float64]:
         """(3, seams) sums over each seam's continuous pairs of ``values`` at ``at``."""
-        return np.add.reduceat(values[:, at] * w_cont, starts, axis=1)
+        return np.add.reduceat(values.take(at, axis=1) * w_cont, starts, axis=1)
 
     na, nb = band_sum(nf, fa), band_sum(nf, fb)
     na /= np.maximum(np.linalg.norm(na, axis=0), 1e-9)
@@ -1391,8 +1412,8 @@ def _seams(pairs: _SeamPairs, lut: NDArray[np.int64], pts: NDArray[np.float32],
     # Python numbers for the loop over the seams (a few hundred a frame)
     for k, i, j, nc, cv in zip(key[starts].tolist(), starts.tolist(), ends.tolist(),
                                n_cont.tolist(), concave.tolist()):
-        out[(k >> 20, k & ((1 << 20) - 1))] = _Seam(
-            nc, j - i - nc, cv and nc > 0, pa[i:j], pb[i:j], cont[i:j])
+        out[(k >> 20, k & ((1 << 20) - 1))] = _Seam(nc, j - i - nc, cv and nc > 0, pa, pb,
+                                                     cont, i, j)
     return out
 
 
@@ -1423,6 +1444,7 @@ class _Shapes:
         self.boxes = ndimage.find_objects(labels)
         self.axes = _plane_axes(s.plane.normal)
         self._cache: dict[int, tuple[NDArray[np.float64], float]] = {}
+        self._hulls: dict[int, NDArray[np.float64] | None] = {}
 
     def points(self, k: int) -> tuple[NDArray[np.float64], float]:
         """(n, 2) plane coordinates of a sample of label ``k``'s points, and its 3-D extent."""
@@ -1437,7 +1459,7 @@ class _Shapes:
             p = self.s.rays.points_at(rows, cols, zk)
             extent = 0.0
             if inside.size:
-                lo, hi = np.percentile(p, [10.0, 90.0], axis=1)
+                lo, hi = row_percentiles(p, (10.0, 90.0))
                 extent = float(np.linalg.norm(hi - lo))
             self._cache[k] = ((self.axes @ p).T, extent)
         return self._cache[k]
@@ -1455,17 +1477,24 @@ class _Shapes:
     def share_over(self, upper: int, lower: int, margin: float) -> float:
         """Share of ``upper``'s points whose place on the plane lies over ``lower``'s
         footprint (the convex hull of its points on the plane, widened by ``margin``)."""
-        from scipy.spatial import ConvexHull, QhullError
-
         up, _ = self.points(upper)
-        low, _ = self.points(lower)
-        if up.shape[0] == 0 or low.shape[0] < 3:
-            return 0.0
-        try:
-            eq = ConvexHull(low).equations
-        except QhullError:
+        eq = self.footprint(lower)
+        if up.shape[0] == 0 or eq is None:
             return 0.0
         return float(np.mean(np.all(up @ eq[:, :2].T + eq[:, 2] <= margin, axis=1)))
+
+    def footprint(self, k: int) -> NDArray[np.float64] | None:
+        """(facets, 3) half-planes of the convex hull of label ``k``'s points on the plane
+        (kept: a label is the lower one of several pairs); None when there is no hull."""
+        from scipy.spatial import ConvexHull, QhullError
+
+        if k not in self._hulls:
+            low, _ = self.points(k)
+            try:
+                self._hulls[k] = ConvexHull(low).equations if low.shape[0] >= 3 else None
+            except QhullError:
+                self._hulls[k] = None
+        return self._hulls[k]
 
 
 def _stacked(seam: _Seam, upper: int, lower: int, s: _Scene, level: NDArray[np.bool_],
@@ -1504,7 +1533,7 @@ def _table_region(near_plane: NDArray[np.bool_], share: float = 0.2) -> NDArray[
     area = np.bincount(regions.reshape(-1))
     area[0] = 0
     keep = area >= share * area.max()
-    return keep[regions]
+    return keep.take(regions)
 
 
 def _drop_off_table(objects: LabelImage, s: _Scene, cfg: SurfaceConfig,
@@ -1547,7 +1576,7 @@ def _drop_off_table(objects: LabelImage, s: _Scene, cfg: SurfaceConfig,
         np.bincount(lab[at], minlength=n), 1)
     keep = (share >= 0.5) | cut_off  # an object the image cuts off may stand beyond the view
     keep[0] = False
-    return np.where(keep[objects], objects, 0).astype(np.int32)
+    return kept_labels(objects, keep)
 
 
 def _points_at(s: _Scene, at: NDArray[np.int64]) -> NDArray[np.floating]:
