@@ -113,6 +113,20 @@ def test_voxel_downsample_keeps_the_mean_point_of_each_voxel() -> None:
     np.testing.assert_allclose(out, [[0.002, 0.002, 0.002], [0.012, 0.0, 0.0]])
 
 
+@pytest.mark.parametrize(('points', 'extent'), [(3000, 0.05), (3000, 0.3), (200, 0.02)])
+def test_voxel_downsample_gives_the_same_bits_by_grid_and_by_sort(
+        monkeypatch: pytest.MonkeyPatch, points: int, extent: float) -> None:
+    import rf_annotate_core.registration as registration
+
+    pts = np.random.default_rng(points).random((points, 3)) * extent
+    monkeypatch.setattr(registration, '_DENSE_CELLS_PER_POINT', 10**9)  # always the grid
+    grid = voxel_downsample(pts, 0.005)
+    monkeypatch.setattr(registration, '_DENSE_CELLS_PER_POINT', 0)  # always the sort
+    by_sort = voxel_downsample(pts, 0.005)
+    assert grid.shape[0] > 1
+    assert np.array_equal(grid, by_sort)
+
+
 # -- back-projection ---------------------------------------------------------------------------
 
 def test_backproject_instances_drops_depth_beyond_the_cutoff() -> None:
