@@ -1,0 +1,223 @@
+"""Instructions executed by the segmenter and by a whole one-core ``annotate``, counted by
+valgrind's callgrind: a measure of work that is the same in every run, for changes of a few per
+cent that a shared machine's timings (which wander by a quarter from run to run) cannot show.
+
+Instructions are not time: memory traffic and cache misses count for nothing here. Confirm a
+change that this counts as faster with alternating timed pairs (``bench_speed.py``) before
+claiming time.
+
+It prints, for this checkout and (``--compare DIR``) another one side by side:
+
+- segmentation: instructions a frame of the default segmenter (or ``--segmenter``) on
+  ``--frames`` frames spread over the recording, as the difference of a run of 1 + ``--passes``
+  passes and one of 1 pass (so imports, loading and the warm-up cancel), divided by
+  ``--passes`` x frames;
+- annotate (``--annotate``): the instructions of ``rf-annotate annotate --threads 1`` on the whole
+  recording (imports, the report and matching included), in all and a frame.
+
+Without ``--bag`` the benchmark scene of ``bench_speed.py`` is simulated once at 40 frames
+(touching clutter, seed 11, 5 objects, 640x480, textured) under ``--cache``. valgrind must be
+installed (``apt-get install valgrind``); a run takes about 50 times as long as without it, and
+the counts of two runs go in parallel.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_instructions.py [--bag BAG] [--frames 10] [--passes 2]
+        [--annotate] [--compare DIR] [--segmenter NAME] [--cache DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+CHILD_FLAG = '--child-segment'
+SCENE = ('--clutter', 'touching', '--seed', '11', '--objects', '5', '--frames', '40',
+         '--width', '640', '--height', '480')
+SCENE_NAME = 'touching-seed11-5obj-40f-640x480-textured'
+_COLLECTED = re.compile(r'Collected\s*:\s*([\d,]+)')
+
+
+@dataclass(frozen=True)
+class Counts:
+    """Instructions of one checkout (None: not measured)."""
+
+    segment_per_frame: float | None = None
+    annotate_total: float | None = None
+    frames: int = 0
+
+    @property
+    def annotate_per_frame(self) -> float | None:
+        if self.annotate_total is None or self.frames == 0:
+            return None
+        return self.annotate_total / self.frames
+
+
+def collected(stderr: str) -> int:
+    """The instruction count callgrind reports on ``stderr`` (the last "Collected : N")."""
+    found = _COLLECTED.findall(stderr)
+    if not found:
+        msg = 'callgrind reported no instruction count (did valgrind run?)'
+        raise RuntimeError(msg)
+    return int(found[-1].replace(',', ''))
+
+
+def callgrind(argv: Sequence[str], root: Path) -> int:
+    """Instructions executed by ``argv`` run under callgrind with ``root`` on the path."""
+    env = dict(os.environ, PYTHONPATH=str(root), OMP_NUM_THREADS='1', OPENBLAS_NUM_THREADS='1',
+               MKL_NUM_THREADS='1')
+    cmd = ['valgrind', '--tool=callgrind', '--trace-children=yes',
+           '--callgrind-out-file=/dev/null', *argv]
+    done = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        tail = '\n'.join(done.stderr.strip().splitlines()[-5:])
+        msg = f'{" ".join(argv[:4])} ... failed under valgrind (exit {done.returncode}):\n{tail}'
+        raise RuntimeError(msg)
+    return collected(done.stderr)
+
+
+def segment_counts(root: Path, bag: Path, frames: int, passes: int,
+                   segmenter: str | None) -> float:
+    """Instructions a frame of segmentation with the checkout at ``root``."""
+    base = [sys.executable, str(Path(__file__).resolve()), CHILD_FLAG, str(bag), str(frames)]
+    extra = [segmenter] if segmenter else []
+    with ThreadPoolExecutor(2) as pool:
+        one = pool.submit(callgrind, [*base, '1', *extra], root)
+        more = pool.submit(callgrind, [*base, str(1 + passes), *extra], root)
+        return (more.result() - one.result()) / (passes * frames)
+
+
+def annotate_count(root: Path, bag: Path) -> tuple[int, int]:
+    """Instructions of a one-core annotate of ``bag`` with the checkout at ``root``, and the
+    frames it annotated."""
+    import json
+
+    with tempfile.TemporaryDirectory(prefix='rf-annotate-count-') as tmp:
+        out = Path(tmp) / 'out'
+        total = callgrind([sys.executable, '-m', 'rf_annotate_core.cli', 'annotate', str(bag),
+                           '--out', str(out), '--threads', '1', '--no-progress'], root)
+        frames = int(json.loads((out / 'assignments.json').read_text())['frames'])
+    return total, frames
+
+
+def child_segment(bag: str, frames: int, passes: int, segmenter: str | None) -> int:
+    """Child: segment ``frames`` frames spread over ``bag`` ``passes`` times after a warm-up."""
+    from rf_annotate_core.bagio import Recording
+    from rf_annotate_core.segmentation import DEFAULT_SEGMENTER, make_segmenter
+
+    with Recording(bag, tag_reads=False) as rec:
+        every = list(rec.frames())
+    picked = every[::max(1, len(every) // frames)][:frames]
+    seg = make_segmenter(segmenter or DEFAULT_SEGMENTER)
+    seg.segment(picked[0])
+    for _ in range(passes - 1):
+        for frame in picked:
+            seg.segment(frame)
+    return 0
+
+
+def default_bag(cache: Path) -> Path:
+    """The 40-frame benchmark scene, simulated into ``cache`` once."""
+    out = cache / 'bags' / SCENE_NAME
+    if (out / 'metadata.yaml').exists():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    print(f'simulating {SCENE_NAME} into {out} ...', flush=True)
+    subprocess.run([sys.executable, '-m', 'rf_annotate_core.cli', 'simulate', '--out', str(out),
+                    *SCENE, '--no-progress'], cwd=REPO, check=True, stdout=subprocess.DEVNULL)
+    return out
+
+
+def measure(root: Path, bag: Path, args: argparse.Namespace) -> Counts:
+    seg = segment_counts(root, bag, args.frames, args.passes, args.segmenter)
+    if not args.annotate:
+        return Counts(seg)
+    total, frames = annotate_count(root, bag)
+    return Counts(seg, total, frames)
+
+
+def _fmt(value: float | None, scale: float, digits: int = 1) -> str:
+    return '-' if value is None else f'{value / scale:.{digits}f}'
+
+
+def report(rows: list[tuple[str, Counts]]) -> str:
+    """The table of counts, with the ratio of the first row to the second when there are two."""
+    lines = [f'{"code":<40}  {"segmentation M/frame":>20}  {"annotate G":>10}  '
+             f'{"annotate M/frame":>16}']
+    for name, c in rows:
+        lines.append(f'{name[-40:]:<40}  {_fmt(c.segment_per_frame, 1e6):>20}  '
+                     f'{_fmt(c.annotate_total, 1e9, 2):>10}  '
+                     f'{_fmt(c.annotate_per_frame, 1e6):>16}')
+    if len(rows) == 2:
+        (_, a), (_, b) = rows
+
+        def ratio(x: float | None, y: float | None) -> str:
+            return '-' if x is None or y is None or y == 0 else f'{x / y:.3f}'
+
+        lines.append(f'{"ratio (this / compared)":<40}  '
+                     f'{ratio(a.segment_per_frame, b.segment_per_frame):>20}  '
+                     f'{ratio(a.annotate_total, b.annotate_total):>10}  '
+                     f'{ratio(a.annotate_per_frame, b.annotate_per_frame):>16}')
+    return '\n'.join(lines)
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--bag', type=Path, default=None, help='recording (default: simulated)')
+    p.add_argument('--cache', type=Path, default=Path('/tmp/rf_annotate_bench'),
+                   help='where the default recording is simulated once')
+    p.add_argument('--frames', type=int, default=10, help='frames segmented (spread out)')
+    p.add_argument('--passes', type=int, default=2, help='passes counted over those frames')
+    p.add_argument('--segmenter', default=None, help='segmenter name (default: the default)')
+    p.add_argument('--annotate', action='store_true', help='also count a whole annotate')
+    p.add_argument('--compare', type=Path, default=None,
+                   help='another checkout of the project to count side by side')
+    args = p.parse_args(argv)
+    if args.frames < 1 or args.passes < 1:
+        p.error('--frames and --passes must be at least 1')
+    if args.compare is not None and not (args.compare / 'rf_annotate_core').is_dir():
+        p.error(f'--compare {args.compare}: no rf_annotate_core there')
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == [CHILD_FLAG]:
+        return child_segment(argv[1], int(argv[2]), int(argv[3]),
+                             argv[4] if len(argv) > 4 else None)
+    args = parse_args(argv)
+    if shutil.which('valgrind') is None:
+        print('ERROR: valgrind is not installed (apt-get install valgrind)', file=sys.stderr)
+        return 2
+    bag = args.bag if args.bag is not None else default_bag(args.cache)
+    if not bag.exists():
+        print(f'ERROR: recording {bag} does not exist', file=sys.stderr)
+        return 2
+    roots = [('this checkout', REPO)]
+    if args.compare is not None:
+        roots.append((str(args.compare), args.compare.resolve()))
+    rows = []
+    for name, root in roots:
+        print(f'counting {name} on {bag.name} ...', flush=True)
+        try:
+            rows.append((name, measure(root, bag, args)))
+        except RuntimeError as err:
+            print(f'ERROR: {name}: {err}', file=sys.stderr)
+            return 2
+    print(report(rows))
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

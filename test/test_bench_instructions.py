@@ -1,0 +1,55 @@
+"""Tests of the instruction-count benchmark's helpers (valgrind itself is not run here)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / 'benchmarks' / 'bench_instructions.py'
+
+
+def _load() -> Any:
+    spec = importlib.util.spec_from_file_location('bench_instructions', BENCH)
+    if spec is None or spec.loader is None:
+        msg = f'cannot load {BENCH}'
+        raise ImportError(msg)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules['bench_instructions'] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+bench = _load()
+
+
+def test_the_last_count_callgrind_reports_is_read() -> None:
+    stderr = ('==1== Callgrind, a call-graph generating cache profiler\n'
+              '==2== Collected : 1,234\n==1== Collected : 5,903,553,850\n'
+              '==1== I   refs:      5,903,553,850\n')
+    assert bench.collected(stderr) == 5_903_553_850
+
+
+def test_no_count_is_an_error_that_says_so() -> None:
+    with pytest.raises(RuntimeError, match='no instruction count'):
+        bench.collected('valgrind: command not found\n')
+
+
+def test_the_table_gives_the_ratio_of_this_checkout_to_the_other() -> None:
+    this = bench.Counts(segment_per_frame=300e6, annotate_total=30e9, frames=40)
+    other = bench.Counts(segment_per_frame=400e6, annotate_total=40e9, frames=40)
+    assert this.annotate_per_frame == pytest.approx(750e6)
+    table = bench.report([('this checkout', this), ('/old', other)])
+    last = table.splitlines()[-1].split()
+    assert last[-3:] == ['0.750', '0.750', '0.750']
+    assert '300.0' in table
+    assert '30.00' in table
+    assert bench.Counts(segment_per_frame=1.0).annotate_per_frame is None
+
+
+def test_a_comparison_without_the_project_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(SystemExit):
+        bench.parse_args(['--compare', str(tmp_path)])
