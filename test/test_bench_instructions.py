@@ -2,28 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import load_benchmark
 
-BENCH = Path(__file__).resolve().parents[1] / 'benchmarks' / 'bench_instructions.py'
-
-
-def _load() -> Any:
-    spec = importlib.util.spec_from_file_location('bench_instructions', BENCH)
-    if spec is None or spec.loader is None:
-        msg = f'cannot load {BENCH}'
-        raise ImportError(msg)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules['bench_instructions'] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-bench = _load()
+bench: Any = load_benchmark('bench_instructions')
 
 
 def test_the_last_count_callgrind_reports_is_read() -> None:

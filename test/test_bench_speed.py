@@ -3,32 +3,17 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from conftest import load_benchmark
 
 from rf_annotate_core.commands import simulate as simulate_cmd
 from rf_annotate_core.output import write_png16
 
-BENCH = Path(__file__).resolve().parents[1] / 'benchmarks' / 'bench_speed.py'
-
-
-def _load_bench() -> Any:
-    spec = importlib.util.spec_from_file_location('bench_speed', BENCH)
-    if spec is None or spec.loader is None:
-        msg = f'cannot load {BENCH}'
-        raise ImportError(msg)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules['bench_speed'] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-bench = _load_bench()
+bench: Any = load_benchmark('bench_speed')
 
 
 def _run(**kw: Any) -> Any:

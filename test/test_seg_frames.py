@@ -2,26 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[1] / 'benchmarks' / 'seg_frames.py'
+from conftest import load_benchmark
 
 
 @pytest.fixture(scope='module')
 def seg_frames() -> Any:
-    spec = importlib.util.spec_from_file_location('seg_frames', SCRIPT)
-    if spec is None or spec.loader is None:
-        raise ImportError(f'cannot load {SCRIPT}')
-    module = importlib.util.module_from_spec(spec)
-    sys.modules['seg_frames'] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark('seg_frames')
 
 
 def test_a_split_a_merge_and_a_spurious_instance_are_counted(seg_frames):
