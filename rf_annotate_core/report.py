@@ -91,6 +91,26 @@ def _cell_text(raw: float, norm: float | None) -> str:
     return f'{raw:.3g}' if norm is None else f'{norm:.2f}\n({raw:.3g})'
 
 
+def reward_gaps(r: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(K, M) how far each pair's reward stands below the best track of its tag (column): 0
+    for a tag's best track, negative for the others, NaN where the reward is not finite.
+    Rewards of different tags differ in scale (a tag read more often sums more instants), so
+    the heat map colours these rather than the rewards: each column then shows which track its
+    tag prefers, and by how much."""
+    finite = np.where(np.isfinite(r), r, np.nan)
+    has = np.isfinite(finite).any(axis=0)
+    best = np.full(r.shape[1], np.nan)
+    best[has] = np.nanmax(finite[:, has], axis=0)
+    return finite - best[None, :]
+
+
+def _gap_scale(gaps: NDArray[np.float64]) -> float:
+    """The gap at which the heat map's colour saturates: twice the median of the gaps below
+    the best (a tag's clear second choices stay apart from its hopeless ones)."""
+    below = -gaps[np.isfinite(gaps) & (gaps < 0)]
+    return float(2.0 * np.median(below)) if below.size else 1.0
+
+
 def _heat_map(fig: Any, ax: Any, r: NDArray[np.float64], norm: NDArray[np.float64] | None,
               pairs: list[tuple[int, int]], track_names: list[str], tag_names: list[str],
               ) -> None:
@@ -102,24 +122,27 @@ def _heat_map(fig: Any, ax: Any, r: NDArray[np.float64], norm: NDArray[np.float6
         ax.set_axis_off()
         return
     shown = r if norm is None else norm
-    image = ax.imshow(shown, cmap='viridis', aspect='auto', interpolation='nearest')
-    label = ('reward r (sum of w(t) over instants)' if norm is None else
-             'normalised reward r / W (W: weight of the instants with data)')
-    fig.colorbar(image, ax=ax, fraction=0.05, pad=0.02, label=label)
+    gaps = reward_gaps(r)
+    scale = _gap_scale(gaps)
+    image = ax.imshow(gaps, cmap='viridis', aspect='auto', interpolation='nearest',
+                      vmin=-scale, vmax=0.0)
+    fig.colorbar(image, ax=ax, fraction=0.05, pad=0.02,
+                 label="raw reward below the tag's best track (0: its best)")
     ax.set_xticks(range(len(tag_names)), tag_names, rotation=60, ha='right', fontsize=7)
     ax.set_yticks(range(len(track_names)), track_names, fontsize=7)
     ax.set_xlabel('tag (EPC)')
     ax.set_ylabel('track')
     if r.size <= _MAX_ANNOTATED_CELLS:
-        mid = float(np.nanmin(shown) + np.nanmax(shown)) / 2
         for (i, j), v in np.ndenumerate(shown):
             text = _cell_text(float(r[i, j]), None if norm is None else float(v))
+            dark = not np.isfinite(gaps[i, j]) or gaps[i, j] < -scale / 2
             ax.text(j, i, text, ha='center', va='center', fontsize=8 if r.size <= 30 else 6,
-                    color='white' if v < mid else 'black')
+                    color='white' if dark else 'black')
     for i, j in pairs:
         ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec='red', lw=2.0))
     what = 'reward' if norm is None else 'normalised reward (raw reward r)'
-    ax.set_title(f'{what}; chosen assignment outlined in red', fontsize=9)
+    ax.set_title(f"cells: {what}; colour: below the tag's best track;\n"
+                 'chosen assignment outlined in red', fontsize=9)
 
 
 def write_scene_report(path_png: str | Path, *, frame_stamps_ns: ArrayLike,

@@ -432,6 +432,18 @@ def test_scene_report_is_a_150_dpi_png_and_checks_shapes(tmp_path):
     assert empty.stat().st_size > 0
 
 
+def test_the_heat_map_colours_each_pair_below_its_tags_best_track():
+    from rf_annotate_core.report import reward_gaps
+
+    r = np.array([[-0.5, -40.0, np.nan],
+                  [-12.0, -2.0, -np.inf],
+                  [-0.1, -3.0, np.nan]])
+    gaps = reward_gaps(r)
+    np.testing.assert_allclose(gaps[:, :2], [[-0.4, -38.0], [-11.9, 0.0], [0.0, -1.0]],
+                               atol=1e-12)
+    assert np.isnan(gaps[:, 2]).all()  # a tag with no finite reward has no best track
+
+
 def test_registered_matchers_are_found_by_name(monkeypatch):
     @dataclass(frozen=True)
     class Echo:
