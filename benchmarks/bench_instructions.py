@@ -13,7 +13,10 @@ It prints, for this checkout and (``--compare DIR``) another one side by side:
   passes and one of 1 pass (so imports, loading and the warm-up cancel), divided by
   ``--passes`` x frames;
 - annotate (``--annotate``): the instructions of ``rf-annotate annotate --threads 1`` on the whole
-  recording (imports, the report and matching included), in all and a frame.
+  recording (imports, the report and matching included), in all and a frame;
+- with ``--top N``: the N functions (at C level: NumPy's, SciPy's, the interpreter's) that
+  take most of this checkout's segmentation instructions (``callgrind_annotate``'s table of
+  both runs, one subtracted from the other), to show where a change could pay.
 
 Without ``--bag`` the benchmark scene of ``bench_speed.py`` is simulated once at 40 frames
 (touching clutter, seed 11, 5 objects, 640x480, textured) under ``--cache``. valgrind must be
@@ -23,7 +26,7 @@ the counts of two runs go in parallel.
 Usage::
 
     .venv/bin/python benchmarks/bench_instructions.py [--bag BAG] [--frames 10] [--passes 2]
-        [--annotate] [--compare DIR] [--segmenter NAME] [--cache DIR]
+        [--annotate] [--compare DIR] [--top N] [--segmenter NAME] [--cache DIR]
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ SCENE = ('--clutter', 'touching', '--seed', '11', '--objects', '5', '--frames', 
          '--width', '640', '--height', '480')
 SCENE_NAME = 'touching-seed11-5obj-40f-640x480-textured'
 _COLLECTED = re.compile(r'Collected\s*:\s*([\d,]+)')
+_ROW = re.compile(r'\s*([\d,]+) \(\s*[\d.]+%\)\s+(.*)$')
 
 
 @dataclass(frozen=True)
@@ -72,12 +76,14 @@ def collected(stderr: str) -> int:
     return int(found[-1].replace(',', ''))
 
 
-def callgrind(argv: Sequence[str], root: Path) -> int:
-    """Instructions executed by ``argv`` run under callgrind with ``root`` on the path."""
+def callgrind(argv: Sequence[str], root: Path, out_dir: Path | None = None) -> int:
+    """Instructions executed by ``argv`` run under callgrind with ``root`` on the path (with
+    ``out_dir``, callgrind's profiles are kept there, one file a process)."""
     env = dict(os.environ, PYTHONPATH=str(root), OMP_NUM_THREADS='1', OPENBLAS_NUM_THREADS='1',
                MKL_NUM_THREADS='1')
+    target = '/dev/null' if out_dir is None else str(out_dir / 'callgrind.%p')
     cmd = ['valgrind', '--tool=callgrind', '--trace-children=yes',
-           '--callgrind-out-file=/dev/null', *argv]
+           f'--callgrind-out-file={target}', *argv]
     done = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         tail = '\n'.join(done.stderr.strip().splitlines()[-5:])
@@ -86,15 +92,52 @@ def callgrind(argv: Sequence[str], root: Path) -> int:
     return collected(done.stderr)
 
 
-def segment_counts(root: Path, bag: Path, frames: int, passes: int,
-                   segmenter: str | None) -> float:
-    """Instructions a frame of segmentation with the checkout at ``root``."""
+def segment_counts(root: Path, bag: Path, frames: int, passes: int, segmenter: str | None,
+                   top: int = 0) -> tuple[float, list[tuple[str, float]]]:
+    """Instructions a frame of segmentation with the checkout at ``root``; with ``top``, also
+    the ``top`` functions (C level: NumPy's, SciPy's, the interpreter's) that take most of
+    them, with their instructions a frame."""
     base = [sys.executable, str(Path(__file__).resolve()), CHILD_FLAG, str(bag), str(frames)]
     extra = [segmenter] if segmenter else []
-    with ThreadPoolExecutor(2) as pool:
-        one = pool.submit(callgrind, [*base, '1', *extra], root)
-        more = pool.submit(callgrind, [*base, str(1 + passes), *extra], root)
-        return (more.result() - one.result()) / (passes * frames)
+    per = passes * frames
+    with tempfile.TemporaryDirectory(prefix='rf-annotate-callgrind-') as tmp:
+        dirs = (Path(tmp) / 'one', Path(tmp) / 'more') if top else (None, None)
+        for d in dirs:
+            if d is not None:
+                d.mkdir()
+        with ThreadPoolExecutor(2) as pool:
+            one = pool.submit(callgrind, [*base, '1', *extra], root, dirs[0])
+            more = pool.submit(callgrind, [*base, str(1 + passes), *extra], root, dirs[1])
+            total = (more.result() - one.result()) / per
+        if not top or dirs[0] is None or dirs[1] is None:
+            return total, []
+        a, b = function_counts(dirs[1]), function_counts(dirs[0])
+    diff = {name: (a.get(name, 0) - b.get(name, 0)) / per for name in set(a) | set(b)}
+    return total, sorted(diff.items(), key=lambda kv: -kv[1])[:top]
+
+
+def function_counts(out_dir: Path) -> dict[str, int]:
+    """Instructions of each function over the callgrind profiles in ``out_dir``
+    (``callgrind_annotate``'s table, the object file left out of each name)."""
+    counts: dict[str, int] = {}
+    for path in sorted(out_dir.glob('callgrind.*')):
+        text = subprocess.run(['callgrind_annotate', '--threshold=100', str(path)],
+                              capture_output=True, text=True, check=True).stdout
+        for name, n in annotate_rows(text):
+            counts[name] = counts.get(name, 0) + n
+    return counts
+
+
+def annotate_rows(text: str) -> list[tuple[str, int]]:
+    """(function, instructions) rows of ``callgrind_annotate`` output ("1,234 (5.6%)  file:fn
+    [object]"), the program total left out."""
+    rows = []
+    for line in text.splitlines():
+        m = _ROW.match(line)
+        if m and 'PROGRAM TOTALS' not in line:
+            rows.append((re.sub(r'\s*\[[^\]]*\]\s*$', '', m.group(2)).strip(),
+                         int(m.group(1).replace(',', ''))))
+    return rows
 
 
 def annotate_count(root: Path, bag: Path) -> tuple[int, int]:
@@ -138,12 +181,22 @@ def default_bag(cache: Path) -> Path:
     return out
 
 
-def measure(root: Path, bag: Path, args: argparse.Namespace) -> Counts:
-    seg = segment_counts(root, bag, args.frames, args.passes, args.segmenter)
+def measure(root: Path, bag: Path, args: argparse.Namespace, top: int = 0,
+            ) -> tuple[Counts, list[tuple[str, float]]]:
+    seg, functions = segment_counts(root, bag, args.frames, args.passes, args.segmenter, top)
     if not args.annotate:
-        return Counts(seg)
+        return Counts(seg), functions
     total, frames = annotate_count(root, bag)
-    return Counts(seg, total, frames)
+    return Counts(seg, total, frames), functions
+
+
+def top_table(functions: list[tuple[str, float]], per_frame: float) -> str:
+    """The functions taking most of segmentation's instructions, a frame and a share."""
+    lines = [f'{"M a frame":>10}  {"share":>6}  function']
+    for name, n in functions:
+        share = n / per_frame if per_frame else 0.0
+        lines.append(f'{n / 1e6:>10.1f}  {share:>6.1%}  {name[-100:]}')
+    return '\n'.join(lines)
 
 
 def _fmt(value: float | None, scale: float, digits: int = 1) -> str:
@@ -183,9 +236,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--annotate', action='store_true', help='also count a whole annotate')
     p.add_argument('--compare', type=Path, default=None,
                    help='another checkout of the project to count side by side')
+    p.add_argument('--top', type=int, default=0, metavar='N',
+                   help="also list the N functions taking most of this checkout's "
+                        'segmentation instructions')
     args = p.parse_args(argv)
-    if args.frames < 1 or args.passes < 1:
-        p.error('--frames and --passes must be at least 1')
+    if args.frames < 1 or args.passes < 1 or args.top < 0:
+        p.error('--frames and --passes must be at least 1, --top at least 0')
     if args.compare is not None and not (args.compare / 'rf_annotate_core').is_dir():
         p.error(f'--compare {args.compare}: no rf_annotate_core there')
     return args
@@ -208,14 +264,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.compare is not None:
         roots.append((str(args.compare), args.compare.resolve()))
     rows = []
-    for name, root in roots:
+    functions: list[tuple[str, float]] = []
+    for k, (name, root) in enumerate(roots):
         print(f'counting {name} on {bag.name} ...', flush=True)
         try:
-            rows.append((name, measure(root, bag, args)))
-        except RuntimeError as err:
+            counts, found = measure(root, bag, args, args.top if k == 0 else 0)
+        except (RuntimeError, subprocess.CalledProcessError) as err:
             print(f'ERROR: {name}: {err}', file=sys.stderr)
             return 2
+        rows.append((name, counts))
+        functions = functions or found
     print(report(rows))
+    if functions:
+        print(f"\nwhere this checkout's segmentation instructions go (top {args.top}):")
+        print(top_table(functions, rows[0][1].segment_per_frame or 0.0))
     return 0
 
 

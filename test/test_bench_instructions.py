@@ -38,3 +38,22 @@ def test_the_table_gives_the_ratio_of_this_checkout_to_the_other() -> None:
 def test_a_comparison_without_the_project_is_refused(tmp_path: Path) -> None:
     with pytest.raises(SystemExit):
         bench.parse_args(['--compare', str(tmp_path)])
+
+
+def test_callgrind_annotate_rows_are_read_without_their_object_files() -> None:
+    text = ('--------------------------------------------------------------------------------\n'
+            '5,903,553,850 (100.0%)  PROGRAM TOTALS\n'
+            "391,314,995 ( 6.63%)  Python/ceval.c:_PyEval_EvalFrameDefault'2 "
+            '[/usr/lib/libpython3.11.so.1.0]\n'
+            '    344,084,700 ( 5.83%)  ???:mapiter_get [/x/_multiarray_umath.so]\n'
+            'Ir                    file:function\n')
+    assert bench.annotate_rows(text) == [
+        ("Python/ceval.c:_PyEval_EvalFrameDefault'2", 391_314_995),
+        ('???:mapiter_get', 344_084_700)]
+
+
+def test_the_top_table_gives_each_function_a_frame_and_a_share() -> None:
+    table = bench.top_table([('???:take', 30e6), ('???:erode', 10e6)], 100e6)
+    lines = table.splitlines()
+    assert lines[1].split() == ['30.0', '30.0%', '???:take']
+    assert lines[2].split() == ['10.0', '10.0%', '???:erode']
