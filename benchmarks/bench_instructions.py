@@ -101,17 +101,17 @@ def segment_counts(root: Path, bag: Path, frames: int, passes: int, segmenter: s
     extra = [segmenter] if segmenter else []
     per = passes * frames
     with tempfile.TemporaryDirectory(prefix='rf-annotate-callgrind-') as tmp:
-        dirs = (Path(tmp) / 'one', Path(tmp) / 'more') if top else (None, None)
-        for d in dirs:
-            if d is not None:
-                d.mkdir()
+        one_dir, more_dir = Path(tmp) / 'one', Path(tmp) / 'more'
+        one_dir.mkdir()
+        more_dir.mkdir()
+        keep = (one_dir, more_dir) if top else (None, None)
         with ThreadPoolExecutor(2) as pool:
-            one = pool.submit(callgrind, [*base, '1', *extra], root, dirs[0])
-            more = pool.submit(callgrind, [*base, str(1 + passes), *extra], root, dirs[1])
+            one = pool.submit(callgrind, [*base, '1', *extra], root, keep[0])
+            more = pool.submit(callgrind, [*base, str(1 + passes), *extra], root, keep[1])
             total = (more.result() - one.result()) / per
-        if not top or dirs[0] is None or dirs[1] is None:
+        if not top:
             return total, []
-        a, b = function_counts(dirs[1]), function_counts(dirs[0])
+        a, b = function_counts(more_dir), function_counts(one_dir)
     diff = {name: (a.get(name, 0) - b.get(name, 0)) / per for name in set(a) | set(b)}
     return total, sorted(diff.items(), key=lambda kv: -kv[1])[:top]
 

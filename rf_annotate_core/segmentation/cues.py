@@ -339,10 +339,7 @@ def kept_labels(labels: LabelImage, keep: NDArray[np.bool_]) -> LabelImage:
 def drop_small(labels: LabelImage, min_area: int) -> LabelImage:
     if labels.max() == 0:
         return labels
-    area = np.bincount(labels.ravel())
-    lut = np.where(area >= min_area, np.arange(area.size, dtype=np.int32), np.int32(0))
-    lut[0] = 0
-    return lut.take(labels)
+    return kept_labels(labels, np.bincount(labels.ravel()) >= min_area)
 
 
 def drop_large(labels: LabelImage, z: NDArray[np.float32], rays: Rays, max_extent: float,

@@ -1009,7 +1009,6 @@ def _across_holes(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
     return out
 
 
-
 @functools.lru_cache(maxsize=64)
 def _pairs_of(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """``np.triu_indices(n, 1)``: every two of ``n`` things, kept (holes border a few
@@ -1017,6 +1016,7 @@ def _pairs_of(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     u, v = np.triu_indices(n, 1)
     u.flags.writeable = v.flags.writeable = False
     return u, v
+
 
 def _scraps_join_one(pairs: list[tuple[int, int]], pixels: dict[tuple[int, int], int],
                      area: NDArray[np.int64], scrap_share: float,
@@ -1478,8 +1478,10 @@ class _Shapes:
         """Share of ``upper``'s points whose place on the plane lies over ``lower``'s
         footprint (the convex hull of its points on the plane, widened by ``margin``)."""
         up, _ = self.points(upper)
+        if up.shape[0] == 0:
+            return 0.0
         eq = self.footprint(lower)
-        if up.shape[0] == 0 or eq is None:
+        if eq is None:
             return 0.0
         return float(np.mean(np.all(up @ eq[:, :2].T + eq[:, 2] <= margin, axis=1)))
 
