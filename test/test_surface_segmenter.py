@@ -282,6 +282,44 @@ def test_a_bowl_with_a_can_inside_is_two(segmenter):
         assert _apart(labels, ids, 1, 2)
 
 
+def test_a_bowls_inside_is_not_a_taller_can_standing_behind_it(segmenter):
+    # a can touching the bowl's far rim, a box beside them: seen over the near rim, the bowl's
+    # inside meets the can more than the bowl's own outside, whose top it shares; the can
+    # rises 8 cm above it. Before inside_host_rise_m the inside joined the can (as its
+    # inside, or as a concave appendage of it) in 3 of these 6 views (measured)
+    for seed in range(3):
+        bowl = _object(1, 'bowl', (0.07, 0.06), (0.0, 0.0), seed=10 + seed)
+        can = _object(2, 'cylinder', (0.03, 0.14), (-0.101, 0.0), seed=20 + seed)
+        box = _object(3, 'cuboid', (0.1, 0.12, 0.16), (-0.03, 0.135), seed=30 + seed)
+        views = _views([bowl, can, box], [0, 20], distance=0.6, elevation_deg=45.0, seed=seed)
+        for frame, ids in views:
+            labels = segmenter.segment(frame)
+            where = f'seed {seed} view {frame.index}'
+            assert _apart(labels, ids, 1, 2), f'{where}: {_cover(labels, ids, 1)}'
+            assert _apart(labels, ids, 1, 3), where
+            assert _whole(labels, ids, 2), where
+
+
+def test_scraps_of_a_mugs_inside_still_join_the_mug():
+    # textured free scene 41, frame 20: low scraps of the mug's inside (1-2 cm across, 3-4
+    # cm high under its 10 cm rim) link its pieces as appendages; the taller-neighbour rule
+    # is for insides of inside_min_extent_m or more, else the mug came out in three pieces
+    # (0.45 / 0.38 / 0.09 of it, measured)
+    from rf_annotate_core.simulation import SceneConfig, simulate_scene
+    from rf_annotate_core.simulation.recording import _render, _renderer
+
+    cfg = SceneConfig(clutter='free', seed=41, n_objects=4, n_untagged=1, n_frames=100,
+                      width=640, height=480, appearance='textured')
+    scene = simulate_scene(cfg)
+    pose = scene.camera_poses[20]
+    view = _render(_renderer(scene), cfg, pose, 20)
+    frame = RGBDFrame(20, 0, view.color, view.depth, scene.intrinsics, pose, pose)
+    assert scene.layout.objects[4].kind == 'mug'
+    for minimum, whole in ((0.025, True), (0.0, False)):
+        labels = make_segmenter('surface', inside_min_extent_m=minimum).segment(frame)
+        assert bool(_whole(labels, view.ids, 5)) is whole, (minimum, _cover(labels, view.ids, 5))
+
+
 def test_the_surface_segmenter_is_registered_and_names_a_wrong_option():
     from rf_annotate_core.errors import ConfigError
     from rf_annotate_core.segmentation import SurfaceConfig, SurfaceSegmenter

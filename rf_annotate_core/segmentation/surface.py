@@ -162,7 +162,15 @@ class SurfaceConfig:
         inside_reach_px: See ``inside_share`` (px at 480 rows).
         inside_rise_m: ... and when its highest points are at most this above that object's
             (the far rim, seen over the near one, belongs to the inside; a can in a bowl rises
-            further).
+            further), and that object's highest points are at most ``inside_host_rise_m``
+            above its own (a bowl's rim tops both its inside and its outside; the inside of
+            a bowl beside a taller can is not the can's). A concave surface of
+            ``inside_min_extent_m`` or more below another's top by more than this is no
+            appendage of it either.
+        inside_host_rise_m: See ``inside_rise_m`` (m).
+        inside_min_extent_m: See ``inside_rise_m``: the 3-D extent (the diagonal between the
+            10th and 90th percentiles of its points) from which a concave surface is an inside
+            and no scrap of one (m): low scraps of a mug's inside still join as appendages.
         uniform_cover: An object is parted by colour (two plain objects standing flush)
             when its large pieces between colour edges cover this share of it (0 turns
             parting off) ...
@@ -259,6 +267,8 @@ class SurfaceConfig:
     inside_concavity: float = 0.1
     inside_reach_px: int = 12
     inside_rise_m: float = 0.02
+    inside_host_rise_m: float = 0.03
+    inside_min_extent_m: float = 0.025
     uniform_cover: float = 0.95
     uniform_piece_share: float = 0.04
     uniform_spread: float = 0.02
@@ -289,7 +299,8 @@ class SurfaceConfig:
         check_config(self)
         for name in ('decimate_fill_m', 'appendage_max_m', 'scrap_share', 'scrap_bridge_px',
                      'hole_angle_deg', 'hole_offset_m', 'hole_colour', 'hole_span_px',
-                     'hole_close_px', 'print_span_px', 'print_depth_m'):
+                     'hole_close_px', 'print_span_px', 'print_depth_m', 'inside_host_rise_m',
+                     'inside_min_extent_m'):
             if getattr(self, name) < 0:
                 msg = f'SurfaceConfig.{name} must be >= 0, got {getattr(self, name)}'
                 raise ConfigError(msg)
@@ -936,7 +947,7 @@ def _join_patches(patches: LabelImage, s: _Scene, pts: NDArray[np.float32],
         return surfaces
     touches = _touches_support(surfaces, s, n, cfg)
     level = _level(normals, s, cfg)
-    shapes = _Shapes(surfaces, s, level)
+    shapes = _Shapes(surfaces, s, level, pts=pts, normals=normals)
     seams = _seams(pairs, lut, pts, normals, cfg)
     joined = [(a, b) for (a, b), seam in seams.items()
               if _continuous(seam, cfg) and _one_object(seam, a, b, s, touches, level, shapes, cfg)]
@@ -1099,12 +1110,22 @@ def _appendage(part: int, whole: int, touches: NDArray[np.bool_], shapes: _Shape
     """Whether surface ``part`` is a piece of ``whole`` that meets it at a concave seam (a
     mug's handle, a bottle's cap, a block's studs): it does not stand on the support, is
     much smaller and at most ``appendage_max_m`` across, and is not mostly a level face (the
-    top of a box behind another, of which little else shows). Two objects meeting at a
-    concave seam otherwise stay apart."""
+    top of a box behind another, of which little else shows), nor a concave surface below
+    the other's top (see ``inside_host_rise_m``). Two objects meeting at a concave seam
+    otherwise stay apart."""
     return (not touches[part]
             and shapes.points(part)[1] <= cfg.appendage_ratio * shapes.points(whole)[1]
             and (cfg.appendage_max_m <= 0 or shapes.points(part)[1] <= cfg.appendage_max_m)
-            and shapes.level_share(part) < cfg.top_face_share)
+            and shapes.level_share(part) < cfg.top_face_share
+            and not _towered_inside(part, whole, shapes, cfg))
+
+
+def _towered_inside(part: int, whole: int, shapes: _Shapes, cfg: SurfaceConfig) -> bool:
+    """Whether ``part`` is an inside (concave, and no scrap) and ``whole`` rises
+    more than ``inside_host_rise_m`` above it: the inside of a bowl beside a taller can."""
+    return (shapes.top(whole) > shapes.top(part) + cfg.inside_host_rise_m
+            and shapes.points(part)[1] >= cfg.inside_min_extent_m
+            and shapes.bulge(part) < -cfg.inside_concavity)
 
 
 def _join_insides(objects: LabelImage, s: _Scene, pts: NDArray[np.float32],
@@ -1114,7 +1135,10 @@ def _join_insides(objects: LabelImage, s: _Scene, pts: NDArray[np.float32],
     An object that meets mostly one other object within ``inside_reach_px`` of its outline,
     whose points stay below that object's highest, and whose surface is concave (its
     normals point towards its middle) is that object's inside seen over its near rim; a can
-    standing in a bowl is convex, or rises above the rim, and stays.
+    standing in a bowl is convex, or rises above the rim, and stays. The other object's
+    highest points stand at most ``inside_host_rise_m`` above the inside's (a bowl's rim is
+    the top of both its inside and its outside): a bowl's inside meeting a taller can behind
+    it more than its own outside stays apart from the can.
     """
     n = int(objects.max())
     if n <= 1:
@@ -1141,6 +1165,8 @@ def _join_insides(objects: LabelImage, s: _Scene, pts: NDArray[np.float32],
         if np.mean(around == host) < cfg.inside_share:
             continue
         if not top[k] <= top[host] + cfg.inside_rise_m:
+            continue
+        if top[host] > top[k] + cfg.inside_host_rise_m:  # a taller object beside it
             continue
         if _bulge(mine, pts[:, grown[0], grown[1]], normals[:, grown[0], grown[1]],
                   s.valid[grown]) < -cfg.inside_concavity:
@@ -1438,9 +1464,13 @@ class _Shapes:
     """Per-label points on the support plane (a sample), extent and footprint, on demand."""
 
     def __init__(self, labels: LabelImage, s: _Scene, level: NDArray[np.bool_],
-                 max_points: int = 800) -> None:
+                 max_points: int = 800, pts: NDArray[np.float32] | None = None,
+                 normals: NDArray[np.float32] | None = None) -> None:
         self.labels, self.s, self.level, self.max_points = labels, s, level, max_points
+        self.pts, self.normals = pts, normals
         self._level: NDArray[np.float64] | None = None
+        self._top: NDArray[np.float64] | None = None
+        self._bulge: NDArray[np.float64] | None = None
         self.boxes = ndimage.find_objects(labels)
         self.axes = _plane_axes(s.plane.normal)
         self._cache: dict[int, tuple[NDArray[np.float64], float]] = {}
@@ -1463,6 +1493,23 @@ class _Shapes:
                 extent = float(np.linalg.norm(hi - lo))
             self._cache[k] = ((self.axes @ p).T, extent)
         return self._cache[k]
+
+    def top(self, k: int) -> float:
+        """Height of label ``k``'s highest point over the support (every label's at once, on
+        first use)."""
+        if self._top is None:
+            self._top = _label_quantile(self.labels,
+                                        np.where(self.s.valid, self.s.height, -np.inf), 1.0)
+        return float(self._top[k])
+
+    def bulge(self, k: int) -> float:
+        """:func:`_bulges` of label ``k`` (every label's at once, on first use; needs the
+        points and normals)."""
+        if self._bulge is None:
+            if self.pts is None or self.normals is None:
+                raise ValueError('_Shapes.bulge needs the points and normals')
+            self._bulge = _bulges(self.labels, self.pts, self.normals, self.s.valid)
+        return float(self._bulge[k])
 
     def level_share(self, k: int) -> float:
         """Share of label ``k``'s pixels on a level face (every label's at once, on first
