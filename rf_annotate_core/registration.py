@@ -173,6 +173,14 @@ class RegistrationConfig:
             candidate of its own. A candidate started from a segment that joined two touching
             objects would otherwise take both objects' segments as its parts once they are
             parted, and the second object would never get a track.
+        absorb_min_inlier: A matched instance's points join its candidate's cloud only when at
+            least this share of them already lies on it; else the frame counts for the
+            candidate and its cloud stays as it was. A full match may have as few as
+            ``min_inlier_fraction`` of its points on the candidate: the rest is newly revealed
+            surface, which the camera's motion shows a few per cent a frame, or a neighbour
+            that the segmenter joined to the object in this frame, which would become this
+            candidate's surface and draw the neighbour's segments to it in later frames. 0
+            takes every match in.
         seed: Seed of the point sub-sampling.
         brute_force: Nearest neighbours by exhaustive search instead of KD-trees (the
             reference path of the speed benchmark; same answers, much slower).
@@ -212,6 +220,7 @@ class RegistrationConfig:
     drop_after_frames: int = 30
     exclusive_clouds: bool = False
     one_instance_while_young: bool = True
+    absorb_min_inlier: float = 0.75
     seed: int = 0
     brute_force: bool = False
 
@@ -244,7 +253,7 @@ class RegistrationConfig:
                      'min_inlier_fraction', 'max_conflict_fraction',
                      'min_reverse_inlier_fraction', 'handover_overlap', 'handover_max_together',
                      'min_part_inlier_fraction', 'enclosed_fraction', 'enclosed_max_seen',
-                     'beside_together', 'beside_seen', 'restart_share')
+                     'beside_together', 'beside_seen', 'restart_share', 'absorb_min_inlier')
         for name in fractions:
             value = getattr(self, name)
             if not 0.0 <= value < 1.0 + (name != 'chamfer_trim'):
@@ -592,11 +601,11 @@ class InstanceRegistrar:
             prepared = prepare_instances(frame, labels, self.config, joints_now=False)
         instances = list(prepared.instances)
         views = [self._view(c, frame) for c in self._candidates]
-        assigned, shared = self._match(instances, views)
+        assigned, shared, partial = self._match(instances, views)
         for k, inst in enumerate(instances):
             if assigned[k] < 0:
                 assigned[k] = self._start(inst)
-        self._pending = (instances, assigned, views, shared)
+        self._pending = (instances, assigned, views, shared, partial)
         self._pending_joints = (frame.index, prepared.joints) if self.config.join_pieces \
             else None
         return list(zip(instances, assigned))
@@ -654,15 +663,16 @@ class InstanceRegistrar:
         return _View(cand.points[unhidden], fraction)
 
     def _match(self, instances: list[FrameInstance], views: list[_View],
-               ) -> tuple[list[int], set[int]]:
-        """Candidate id per instance (-1: none), full matches first, then part matches; and,
+               ) -> tuple[list[int], set[int], set[int]]:
+        """Candidate id per instance (-1: none), full matches first, then part matches;
         with ``exclusive_clouds``, the candidates matched by an instance with points on
-        another established one."""
+        another established one; and the matched instances too little of which lies on their
+        candidate for their points to join its cloud (``absorb_min_inlier``)."""
         cfg = self.config
         n, m = len(instances), len(self._candidates)
         assigned = [-1] * n
         if n == 0 or m == 0:
-            return assigned, set()
+            return assigned, set(), set()
         boxes = self._boxes()
         scores = [self._scores(inst, views, boxes) for inst in instances]
         forward = np.array([sc[0] for sc in scores])
@@ -679,12 +689,14 @@ class InstanceRegistrar:
                 assigned[i] = self._candidates[j].track_id
         self._assign_parts(instances, assigned, clean & (inlier >= cfg.min_part_inlier_fraction),
                            inlier)
-        if not cfg.exclusive_clouds:
-            return assigned, set()
         column = {c.track_id: j for j, c in enumerate(self._candidates)}
+        partial = {i for i, tid in enumerate(assigned)
+                   if tid >= 0 and inlier[i, column[tid]] < cfg.absorb_min_inlier}
+        if not cfg.exclusive_clouds:
+            return assigned, set(), partial
         shared = {tid for i, tid in enumerate(assigned)
                   if tid >= 0 and conflict[i, column[tid]] > 0}
-        return assigned, shared
+        return assigned, shared, partial
 
     def _assign_parts(self, instances: list[FrameInstance], assigned: list[int],
                       part_ok: NDArray[np.bool_], inlier: FloatArray) -> None:
@@ -791,12 +803,15 @@ class InstanceRegistrar:
         return cand.track_id
 
     def _update(self, instances: list[FrameInstance], assigned: list[int],
-                views: list[_View], shared: set[int]) -> None:
+                views: list[_View], shared: set[int], partial: set[int]) -> None:
         cfg = self.config
         frame_index = instances[0].frame_index if instances else None
         matched: dict[int, list[FrameInstance]] = {}
-        for inst, tid in zip(instances, assigned):
+        taken: dict[int, list[FrameInstance]] = {}  # those whose points join the cloud
+        for k, (inst, tid) in enumerate(zip(instances, assigned)):
             matched.setdefault(tid, []).append(inst)
+            if k not in partial:
+                taken.setdefault(tid, []).append(inst)
         # the other candidates as they were before this frame (the loop below updates them)
         before = (self._boxes(), [c.tree for c in self._candidates]) \
             if cfg.exclusive_clouds and shared else None
@@ -806,7 +821,7 @@ class InstanceRegistrar:
             visible = j < len(views) and views[j].visible_fraction >= cfg.visible_point_fraction
             if parts:
                 cand.expected += 1
-                self._absorb(cand, parts, frame_index,
+                self._absorb(cand, parts, taken.get(cand.track_id, []), frame_index,
                              (*before, j) if before and cand.track_id in shared else None)
             elif visible:
                 cand.expected += 1
@@ -817,17 +832,19 @@ class InstanceRegistrar:
             survivors.append(cand)
         self._candidates = survivors
 
-    def _absorb(self, cand: _Candidate, parts: list[FrameInstance], frame_index: int | None,
+    def _absorb(self, cand: _Candidate, parts: list[FrameInstance],
+                taken: list[FrameInstance], frame_index: int | None,
                 before: tuple[_Boxes, list[SpatialIndex], int] | None = None) -> None:
-        """Fold the frame's matched instances into the candidate (``before``: every
-        candidate's box and tree before this frame and this one's place among them, where the
-        points on other established candidates stay out of its cloud, see
-        ``exclusive_clouds``)."""
+        """Fold the frame's matched instances (``parts``) into the candidate: the frame and
+        their centroid, and the points of those of them that lie on it enough (``taken``, see
+        ``absorb_min_inlier``) into its cloud (``before``: every candidate's box and tree
+        before this frame and this one's place among them, where the points on other
+        established candidates stay out of its cloud, see ``exclusive_clouds``)."""
         cfg = self.config
-        new = np.concatenate([p.points_world for p in parts])
-        if cand.seen > 0 and before is not None:
-            new = self._own_points(new, *before)
-        if cand.seen > 0:
+        if cand.seen > 0 and taken:
+            new = np.concatenate([p.points_world for p in taken])
+            if before is not None:
+                new = self._own_points(new, *before)
             merged = voxel_downsample(np.concatenate([cand.points, new]), cfg.voxel_size_m)
             cand.points = cap_points(merged, cfg.max_track_points, self._rng)
             cand.tree = cfg.index(cand.points)
@@ -857,9 +874,10 @@ class InstanceRegistrar:
         return points[keep] if keep.any() else points
 
 
-_Pending: TypeAlias = tuple[list[FrameInstance], list[int], list['_View'], set[int]]
+_Pending: TypeAlias = tuple[list[FrameInstance], list[int], list['_View'], set[int], set[int]]
 """A matched frame waiting for :meth:`InstanceRegistrar.commit`: its instances, their
-candidates, the candidates' views and the candidates matched by shared instances."""
+candidates, the candidates' views, the candidates matched by shared instances and the
+instances whose points stay out of their candidate's cloud (see ``absorb_min_inlier``)."""
 
 Joints: TypeAlias = dict[tuple[int, int], frozenset[int]]
 """Candidate id pair (a < b) -> the frames where their segments were joined

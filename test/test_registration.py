@@ -292,6 +292,31 @@ def test_a_candidate_takes_in_no_points_of_another_object_its_segments_took(
         assert on_blue > 50
 
 
+@pytest.mark.parametrize('absorb', [0.0, 0.75])
+def test_a_neighbour_joined_to_a_track_in_a_few_frames_does_not_become_its_surface(
+        absorb: float) -> None:
+    """A blue box touching the red one is hidden in frames 0-7 and one segment with the red
+    box in frames 8-10 (a third of the segment's points). Those segments match the red box's
+    track fully; taking all their points in, its cloud would hold the blue box, whose own
+    segments from frame 11 on then lie on it and never start a track: one track for two
+    boxes. With ``absorb_min_inlier`` the cloud stays the red box's."""
+    objects = [Box((0.12, 0.08, 0.10), (0.0, 0.0), RED),
+               Box((0.06, 0.08, 0.10), (0.09, 0.0), BLUE)]
+    scene = Tabletop(objects)
+    reg = InstanceRegistrar(RegistrationConfig(absorb_min_inlier=absorb))
+    for k in range(20):
+        frame, truth = scene.render(camera_at(0.3 + 1.2 * k / 19, distance=0.75), INTR,
+                                    index=k, seed=0)
+        labels = truth.copy()
+        labels[labels == 2] = 0 if k < 8 else (1 if k <= 10 else 2)
+        reg.add_frame(frame, labels)
+    centres = sorted(round(float(t.centroid[0]), 2) for t in reg.tracks())
+    if absorb:  # the red box's centre x = 0, the blue box's 0.09 (+-1 cm: seen sides)
+        assert len(centres) == 2 and abs(centres[0]) <= 0.01 and abs(centres[1] - 0.09) <= 0.015
+    else:
+        assert len(centres) == 1
+
+
 def test_the_registration_options_reach_the_registration() -> None:
     from rf_annotate_core.cli import build_parser
     from rf_annotate_core.commands.annotate import pipeline_settings

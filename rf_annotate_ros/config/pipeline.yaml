@@ -128,6 +128,14 @@
         # objects' segments as its parts once they are parted, and the second object would never
         # get a track.
         one_instance_while_young: true
+        # A matched instance's points join its candidate's cloud only when at least this share of
+        # them already lies on it; else the frame counts for the candidate and its cloud stays as
+        # it was. A full match may have as few as ``min_inlier_fraction`` of its points on the
+        # candidate: the rest is newly revealed surface, which the camera's motion shows a few per
+        # cent a frame, or a neighbour that the segmenter joined to the object in this frame,
+        # which would become this candidate's surface and draw the neighbour's segments to it in
+        # later frames. 0 takes every match in.
+        absorb_min_inlier: 0.75
         # Seed of the point sub-sampling.
         seed: 0
         # Nearest neighbours by exhaustive search instead of KD-trees (the reference path of the
