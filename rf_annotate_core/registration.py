@@ -256,8 +256,9 @@ class RegistrationConfig:
                      'beside_together', 'beside_seen', 'restart_share', 'absorb_min_inlier')
         for name in fractions:
             value = getattr(self, name)
-            if not 0.0 <= value < 1.0 + (name != 'chamfer_trim'):
-                msg = f'RegistrationConfig.{name} must be a fraction in [0, 1], got {value!r}'
+            if not (0.0 <= value < 1.0 if name == 'chamfer_trim' else 0.0 <= value <= 1.0):
+                span = '[0, 1)' if name == 'chamfer_trim' else '[0, 1]'
+                msg = f'RegistrationConfig.{name} must be a fraction in {span}, got {value!r}'
                 raise ConfigError(msg)
         if self.max_sample_rows < 0:
             msg = f'RegistrationConfig.max_sample_rows must be >= 0, got {self.max_sample_rows}'

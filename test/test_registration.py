@@ -312,7 +312,9 @@ def test_a_neighbour_joined_to_a_track_in_a_few_frames_does_not_become_its_surfa
         reg.add_frame(frame, labels)
     centres = sorted(round(float(t.centroid[0]), 2) for t in reg.tracks())
     if absorb:  # the red box's centre x = 0, the blue box's 0.09 (+-1 cm: seen sides)
-        assert len(centres) == 2 and abs(centres[0]) <= 0.01 and abs(centres[1] - 0.09) <= 0.015
+        assert len(centres) == 2
+        assert abs(centres[0]) <= 0.01
+        assert abs(centres[1] - 0.09) <= 0.015
     else:
         assert len(centres) == 1
 
@@ -407,6 +409,11 @@ def test_an_object_first_seen_on_the_far_side_of_the_sweep_gets_its_own_track() 
 def test_registration_config_rejects_a_non_positive_voxel_size() -> None:
     with pytest.raises(ConfigError, match='voxel_size_m'):
         RegistrationConfig(voxel_size_m=0.0)
+    with pytest.raises(ConfigError, match=r'absorb_min_inlier must be a fraction in \[0, 1\]'):
+        RegistrationConfig(absorb_min_inlier=1.5)
+    with pytest.raises(ConfigError, match=r'chamfer_trim must be a fraction in \[0, 1\)'):
+        RegistrationConfig(chamfer_trim=1.0)
+    RegistrationConfig(min_inlier_fraction=1.0)  # a share may be all
 
 
 # -- speed paths -------------------------------------------------------------------------------

@@ -333,6 +333,8 @@ def test_the_surface_segmenter_is_registered_and_names_a_wrong_option():
         SurfaceConfig(max_rows=-1)
     with pytest.raises(ConfigError, match='scrap_share must be >= 0'):
         SurfaceConfig(scrap_share=-0.1)
+    with pytest.raises(ConfigError, match='inside_host_rise_m must be >= 0'):
+        SurfaceConfig(inside_host_rise_m=-0.01)
 
 
 def test_pixel_sizes_scale_with_the_rows_and_a_frame_without_a_plane_gives_no_instances():
