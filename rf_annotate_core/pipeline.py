@@ -39,7 +39,7 @@ from rf_annotate_core.registration import (
     Track,
     cap_points,
     join_pieces,
-    joined_counts,
+    piece_counts,
     prepare_instances,
 )
 from rf_annotate_core.reprojection import Reprojector, paint_epc_labels, split_mixed
@@ -471,7 +471,7 @@ class SceneAnnotator:
         if tracks is None:
             tracks = self.registrar.tracks()
             if self.config.registration.join_pieces:
-                joined = joined_counts(tracks, self.registrar.joints())
+                joined = piece_counts(tracks, self.registrar.joints(), self.config.registration)
         tracks = tuple(tracks)
         self.timings['registration'] += time.perf_counter() - t0  # the final merges
         stamps, antenna = self.frame_geometry()

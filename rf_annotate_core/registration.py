@@ -181,6 +181,13 @@ class RegistrationConfig:
             that the segmenter joined to the object in this frame, which would become this
             candidate's surface and draw the neighbour's segments to it in later frames. 0
             takes every match in.
+        nested_share: With ``join_pieces``: two final candidates also count as joined in
+            every frame where both were seen when this share of one's points lies over the
+            other's footprint on the ground (x-y of the world, up being +z) ...
+        nested_height_m: ... and their lowest and highest points are within this of each
+            other's (m): the inside and the outside of one bowl or mug, which registration
+            kept apart where the inside's floor is not labelled (:func:`nested_pieces`); 0
+            share turns this off.
         seed: Seed of the point sub-sampling.
         brute_force: Nearest neighbours by exhaustive search instead of KD-trees (the
             reference path of the speed benchmark; same answers, much slower).
@@ -221,6 +228,8 @@ class RegistrationConfig:
     exclusive_clouds: bool = False
     one_instance_while_young: bool = True
     absorb_min_inlier: float = 0.75
+    nested_share: float = 0.8
+    nested_height_m: float = 0.015
     seed: int = 0
     brute_force: bool = False
 
@@ -253,13 +262,17 @@ class RegistrationConfig:
                      'min_inlier_fraction', 'max_conflict_fraction',
                      'min_reverse_inlier_fraction', 'handover_overlap', 'handover_max_together',
                      'min_part_inlier_fraction', 'enclosed_fraction', 'enclosed_max_seen',
-                     'beside_together', 'beside_seen', 'restart_share', 'absorb_min_inlier')
+                     'beside_together', 'beside_seen', 'restart_share', 'absorb_min_inlier',
+                     'nested_share')
         for name in fractions:
             value = getattr(self, name)
             if not (0.0 <= value < 1.0 if name == 'chamfer_trim' else 0.0 <= value <= 1.0):
                 span = '[0, 1)' if name == 'chamfer_trim' else '[0, 1]'
                 msg = f'RegistrationConfig.{name} must be a fraction in {span}, got {value!r}'
                 raise ConfigError(msg)
+        if self.nested_height_m < 0:
+            msg = f'RegistrationConfig.nested_height_m must be >= 0, got {self.nested_height_m}'
+            raise ConfigError(msg)
         if self.max_sample_rows < 0:
             msg = f'RegistrationConfig.max_sample_rows must be >= 0, got {self.max_sample_rows}'
             raise ConfigError(msg)
@@ -915,12 +928,76 @@ def joined_counts(tracks: Sequence[Track], joints: Joints) -> dict[tuple[int, in
     return out
 
 
+def nested_pieces(tracks: Sequence[Track], config: RegistrationConfig,
+                  ) -> dict[tuple[int, int], int]:
+    """Track id pair (a < b) -> the frames where both were seen, for the pairs of which one
+    stands within the other's footprint at the other's height: at least ``nested_share`` of
+    one's points lie over the convex hull of the other's on the ground (world x-y, give or
+    take ``enclosed_tolerance_m``), and their lowest and highest points (5th and 95th
+    percentiles of z) are within ``nested_height_m`` of each other's. Solid objects do not
+    overlap, so such two are the inside and the outside of one bowl or mug that registration
+    kept apart (the inside's floor unlabelled, the two never met in a frame); a can standing
+    in a bowl rises above its rim, and a box on a box stands on its top. Empty with
+    ``nested_share`` 0."""
+    if config.nested_share <= 0:
+        return {}
+    shapes = [_ground_shape(t.points) for t in tracks]
+    out: dict[tuple[int, int], int] = {}
+    for i, a in enumerate(tracks):
+        for j in range(i + 1, len(tracks)):
+            b = tracks[j]
+            sa, sb = shapes[i], shapes[j]
+            if sa is None or sb is None:
+                continue
+            if (abs(sa[0] - sb[0]) > config.nested_height_m
+                    or abs(sa[1] - sb[1]) > config.nested_height_m):
+                continue
+            tol = config.enclosed_tolerance_m
+            share = max(_over_footprint(a.points, sb[2], tol),
+                        _over_footprint(b.points, sa[2], tol))
+            if share >= config.nested_share:
+                together = np.intersect1d(a.frame_indices, b.frame_indices).size
+                if together:
+                    out[(min(a.track_id, b.track_id), max(a.track_id, b.track_id))] = together
+    return out
+
+
+def _ground_shape(points: FloatArray) -> tuple[float, float, FloatArray] | None:
+    """Lowest and highest height (5th and 95th percentiles of z) of a cloud and the
+    half-planes of its convex hull on the ground; None for a cloud with no hull."""
+    if points.shape[0] < 10:
+        return None
+    try:
+        hull = ConvexHull(points[:, :2]).equations
+    except QhullError:
+        return None
+    lo, hi = np.percentile(points[:, 2], [5.0, 95.0])
+    return float(lo), float(hi), hull
+
+
+def _over_footprint(points: FloatArray, lines: FloatArray, tolerance: float) -> float:
+    """Share of ``points`` whose place on the ground is at most ``tolerance`` (m) outside the
+    2-D hull given by its lines (``ConvexHull(...).equations``)."""
+    outside = np.max(points[:, :2] @ lines[:, :2].T + lines[:, 2], axis=1)
+    return float(np.mean(outside <= tolerance))
+
+
+def piece_counts(tracks: Sequence[Track], joints: Joints, config: RegistrationConfig,
+                 ) -> dict[tuple[int, int], int]:
+    """What :func:`join_pieces` is given: :func:`joined_counts`, and the pairs of
+    :func:`nested_pieces` as joined in every frame where both were seen."""
+    out = joined_counts(tracks, joints)
+    for pair, together in nested_pieces(tracks, config).items():
+        out[pair] = max(out.get(pair, 0), together)
+    return out
+
+
 def tracks_and_joints(established: list[Track], config: RegistrationConfig,
                       joints: Joints) -> tuple[list[Track], dict[tuple[int, int], int]]:
-    """:func:`final_tracks` and, with ``config.join_pieces``, their :func:`joined_counts`
+    """:func:`final_tracks` and, with ``config.join_pieces``, their :func:`piece_counts`
     (what the ROS registrar publishes; a plain function, so that it runs in a worker)."""
     tracks = final_tracks(established, config)
-    return tracks, joined_counts(tracks, joints) if config.join_pieces else {}
+    return tracks, piece_counts(tracks, joints, config) if config.join_pieces else {}
 
 
 def join_pieces(tracks: Sequence[Track], joined: Mapping[tuple[int, int], int],

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from rf_annotate_core.errors import ConfigError
 from rf_annotate_core.joints import frame_joints
 from rf_annotate_core.registration import RegistrationConfig, Track, join_pieces, joined_counts
 from rf_annotate_core.types import CameraIntrinsics
@@ -92,6 +93,43 @@ def test_joined_counts_follow_the_candidates_merged_into_a_track():
     joints = {(2, 4): frozenset({1, 2, 3}), (1, 2): frozenset({3, 5}),
               (3, 9): frozenset({1})}
     assert joined_counts([a, b, c], joints) == {(1, 2): 4}
+
+
+def cloud_track(track_id: int, pts: np.ndarray, frames: range = range(10)) -> Track:
+    idx = np.asarray(frames, dtype=np.int64)
+    return Track(track_id, pts, pts.mean(axis=0), idx, np.zeros((idx.size, 3)), idx.size,
+                 idx.size, (track_id,))
+
+
+def ring(radius: float, z0: float, z1: float, x: float = 0.0, turn: float = 1.5,
+         n: int = 400) -> np.ndarray:
+    """Points on a vertical cylinder wall of ``radius`` from z0 to z1 (m): ``turn`` pi of it,
+    centred on the side facing -x (a camera at -x sweeping round a little sees 1.5 pi of a
+    bowl's outside over a recording, and the far part of its inside)."""
+    rng = np.random.default_rng(0)
+    a = np.pi + rng.uniform(-turn / 2, turn / 2, n) * np.pi
+    return np.stack([x + radius * np.cos(a), radius * np.sin(a), rng.uniform(z0, z1, n)], 1)
+
+
+def test_the_inside_and_outside_of_a_bowl_kept_apart_are_nested_pieces_and_a_can_in_it_not():
+    from rf_annotate_core.registration import nested_pieces, piece_counts
+
+    cfg = RegistrationConfig()
+    outside = cloud_track(1, ring(0.07, 0.0, 0.06))
+    inside = ring(0.06, 0.008, 0.058, turn=1.0)
+    inside[:, 0] = -inside[:, 0]  # the far half of the inner wall, seen over the near rim
+    tracks = [outside, cloud_track(2, inside, range(3, 10)),
+              cloud_track(3, ring(0.02, 0.01, 0.14)),  # a can standing in it, taller
+              cloud_track(4, ring(0.07, 0.0, 0.06, x=0.16)),  # a bowl beside it
+              cloud_track(5, ring(0.07, 0.06, 0.12))]  # a bowl standing on it
+    assert nested_pieces(tracks, cfg) == {(1, 2): 7}
+    assert nested_pieces(tracks, RegistrationConfig(nested_share=0.0)) == {}
+    assert piece_counts(tracks, {}, cfg) == {(1, 2): 7}
+    assert piece_counts(tracks, {(1, 4): frozenset({1, 2})}, cfg) == {(1, 2): 7, (1, 4): 2}
+    merged = join_pieces(tracks, piece_counts(tracks, {}, cfg), cfg)
+    assert [t.member_ids for t in merged] == [(1, 2), (3,), (4,), (5,)]
+    with pytest.raises(ConfigError, match='nested_height_m must be >= 0'):
+        RegistrationConfig(nested_height_m=-0.01)
 
 
 def test_a_chain_of_joined_pieces_becomes_one_track():

@@ -136,6 +136,14 @@
         # which would become this candidate's surface and draw the neighbour's segments to it in
         # later frames. 0 takes every match in.
         absorb_min_inlier: 0.75
+        # With ``join_pieces``: two final candidates also count as joined in every frame where
+        # both were seen when this share of one's points lies over the other's footprint on the
+        # ground (x-y of the world, up being +z) ...
+        nested_share: 0.8
+        # ... and their lowest and highest points are within this of each other's (m): the inside
+        # and the outside of one bowl or mug, which registration kept apart where the inside's
+        # floor is not labelled (:func:`nested_pieces`); 0 share turns this off.
+        nested_height_m: 0.015
         # Seed of the point sub-sampling.
         seed: 0
         # Nearest neighbours by exhaustive search instead of KD-trees (the reference path of the
