@@ -276,8 +276,9 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
         timings: Seconds to add the time of the profiles and of the matching to.
         antenna_axes: (F, 3) antenna boresight in the world at each frame, if known (see
             :meth:`SceneAnnotator.antenna_axes`).
-        joined: Track id pair -> frames where their segments were joined
-            (:func:`~rf_annotate_core.registration.joined_counts`); with
+        joined: Track id pair -> frames where their segments were joined, or where both
+            were seen when one lies within the other
+            (:func:`~rf_annotate_core.registration.piece_counts`); with
             ``registration.join_pieces``, pieces are merged after this matching (never two
             tagged tracks) and the merged tracks matched again.
     """
