@@ -942,6 +942,7 @@ def nested_pieces(tracks: Sequence[Track], config: RegistrationConfig,
     if config.nested_share <= 0:
         return {}
     shapes = [_ground_shape(t.points) for t in tracks]
+    tol = config.enclosed_tolerance_m
     out: dict[tuple[int, int], int] = {}
     for i, a in enumerate(tracks):
         for j in range(i + 1, len(tracks)):
@@ -952,9 +953,8 @@ def nested_pieces(tracks: Sequence[Track], config: RegistrationConfig,
             if (abs(sa[0] - sb[0]) > config.nested_height_m
                     or abs(sa[1] - sb[1]) > config.nested_height_m):
                 continue
-            tol = config.enclosed_tolerance_m
-            share = max(_over_footprint(a.points, sb[2], tol),
-                        _over_footprint(b.points, sa[2], tol))
+            share = max(_inside_share(a.points[:, :2], sb[2], tol),
+                        _inside_share(b.points[:, :2], sa[2], tol))
             if share >= config.nested_share:
                 together = np.intersect1d(a.frame_indices, b.frame_indices).size
                 if together:
@@ -965,21 +965,11 @@ def nested_pieces(tracks: Sequence[Track], config: RegistrationConfig,
 def _ground_shape(points: FloatArray) -> tuple[float, float, FloatArray] | None:
     """Lowest and highest height (5th and 95th percentiles of z) of a cloud and the
     half-planes of its convex hull on the ground; None for a cloud with no hull."""
-    if points.shape[0] < 10:
-        return None
-    try:
-        hull = ConvexHull(points[:, :2]).equations
-    except QhullError:
+    hull = _hull_planes(points[:, :2]) if points.shape[0] >= 10 else None
+    if hull is None:
         return None
     lo, hi = np.percentile(points[:, 2], [5.0, 95.0])
     return float(lo), float(hi), hull
-
-
-def _over_footprint(points: FloatArray, lines: FloatArray, tolerance: float) -> float:
-    """Share of ``points`` whose place on the ground is at most ``tolerance`` (m) outside the
-    2-D hull given by its lines (``ConvexHull(...).equations``)."""
-    outside = np.max(points[:, :2] @ lines[:, :2].T + lines[:, 2], axis=1)
-    return float(np.mean(outside <= tolerance))
 
 
 def piece_counts(tracks: Sequence[Track], joints: Joints, config: RegistrationConfig,
@@ -1207,9 +1197,9 @@ def _fold_into(tracks: list[Track], k: int, parts: list[Track],
 
 
 def _hull_planes(points: FloatArray) -> FloatArray | None:
-    """(f, 4) facet planes (unit normal pointing out, offset) of the convex hull of
-    ``points``; None when it has no volume."""
-    if points.shape[0] < 4:
+    """(f, d + 1) facet planes (unit normal pointing out, offset) of the convex hull of
+    (n, d) ``points`` (a solid in 3-D, a footprint in 2-D); None when it has no volume."""
+    if points.shape[0] <= points.shape[1]:
         return None
     try:
         return np.asarray(ConvexHull(points).equations, dtype=np.float64)
@@ -1218,8 +1208,9 @@ def _hull_planes(points: FloatArray) -> FloatArray | None:
 
 
 def _inside_share(points: FloatArray, planes: FloatArray, tolerance: float) -> float:
-    """Share of ``points`` at most ``tolerance`` (m) outside the hull given by its planes."""
-    outside = np.max(points @ planes[:, :3].T + planes[:, 3], axis=1)
+    """Share of (n, d) ``points`` at most ``tolerance`` (m) outside the hull given by its
+    (f, d + 1) planes (:func:`_hull_planes`)."""
+    outside = np.max(points @ planes[:, :-1].T + planes[:, -1], axis=1)
     return float(np.mean(outside <= tolerance))
 
 

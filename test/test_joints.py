@@ -55,6 +55,11 @@ def test_a_border_without_depth_is_no_joint_and_background_meets_nothing():
 
 def track(track_id: int, frames: range, x: float, members: tuple[int, ...] = ()) -> Track:
     pts = np.array([[x, 0.0, 0.0], [x + 0.01, 0.0, 0.0], [x, 0.01, 0.0]])
+    return cloud_track(track_id, pts, frames, members)
+
+
+def cloud_track(track_id: int, pts: np.ndarray, frames: range = range(10),
+                members: tuple[int, ...] = ()) -> Track:
     idx = np.asarray(frames, dtype=np.int64)
     return Track(track_id, pts, pts.mean(axis=0), idx, np.zeros((idx.size, 3)), idx.size,
                  idx.size, members or (track_id,))
@@ -93,12 +98,6 @@ def test_joined_counts_follow_the_candidates_merged_into_a_track():
     joints = {(2, 4): frozenset({1, 2, 3}), (1, 2): frozenset({3, 5}),
               (3, 9): frozenset({1})}
     assert joined_counts([a, b, c], joints) == {(1, 2): 4}
-
-
-def cloud_track(track_id: int, pts: np.ndarray, frames: range = range(10)) -> Track:
-    idx = np.asarray(frames, dtype=np.int64)
-    return Track(track_id, pts, pts.mean(axis=0), idx, np.zeros((idx.size, 3)), idx.size,
-                 idx.size, (track_id,))
 
 
 def ring(radius: float, z0: float, z1: float, x: float = 0.0, turn: float = 1.5,

@@ -831,6 +831,11 @@ def _patches(core: NDArray[np.bool_], min_patch: int, neck_px: int) -> LabelImag
     return relabel(drop_small(patches.astype(np.int32), min_patch))
 
 
+def _tops(labels: LabelImage, s: _Scene) -> NDArray[np.float64]:
+    """(N + 1,) height over the support of each label's highest pixel with depth."""
+    return _label_quantile(labels, np.where(s.valid, s.height, -np.inf), 1.0)
+
+
 def _label_quantile(labels: LabelImage, values: NDArray[np.floating], q: float,
                     ) -> NDArray[np.float64]:
     """(N + 1,) the ``q`` quantile (0..1, lower value) of ``values`` over each label's pixels;
@@ -1148,7 +1153,7 @@ def _join_insides(objects: LabelImage, s: _Scene, pts: NDArray[np.float32],
     concave = _bulges(objects, pts, normals, s.valid) < -cfg.inside_concavity + 0.02
     if not concave.any():
         return objects
-    top = _label_quantile(objects, np.where(s.valid, s.height, -np.inf), 1.0)
+    top = _tops(objects, s)
     pairs = []
     for k, box in enumerate(ndimage.find_objects(objects), start=1):
         if box is None or not concave[k]:
@@ -1498,8 +1503,7 @@ class _Shapes:
         """Height of label ``k``'s highest point over the support (every label's at once, on
         first use)."""
         if self._top is None:
-            self._top = _label_quantile(self.labels,
-                                        np.where(self.s.valid, self.s.height, -np.inf), 1.0)
+            self._top = _tops(self.labels, self.s)
         return float(self._top[k])
 
     def bulge(self, k: int) -> float:
