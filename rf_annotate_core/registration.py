@@ -117,8 +117,10 @@ class RegistrationConfig:
         min_reverse_inlier_fraction: ... and this share of the candidate's visible points on
             the instance.
         min_part_inlier_fraction: An instance that matches no candidate is added to one as a
-            part of it when this share of its points lies on it (and few on others); also
-            the share that makes a final candidate lie on another one.
+            part of it when this share of its points lies on it (and few on others): of the
+            candidates holding most of its points, the one whose visible points it covers most
+            (one that also holds a neighbour covers less); also the share that makes a final
+            candidate lie on another one.
         min_visible_fraction: Candidates of X-hat seen in less than this share of the frames in
             which they should have been visible are pruned from X.
         min_seen_frames: Candidates seen in fewer frames are pruned from X.
@@ -181,6 +183,15 @@ class RegistrationConfig:
             that the segmenter joined to the object in this frame, which would become this
             candidate's surface and draw the neighbour's segments to it in later frames. 0
             takes every match in.
+        excuse_merged_views: A frame in which a candidate was visible but not matched, while
+            half or more of its visible points lie on one instance that another candidate
+            took, does not count against it (``min_visible_fraction``): the segmenter joined
+            it to a neighbour there. Without, an object that is one segment with its
+            neighbour in most views (seen from afar) loses its candidate to pruning.
+        drop_joined_pairs: A final candidate on whose surface lie two others that were
+            seen as instances of their own in the same frames (``min_seen_frames`` of them or
+            more), and that together hold ``restart_share`` of its points, is those two
+            objects segmented as one where they touched: it is dropped, and the two stay.
         nested_share: With ``join_pieces``: two final candidates also count as joined in
             every frame where both were seen when this share of one's points lies over the
             other's footprint on the ground (x-y of the world, up being +z) ...
@@ -228,6 +239,8 @@ class RegistrationConfig:
     exclusive_clouds: bool = False
     one_instance_while_young: bool = True
     absorb_min_inlier: float = 0.75
+    excuse_merged_views: bool = True
+    drop_joined_pairs: bool = True
     nested_share: float = 0.8
     nested_height_m: float = 0.015
     seed: int = 0
@@ -702,7 +715,7 @@ class InstanceRegistrar:
             if full_ok[i, j]:
                 assigned[i] = self._candidates[j].track_id
         self._assign_parts(instances, assigned, clean & (inlier >= cfg.min_part_inlier_fraction),
-                           inlier)
+                           inlier, reverse[..., 1])
         column = {c.track_id: j for j, c in enumerate(self._candidates)}
         partial = {i for i, tid in enumerate(assigned)
                    if tid >= 0 and inlier[i, column[tid]] < cfg.absorb_min_inlier}
@@ -713,15 +726,16 @@ class InstanceRegistrar:
         return assigned, shared, partial
 
     def _assign_parts(self, instances: list[FrameInstance], assigned: list[int],
-                      part_ok: NDArray[np.bool_], inlier: FloatArray) -> None:
+                      part_ok: NDArray[np.bool_], inlier: FloatArray, cover: FloatArray) -> None:
         """Give each instance left without a full match the candidate that holds most of its
-        points, where one holds enough (``part_ok``); with ``one_instance_while_young``, a
+        points, where one holds enough (``part_ok``; of several holding as much, the one whose
+        visible points it covers most: ``cover``); with ``one_instance_while_young``, a
         candidate seen in fewer than ``min_seen_frames`` frames takes one instance a frame
         (its full match, else the largest), and the others start candidates of their own."""
         cfg = self.config
         young = cfg.one_instance_while_young
         taken = {tid for tid in assigned if tid >= 0}
-        parts = [(i, int(np.argmax(np.where(part_ok[i], inlier[i], -1.0))))
+        parts = [(i, _part_choice(part_ok[i], inlier[i], cover[i]))
                  for i in range(len(instances)) if assigned[i] < 0 and np.any(part_ok[i])]
         if young:
             parts.sort(key=lambda p: -instances[p[0]].points_world.shape[0])
@@ -830,6 +844,7 @@ class InstanceRegistrar:
         before = (self._boxes(), [c.tree for c in self._candidates]) \
             if cfg.exclusive_clouds and shared else None
         survivors = []
+        others = _FrameCover(instances, assigned, cfg) if cfg.excuse_merged_views else None
         for j, cand in enumerate(self._candidates):
             parts = matched.get(cand.track_id)
             visible = j < len(views) and views[j].visible_fraction >= cfg.visible_point_fraction
@@ -837,7 +852,8 @@ class InstanceRegistrar:
                 cand.expected += 1
                 self._absorb(cand, parts, taken.get(cand.track_id, []), frame_index,
                              (*before, j) if before and cand.track_id in shared else None)
-            elif visible:
+            elif visible and not (others is not None
+                                  and others.covers(views[j].visible_points, cand.track_id)):
                 cand.expected += 1
             missed = cand.expected - cand.seen
             if (cfg.drop_after_frames and cand.seen < cfg.min_seen_frames
@@ -888,6 +904,38 @@ class InstanceRegistrar:
         return points[keep] if keep.any() else points
 
 
+class _FrameCover:
+    """Where one frame's instances lie, to tell a candidate that the frame missed from one
+    that it saw inside another candidate's segment (``excuse_merged_views``)."""
+
+    def __init__(self, instances: list[FrameInstance], assigned: list[int],
+                 cfg: RegistrationConfig) -> None:
+        self._instances, self._assigned, self._cfg = instances, assigned, cfg
+        self._tree: SpatialIndex | None = None
+        self._owner: NDArray[np.int64] | None = None
+
+    def covers(self, points: FloatArray, track_id: int) -> bool:
+        """Whether at least half of ``points`` (a candidate's visible ones) lie on one
+        instance that another candidate took in this frame (a candidate made of two objects,
+        seen apart, lies on two instances, and is missed)."""
+        if points.shape[0] < 10 or not self._instances:
+            return False
+        if self._tree is None:
+            self._tree = self._cfg.index(np.concatenate([i.points_world for i in self._instances]))
+            self._owner = np.repeat(np.arange(len(self._instances)),
+                                    [i.points_world.shape[0] for i in self._instances])
+        assert self._owner is not None
+        sample = points[::-(-points.shape[0] // self._cfg.chamfer_samples)]
+        r = self._cfg.inlier_distance_m
+        dist, idx = self._tree.query(sample, distance_upper_bound=r)
+        hit = idx[np.isfinite(dist) & (dist < r)]
+        if hit.size == 0:
+            return False
+        counts = np.bincount(self._owner[hit], minlength=len(self._instances))
+        others = np.array([tid != track_id and tid >= 0 for tid in self._assigned])
+        return bool(np.max(np.where(others, counts, 0)) >= 0.5 * sample.shape[0])
+
+
 _Pending: TypeAlias = tuple[list[FrameInstance], list[int], list['_View'], set[int], set[int]]
 """A matched frame waiting for :meth:`InstanceRegistrar.commit`: its instances, their
 candidates, the candidates' views, the candidates matched by shared instances and the
@@ -896,6 +944,14 @@ instances whose points stay out of their candidate's cloud (see ``absorb_min_inl
 Joints: TypeAlias = dict[tuple[int, int], frozenset[int]]
 """Candidate id pair (a < b) -> the frames where their segments were joined
 (:func:`rf_annotate_core.joints.frame_joints`)."""
+
+
+def _part_choice(ok: NDArray[np.bool_], inlier: FloatArray, cover: FloatArray) -> int:
+    """The candidate an instance joins as a part (``ok``: those it may join): of those
+    holding the largest share of its points (often all of them), the one whose visible
+    points it covers most (``cover``: a candidate that also holds a neighbour covers less)."""
+    held = np.where(ok, inlier, -1.0)
+    return int(np.argmax(np.where(held == held.max(), cover, -1.0)))
 
 
 def final_tracks(established: list[Track], config: RegistrationConfig) -> list[Track]:
@@ -1236,6 +1292,9 @@ def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
         if not parts:
             k += 1
             continue
+        if cfg.drop_joined_pairs and _covered_by_pair(big, parts, cfg):
+            del out[k]
+            continue
         most_seen = max(parts, key=lambda p: p.seen_count)
         if (big.seen_count >= most_seen.seen_count
                 or _share_on(big, most_seen, cfg) >= cfg.restart_share):
@@ -1244,6 +1303,27 @@ def _resolve_parts(tracks: list[Track], cfg: RegistrationConfig) -> list[Track]:
         else:
             del out[k]
     return out
+
+
+def _covered_by_pair(big: Track, parts: list[Track], cfg: RegistrationConfig) -> bool:
+    """Whether two of the tracks lying on ``big``'s surface were seen as instances of their
+    own in the same frames (``min_seen_frames`` of them or more) and together cover at least
+    ``restart_share`` of its points: ``big`` is those two objects segmented as one where
+    they touched."""
+    trees: dict[int, SpatialIndex] = {}
+    for a in range(len(parts)):
+        for b in range(a + 1, len(parts)):
+            p, q = parts[a], parts[b]
+            if np.intersect1d(p.frame_indices, q.frame_indices).size < cfg.min_seen_frames:
+                continue
+            on = np.zeros(big.points.shape[0], dtype=bool)
+            for t in (p, q):
+                tree = trees.setdefault(t.track_id, cfg.index(t.points))
+                on |= nearest_distances(big.points, tree, cfg.inlier_distance_m) \
+                    < cfg.inlier_distance_m
+            if float(np.mean(on)) >= cfg.restart_share:
+                return True
+    return False
 
 
 def _share_on(track: Track, other: Track, cfg: RegistrationConfig) -> float:

@@ -27,6 +27,9 @@ from rf_annotate_core.registration import (
 from rf_annotate_core.types import FloatArray
 
 _UINT16_MAX = 65535
+_COVERED_SHARE = 0.8
+"""An instance that no track explains alone is split among the tracks that hold at least
+this share of its points together."""
 
 
 class Reprojector:
@@ -134,7 +137,10 @@ def split_mixed(seg_labels: NDArray[np.integer], instances: list[FrameInstance],
     at least ``off_own_m`` from its own track and within ``within_m`` of another; each of its
     pixels then takes the track of the nearest of its points in the image (their
     ``pixels_uv``; an instance without them is left whole), the pixels of each other track a
-    new label.
+    new label. An instance on no track (0 in ``track_of_label``: none within the
+    reprojection distance of all of it, as where a segment joined three objects) is split so
+    where two or more tracks, each holding ``min_share`` and ``min_points`` of its points,
+    together hold ``_COVERED_SHARE`` (80 %) of them; its other pixels stay unlabelled.
 
     Returns:
         The segmentation labels and the label -> track map, both unchanged where nothing
@@ -144,11 +150,14 @@ def split_mixed(seg_labels: NDArray[np.integer], instances: list[FrameInstance],
     next_label = int(seg_labels.max(initial=0)) + 1
     for inst in instances:
         own = track_of_label.get(inst.label, 0)
-        if own == 0 or inst.pixels_uv is None or inst.points_world.shape[0] < min_points:
+        if inst.pixels_uv is None or inst.points_world.shape[0] < min_points:
             continue
         per = reprojector.sample_tracks(inst, own, within_m=within_m, off_own_m=off_own_m)
         others, counts = np.unique(per[per != own], return_counts=True)
         keep = (counts >= min_points) & (counts >= min_share * per.size)
+        if own == 0 and (np.count_nonzero(keep) < 2
+                         or np.count_nonzero(per) < _COVERED_SHARE * per.size):
+            continue  # no track near it alone: split only where several cover it together
         if not keep.any() or next_label + len(others) > _UINT16_MAX:
             continue
         if out is None:

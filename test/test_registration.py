@@ -319,6 +319,73 @@ def test_a_neighbour_joined_to_a_track_in_a_few_frames_does_not_become_its_surfa
         assert len(centres) == 1
 
 
+def touching_boxes_sequence(merged_from: int, merged_until: int,
+                            ) -> list[tuple[RGBDFrame, NDArray[np.int32]]]:
+    """A tall red box and a low blue box touching it, one segment in frames ``merged_from``
+    to ``merged_until`` - 1 (seen from afar, the segmenter did not part them), their own
+    segments in the others: the blue box's top meets the red box's side at a concave
+    crease."""
+    scene = Tabletop([Box((0.12, 0.08, 0.12), (0.0, 0.0), RED),
+                      Box((0.06, 0.06, 0.05), (0.09, 0.0), BLUE)])
+    out = []
+    for k in range(24):
+        frame, truth = scene.render(camera_at(0.3 + 1.0 * k / 23, distance=0.75), INTR,
+                                    index=k, seed=0)
+        labels = truth.copy()
+        if merged_from <= k < merged_until:
+            labels[labels == 2] = 1
+        out.append((frame, labels))
+    return out
+
+
+@pytest.mark.parametrize(('excuse', 'drop'), [(False, False), (True, False), (True, True)])
+def test_two_boxes_one_segment_in_the_middle_of_the_sweep_get_two_tracks(
+        excuse: bool, drop: bool) -> None:
+    """The boxes are one segment in frames 6-19 and apart in the other ten: the joined
+    segments start a candidate of their own (they lie on both boxes' candidates), and the
+    boxes' candidates, seen in ten of 24 frames, would be pruned. Frames that saw a
+    candidate inside another's segment do not count against it (``excuse_merged_views``),
+    and the candidate that the two boxes, seen apart in the same frames, cover together is
+    the two segmented as one (``drop_joined_pairs``): two tracks, one per box."""
+    reg = InstanceRegistrar(RegistrationConfig(excuse_merged_views=excuse,
+                                               drop_joined_pairs=drop))
+    for frame, labels in touching_boxes_sequence(6, 20):
+        reg.add_frame(frame, labels)
+    centres = sorted(round(float(t.centroid[0]), 3) for t in reg.tracks())
+    if excuse and drop:  # the red box's centre x = 0, the blue box's 0.09 (seen sides)
+        assert len(centres) == 2
+        assert abs(centres[0]) <= 0.025
+        assert abs(centres[1] - 0.09) <= 0.015
+    else:
+        assert len(centres) == 1  # the joined candidate, holding both
+        assert 0.02 < centres[0] < 0.07
+
+
+def test_pieces_of_one_box_cut_along_print_from_some_frame_on_join_its_track_as_parts(
+        ) -> None:
+    """The red box's segment cut in two down the middle of its faces (along print) from frame
+    8 on: the pieces lie on the box's track, and it takes both, to the end."""
+    reg = InstanceRegistrar()
+    for frame, truth in sequence(20):
+        labels = truth.copy()
+        if frame.index >= 8:
+            cols = np.arange(labels.shape[1])[None, :]
+            box = labels == 1
+            labels[box & (cols >= int(np.median(np.nonzero(box)[1])))] = 8
+        reg.add_frame(frame, labels)
+    assert sorted(nearest_object(t) for t in reg.tracks()) == [1, 2, 3]
+
+
+def test_a_part_joins_the_candidate_it_covers_most_of_those_holding_all_of_it() -> None:
+    from rf_annotate_core.registration import _part_choice
+
+    ok = np.array([True, True, True, False])
+    # candidates 0 and 1 hold all of the part's points; 1 has fewer others (a neighbour)
+    assert _part_choice(ok, np.array([1.0, 1.0, 0.9, 1.0]), np.array([0.4, 0.9, 1.0, 1.0])) == 1
+    # the largest share decides first
+    assert _part_choice(ok, np.array([1.0, 0.95, 0.9, 1.0]), np.array([0.1, 0.9, 1.0, 1.0])) == 0
+
+
 def test_the_registration_options_reach_the_registration() -> None:
     from rf_annotate_core.cli import build_parser
     from rf_annotate_core.commands.annotate import pipeline_settings

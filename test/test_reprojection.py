@@ -165,6 +165,38 @@ def test_an_instance_over_two_tracks_is_split_along_them(tracks: list[Track]) ->
     assert kept == assigned
 
 
+def test_an_instance_that_no_track_explains_alone_is_split_among_those_that_do_together(
+        tracks: list[Track]) -> None:
+    """One segment over the whole of the three objects (objects the segmenter joined in a
+    frame; no track is within the reprojection distance of the whole: each holds less than
+    half of it): its pixels go to the three tracks, each nearly all of its own object's; a
+    segment that only one track covers, in part, stays unlabelled."""
+    frame, truth = SCENE.render(camera_at(0.6), INTR, index=54)
+    labels = np.where(truth > 0, 4, 0).astype(np.int32)
+    t_camera_world = invert(frame.t_world_camera)
+    instances = [dataclasses.replace(i, pixels_uv=image_positions(i.points_world,
+                                                                  t_camera_world, INTR))
+                 for i in backproject_instances(frame, labels, RegistrationConfig())]
+    reproject = Reprojector(tracks, max_distance_m=0.02)
+    assigned = reproject.assign(instances)
+    assert assigned == {4: 0}
+    track_of = {nearest_object(t): t.track_id for t in tracks}
+    split = {'within_m': 0.01, 'off_own_m': 0.02, 'min_points': 5, 'min_share': 0.15}
+    seg, got = split_mixed(labels, instances, assigned, reproject, **split)
+    painted = np.vectorize(lambda v: got.get(int(v), 0))(seg)
+    for k in (1, 2, 3):
+        assert np.mean(painted[truth == k] == track_of[k]) > 0.95
+    # the table beside object 1 in one segment with it: one track covers too little of it
+    table = (truth == 0) & (frame.depth > 0) & (np.arange(truth.shape[1])[None, :] < 200)
+    lone = np.where((truth == 1) | table, 4, 0).astype(np.int32)
+    parts = [dataclasses.replace(i, pixels_uv=image_positions(i.points_world, t_camera_world,
+                                                              INTR))
+             for i in backproject_instances(frame, lone, RegistrationConfig())]
+    same, kept = split_mixed(lone, parts, reproject.assign(parts), reproject, **split)
+    assert np.array_equal(same, lone)
+    assert kept == {4: 0}
+
+
 @pytest.mark.parametrize('bad', [{'split_within_m': -0.01}, {'split_min_share': 1.5},
                                  {'split_min_points': -1}])
 def test_the_split_settings_are_checked(bad: dict[str, float]) -> None:

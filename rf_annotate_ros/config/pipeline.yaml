@@ -53,8 +53,9 @@
         # ... and this share of the candidate's visible points on the instance.
         min_reverse_inlier_fraction: 0.6
         # An instance that matches no candidate is added to one as a part of it when this share of
-        # its points lies on it (and few on others); also the share that makes a final candidate
-        # lie on another one.
+        # its points lies on it (and few on others): of the candidates holding most of its points,
+        # the one whose visible points it covers most (one that also holds a neighbour covers
+        # less); also the share that makes a final candidate lie on another one.
         min_part_inlier_fraction: 0.85
         # Candidates of X-hat seen in less than this share of the frames in which they should have
         # been visible are pruned from X.
@@ -136,6 +137,17 @@
         # which would become this candidate's surface and draw the neighbour's segments to it in
         # later frames. 0 takes every match in.
         absorb_min_inlier: 0.75
+        # A frame in which a candidate was visible but not matched, while half or more of its
+        # visible points lie on one instance that another candidate took, does not count against
+        # it (``min_visible_fraction``): the segmenter joined it to a neighbour there. Without, an
+        # object that is one segment with its neighbour in most views (seen from afar) loses its
+        # candidate to pruning.
+        excuse_merged_views: true
+        # A final candidate on whose surface lie two others that were seen as instances of their
+        # own in the same frames (``min_seen_frames`` of them or more), and that together hold
+        # ``restart_share`` of its points, is those two objects segmented as one where they
+        # touched: it is dropped, and the two stay.
+        drop_joined_pairs: true
         # With ``join_pieces``: two final candidates also count as joined in every frame where
         # both were seen when this share of one's points lies over the other's footprint on the
         # ground (x-y of the world, up being +z) ...
