@@ -910,7 +910,8 @@ class _FrameCover:
 
     def __init__(self, instances: list[FrameInstance], assigned: list[int],
                  cfg: RegistrationConfig) -> None:
-        self._instances, self._assigned, self._cfg = instances, assigned, cfg
+        self._instances, self._cfg = instances, cfg
+        self._assigned = np.asarray(assigned, dtype=np.int64)
         self._tree: SpatialIndex | None = None
         self._owner: NDArray[np.int64] | None = None
 
@@ -932,7 +933,7 @@ class _FrameCover:
         if hit.size == 0:
             return False
         counts = np.bincount(self._owner[hit], minlength=len(self._instances))
-        others = np.array([tid != track_id and tid >= 0 for tid in self._assigned])
+        others = (self._assigned != track_id) & (self._assigned >= 0)
         return bool(np.max(np.where(others, counts, 0)) >= 0.5 * sample.shape[0])
 
 
@@ -1310,18 +1311,19 @@ def _covered_by_pair(big: Track, parts: list[Track], cfg: RegistrationConfig) ->
     own in the same frames (``min_seen_frames`` of them or more) and together cover at least
     ``restart_share`` of its points: ``big`` is those two objects segmented as one where
     they touched."""
-    trees: dict[int, SpatialIndex] = {}
+    r = cfg.inlier_distance_m
+    on: dict[int, NDArray[np.bool_]] = {}  # big's points on each part, worked out once
+
+    def on_part(k: int) -> NDArray[np.bool_]:
+        if k not in on:
+            on[k] = nearest_distances(big.points, cfg.index(parts[k].points), r) < r
+        return on[k]
+
     for a in range(len(parts)):
         for b in range(a + 1, len(parts)):
-            p, q = parts[a], parts[b]
-            if np.intersect1d(p.frame_indices, q.frame_indices).size < cfg.min_seen_frames:
-                continue
-            on = np.zeros(big.points.shape[0], dtype=bool)
-            for t in (p, q):
-                tree = trees.setdefault(t.track_id, cfg.index(t.points))
-                on |= nearest_distances(big.points, tree, cfg.inlier_distance_m) \
-                    < cfg.inlier_distance_m
-            if float(np.mean(on)) >= cfg.restart_share:
+            together = np.intersect1d(parts[a].frame_indices, parts[b].frame_indices).size
+            if (together >= cfg.min_seen_frames
+                    and float(np.mean(on_part(a) | on_part(b))) >= cfg.restart_share):
                 return True
     return False
 
