@@ -169,8 +169,10 @@ class CoherenceConfig:
             the plane normal to ``up_world``, from its lowest to its highest point, grown by
             ``hidden_face_margin_m``) and at least ``hidden_face_gap_m`` from its cloud, sits
             on a face of that object the camera never saw: the pair scores as if p* were on
-            the cloud (phase LLR 0, plus the facing term at p*). Of several such tracks the
-            one with the best LLR. Only a fixed channel pins a position that well; without
+            the cloud (phase LLR 0, plus the facing term at p*). Of several such tracks (a
+            tag on the face where two objects touch lies in both prisms) the one whose
+            facing term at p* is best: a tag faces out of its own object, into the other
+            one; then the best LLR. Only a fixed channel pins a position that well; without
             the rule a long fixed-channel recording charges such a tag, a few cm off the
             cloud, more than the "on no track" score, or gives it to a neighbour. 0 turns the
             rule off.
@@ -224,7 +226,7 @@ class CoherenceConfig:
     min_informative_reads: float = 20.0
     max_loss_per_read: float = 0.08
     loss_slack: float = 10.0
-    hidden_face_sigma_m: float = 0.025
+    hidden_face_sigma_m: float = 0.04
     hidden_face_margin_m: float = 0.01
     hidden_face_gap_m: float = 0.015
     up_world: tuple[float, float, float] = (0.0, 0.0, 1.0)
@@ -1135,28 +1137,37 @@ def inside_prism(cloud: NDArray[np.floating], point: NDArray[np.floating],
     return bool(np.all(hull.equations[:, :2] @ q[:2] + hull.equations[:, 2] <= margin))
 
 
-def hidden_face_track(fit: TagFit, surfaces: list[TrackSurface], llr: FloatArray,
-                      config: CoherenceConfig) -> int | None:
-    """The track whose face the camera never saw holds the tag, if any (see
-    ``CoherenceConfig.hidden_face_sigma_m``).
+def hidden_face_tracks(fit: TagFit, surfaces: list[TrackSurface], llr: FloatArray,
+                       config: CoherenceConfig) -> list[int]:
+    """The tracks on a face of which, never seen by the camera, the tag may sit (see
+    ``CoherenceConfig.hidden_face_sigma_m``): none where its position is too loose.
 
     Args:
         fit: The tag's fit.
         surfaces: The K tracks' clouds.
-        llr: (K,) the tag's scores; of several tracks the best is taken.
+        llr: (K,) the tag's scores (tracks it cannot be on are -inf).
         config: Parameters.
     """
     if config.hidden_face_sigma_m <= 0:
-        return None
+        return []
     var = position_variances(fit, config.temperature)
     if var is None or math.sqrt(float(var.max())) > config.hidden_face_sigma_m:
-        return None
-    hits = [i for i, surf in enumerate(surfaces)
+        return []
+    return [i for i, surf in enumerate(surfaces)
             if surf.tree is not None and np.isfinite(llr[i])
             and float(surf.tree.query(fit.position)[0]) >= config.hidden_face_gap_m
             and inside_prism(surf.points, fit.position, config.hidden_face_margin_m,
                              np.asarray(config.up_world, np.float64))]
-    return max(hits, key=lambda i: float(llr[i])) if hits else None
+
+
+def hidden_face_pick(hits: Sequence[int], faces: Sequence[float],
+                     llr: FloatArray) -> tuple[int, float]:
+    """Of the tracks whose hidden face may hold a tag (``hits``), the one it sits on, and
+    the facing term there: the best facing term at the tag's place (``faces``, one per
+    hit; a tag faces out of its own object, so on the face two objects share it faces into
+    the other), then the best LLR (``llr``, (K,))."""
+    best = max(range(len(hits)), key=lambda n: (faces[n], float(llr[hits[n]])))
+    return hits[best], faces[best]
 
 
 def pair_confidence(llr: FloatArray, allowed: NDArray[np.bool_],
@@ -1254,10 +1265,11 @@ class CoherentMatcher:
                 continue
             facing[:, j], coh[:, j] = _pair_terms(ev, fit, centroids, look, self.config)
             llr[:, j] = fit.llr + facing[:, j]
-            hidden = hidden_face_track(fit, surfaces, llr[:, j], self.config)
-            if hidden is not None:
-                on_face = facing_penalty(ev.facing, fit.position, centroids[hidden], look,
-                                         self.config.facing)
+            hits = hidden_face_tracks(fit, surfaces, llr[:, j], self.config)
+            if hits:
+                hidden, on_face = hidden_face_pick(
+                    hits, [facing_penalty(ev.facing, fit.position, centroids[i], look,
+                                          self.config.facing) for i in hits], llr[:, j])
                 if on_face > llr[hidden, j]:
                     llr[hidden, j], facing[hidden, j] = on_face, on_face
                     coh[hidden, j] = coherence_at(ev, fit.position, fit.kappa, self.config)
@@ -1312,7 +1324,7 @@ __all__ = [
     'REASON_BELOW', 'REASON_NO_TRACK', 'CoherenceConfig', 'CoherenceScores', 'CoherentMatcher',
     'TagEvidence', 'TagFit', 'TrackSurface', 'assign_with_none', 'candidate_points',
     'cap_level', 'coherence_at', 'coherences_at', 'estimate_kappa', 'fit_tag', 'free_spread',
-    'hidden_face_track', 'inside_prism', 'log_likelihood', 'none_scores',
+    'hidden_face_pick', 'hidden_face_tracks', 'inside_prism', 'log_likelihood', 'none_scores',
     'orientation_log_likelihood', 'pair_confidence', 'position_variances', 'prepare_tag',
     'refine_position', 'refine_positions', 'search_grid', 'track_surface',
 ]

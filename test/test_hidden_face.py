@@ -3,20 +3,26 @@ cloud, scores as if on the cloud; a tag pinned under it is still a distractor.""
 
 from __future__ import annotations
 
+import dataclasses
 from functools import cache
 
 import numpy as np
 import pytest
 from test_coherence import FPS, T0, antenna_path, hopping_reads
+from test_facing import antenna_poses
 
 from rf_annotate_core.coherence import (
     REASON_NO_TRACK,
     CoherenceConfig,
     CoherentMatcher,
+    hidden_face_pick,
     inside_prism,
 )
 from rf_annotate_core.errors import ConfigError
+from rf_annotate_core.facing import FacingConfig
 from rf_annotate_core.matching import MatchConfig, MatchInputs, build_match_inputs
+from rf_annotate_core.simulation.rfid import simulate_reads
+from rf_annotate_core.simulation.scene import TagSpec
 
 CUBE = np.array([0.0, 0.05, 0.03])
 """A 6 cm cube on a table, its front face towards the rig (-y)."""
@@ -178,3 +184,47 @@ def test_the_matcher_takes_its_prisms_along_up_world(monkeypatch):
     np.testing.assert_allclose(on_y.llr, upright.llr, atol=0.05)  # the same scene, turned
     with pytest.raises(ConfigError, match=r'up_world must be 3 finite numbers'):
         CoherenceConfig(up_world=(0.0, 0.0, 0.0))
+
+
+CONTACT = TagSpec('E20000000000000000000002', np.array([-0.002, 0.0, 0.03]),
+                  np.array([1.0, 0.0, 0.0]), object_id=1)
+"""A tag on the contact face of the left of two touching 6 cm cubes (x = 0), facing out of
+it into the right one: on neither camera-seen cloud, inside both cubes' prisms."""
+
+
+@cache
+def touching_cubes(seed: int, right_back_m: float) -> MatchInputs:
+    """Fixed-channel reads (RSSI included) of CONTACT and the seen faces of the left cube and
+    of the right one, set ``right_back_m`` further from the rig (its front face nearer the
+    tag's place)."""
+    stamps, centres, poses_at = antenna_poses(200)
+    cubes = np.array([[-0.03, 0.0, 0.03], [0.03, right_back_m, 0.03]])
+    reads, _ = simulate_reads((CONTACT,), int(stamps[0]), int(stamps[-1]), poses_at,
+                              hopping=False, rng=np.random.default_rng(seed))
+    return build_match_inputs(track_ids=[1, 2], track_centroids=cubes,
+                              track_points=[seen_faces(c) for c in cubes],
+                              antenna_positions=centres, frame_stamps_ns=stamps, reads=reads)
+
+
+@pytest.mark.parametrize(('right_back_m', 'facing_weight'), [(0.02, 1.0), (0.01, 0.3)])
+def test_a_tag_on_the_hidden_face_between_two_objects_goes_to_the_one_it_faces_out_of(
+        right_back_m, facing_weight):
+    """Both cubes' prisms hold the tag's pinned place; the phase fits the neighbour's cloud
+    about as well or better. Picking the prism with the best LLR gave the tag to the
+    neighbour in 1 of seeds 1-8 (right cube 2 cm back, default facing weight) and in 4 (1 cm
+    back, weight 0.3); picking the one it faces out of gives it to its own cube in all."""
+    cfg = dataclasses.replace(CoherenceConfig(), facing=FacingConfig(weight=facing_weight))
+    for seed in range(1, 9):
+        inputs = touching_cubes(seed, right_back_m)
+        pairs = CoherentMatcher(config=cfg).match(inputs, MatchConfig()).pairs
+        assert [(p.track_index, p.tag_index) for p in pairs] == [(0, 0)], seed
+        scores = CoherentMatcher(config=cfg).scores(inputs)
+        assert scores.llr[0, 0] == pytest.approx(scores.facing[0, 0])  # the rule's score
+
+
+def test_of_two_hidden_faces_the_one_the_tag_faces_out_of_wins_over_a_better_phase_fit():
+    llr = np.array([-57.4, -1.9, -300.0])  # the own track's cloud fits the phase worse
+    assert hidden_face_pick([0, 1], [0.0, -1.9], llr) == (0, 0.0)
+    assert hidden_face_pick([1, 0], [-1.9, 0.0], llr) == (0, 0.0)  # in any order
+    assert hidden_face_pick([0, 1], [-0.5, -0.5], llr) == (1, -0.5)  # a tie: the better LLR
+    assert hidden_face_pick([2], [-3.0], llr) == (2, -3.0)
