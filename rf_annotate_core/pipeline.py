@@ -66,6 +66,12 @@ class PipelineConfig:
         match: Similarity matching (paper III-C).
         reproject_max_distance_m: Largest Chamfer distance from a frame instance to the track
             it is labelled with (paper III-D) (m).
+        reproject_follow_registration: A frame instance that the registration matched to a
+            final track, alone in its frame, keeps that track where it lies within
+            ``reproject_max_distance_m`` of it, though another lies nearer (a track that
+            took a segment of two touching objects in some frames explains either object
+            as well as the object's own track); False gives each instance the nearest track
+            (:class:`~rf_annotate_core.reprojection.Reprojector`).
         reproject_samples: Points of each frame instance kept for the reprojection (a seeded
             sample; 0 keeps all), so memory grows by a few kB per frame, not by the clouds.
         split_within_m: A frame instance whose points lie partly off its track (at least
@@ -91,6 +97,7 @@ class PipelineConfig:
     profiles: ProfileConfig = field(default_factory=ProfileConfig)
     match: MatchConfig = field(default_factory=MatchConfig)
     reproject_max_distance_m: float = 0.03
+    reproject_follow_registration: bool = True
     reproject_samples: int = 256
     split_within_m: float = 0.01
     split_off_own_m: float = 0.02
@@ -330,7 +337,8 @@ def match_scene(config: PipelineConfig, tracks: Sequence[Track], reads: TagReads
 def reprojector(config: PipelineConfig, tracks: Sequence[Track]) -> Reprojector:
     """The reprojection (paper III-D) onto ``tracks`` with ``config``'s settings."""
     return Reprojector(list(tracks), max_distance_m=config.reproject_max_distance_m,
-                       index=config.registration.index)
+                       index=config.registration.index,
+                       follow_registration=config.reproject_follow_registration)
 
 
 def split_frame(config: PipelineConfig, reprojector: Reprojector, seg: NDArray[np.integer],

@@ -5,6 +5,13 @@ tracks) by Chamfer distance and takes the best match's label; painting the frame
 with those labels gives the labelled image. The distance is one-sided, instance -> track, as a
 trimmed mean (see :mod:`rf_annotate_core.registration`): a frame sees only the near side of an
 object whose track holds every side.
+
+Extension: an instance that the registration itself matched to a final track, alone in its
+frame (its centroid is that track's centroid in the frame), keeps that track where it lies
+within the distance, whatever other track lies nearer. A track that took a segment of two
+touching objects in a few frames holds both objects' surfaces, and explains a segment of
+either as well as the object's own track does; the registration, which followed each
+track frame by frame, knows which one the segment belonged to.
 """
 
 from __future__ import annotations
@@ -27,6 +34,8 @@ from rf_annotate_core.registration import (
 from rf_annotate_core.types import FloatArray
 
 _UINT16_MAX = 65535
+_SAME_CENTROID_M = 1e-6
+"""Centroids closer than this (m, in every axis) are one instance's."""
 _COVERED_SHARE = 0.8
 """An instance that no track explains alone is split among the tracks that hold at least
 this share of its points together."""
@@ -40,10 +49,14 @@ class Reprojector:
         max_distance_m: An instance farther than this from every track gets 0 (m).
         trim: Share of the largest nearest-neighbour distances ignored, in [0, 1).
         index: Builds the nearest-neighbour index of a track cloud (KD-tree by default).
+        follow_registration: An instance that the registration matched to one of the tracks
+            (alone in its frame: :meth:`registered_track`) keeps it where it lies within
+            ``max_distance_m`` (module docs); False compares every track alone.
     """
 
     def __init__(self, tracks: list[Track], *, max_distance_m: float = 0.02, trim: float = 0.1,
-                 index: Callable[[FloatArray], SpatialIndex] = cKDTree) -> None:
+                 index: Callable[[FloatArray], SpatialIndex] = cKDTree,
+                 follow_registration: bool = True) -> None:
         if not max_distance_m > 0 or not 0.0 <= trim < 1.0:
             msg = (f'Reprojection needs max_distance_m > 0 and trim in [0, 1), got '
                    f'{max_distance_m!r} and {trim!r}')
@@ -54,6 +67,21 @@ class Reprojector:
         self._lo = np.array([t.points.min(axis=0) for t in self._tracks]).reshape(-1, 3)
         self._hi = np.array([t.points.max(axis=0) for t in self._tracks]).reshape(-1, 3)
         self._trees = [index(t.points) for t in self._tracks]
+        # frame index -> (track position, the track's centroid in that frame)
+        self._seen_in: dict[int, list[tuple[int, FloatArray]]] = {}
+        if follow_registration:
+            for i, t in enumerate(self._tracks):
+                for f, c in zip(t.frame_indices.tolist(), t.frame_centroids):
+                    self._seen_in.setdefault(int(f), []).append((i, c))
+
+    def registered_track(self, inst: FrameInstance) -> int | None:
+        """Position among the tracks of the one whose centroid in the instance's frame is the
+        instance's own (to 1 um): the track the registration matched it to, alone in its
+        frame (the centroid of several instances matched together is none of theirs); None
+        where there is no such track, or more than one."""
+        hits = [i for i, c in self._seen_in.get(int(inst.frame_index), ())
+                if float(np.abs(c - inst.centroid).max()) <= _SAME_CENTROID_M]
+        return hits[0] if len(hits) == 1 else None
 
     def assign(self, instances: list[FrameInstance]) -> dict[int, int]:
         """Frame label -> track id of one frame's instances, 0 where no track is close
@@ -61,6 +89,12 @@ class Reprojector:
         out: dict[int, int] = {}
         for inst in instances:
             best, best_id = self.max_distance_m, 0
+            mine = self.registered_track(inst) if inst.points_world.size else None
+            if mine is not None and trimmed_chamfer(
+                    inst.points_world, self._trees[mine], self.trim,
+                    2 * self.max_distance_m) < self.max_distance_m:
+                out[inst.label] = self._tracks[mine].track_id
+                continue
             if inst.points_world.size:
                 lo, hi = inst.points_world.min(axis=0), inst.points_world.max(axis=0)
                 gaps = box_gaps(lo, hi, self._lo, self._hi).tolist()

@@ -118,6 +118,41 @@ def test_a_reprojector_built_once_assigns_as_the_one_shot_function(tracks: list[
         assert reprojector.assign(instances) == {1 + j: t.track_id for j, t in enumerate(tracks)}
 
 
+def test_an_instance_keeps_the_track_the_registration_matched_it_to(
+        tracks: list[Track]) -> None:
+    """A track that took a segment of two objects in some frames holds both surfaces, and
+    explains a segment of either as well as its own track does (here: better, it holds the
+    segment's very points). The segment keeps the track the registration matched it to in
+    its frame (its centroid is that track's centroid there); the nearest track otherwise."""
+    frame, truth = SCENE.render(camera_at(0.9, distance=0.7, elevation=1.1), INTR, index=50)
+    labels = np.where(truth == 2, 3, 0).astype(np.int32)
+    (inst,) = backproject_instances(frame, labels, RegistrationConfig())
+    track_of = {nearest_object(t): t for t in tracks}
+    own = dataclasses.replace(track_of[2], frame_indices=np.array([inst.frame_index]),
+                              frame_centroids=inst.centroid[None, :].copy())
+    both = np.concatenate([track_of[1].points, inst.points_world])
+    grown = Track(99, both, both.mean(axis=0), np.array([inst.frame_index + 1]),
+                  inst.centroid[None, :] + 0.01, 2, 2)
+    reproject = Reprojector([track_of[1], own, grown], max_distance_m=0.02)
+    assert reproject.registered_track(inst) == 1
+    assert reproject.assign([inst]) == {3: own.track_id}
+    nearest = Reprojector([track_of[1], own, grown], max_distance_m=0.02,
+                          follow_registration=False)
+    assert nearest.assign([inst]) == {3: 99}
+    # another frame, or a centroid that is not the instance's (several instances matched
+    # together), or two tracks claiming it: the nearest track
+    for other in (dataclasses.replace(inst, frame_index=inst.frame_index + 2),
+                  dataclasses.replace(inst, centroid=inst.centroid + 1e-4)):
+        assert reproject.registered_track(other) is None
+        assert reproject.assign([other]) == {3: 99}
+    twice = dataclasses.replace(grown, frame_indices=own.frame_indices,
+                                frame_centroids=own.frame_centroids)
+    assert Reprojector([own, twice], max_distance_m=0.02).assign([inst]) == {3: 99}
+    # the registration's track too far from the instance (moved off it): the nearest one
+    moved = dataclasses.replace(own, points=own.points + 0.1)
+    assert Reprojector([moved, grown], max_distance_m=0.02).assign([inst]) == {3: 99}
+
+
 def test_an_instance_over_two_tracks_is_split_along_them(tracks: list[Track]) -> None:
     """One segment over all of object 1 and a strip of object 2 (a frame where the
     segmenter joined two objects the tracks keep apart): the strip goes to object 2's track,

@@ -209,6 +209,12 @@
       # Largest Chamfer distance from a frame instance to the track it is labelled with (paper
       # III-D) (m).
       reproject_max_distance_m: 0.03
+      # A frame instance that the registration matched to a final track, alone in its frame, keeps
+      # that track where it lies within ``reproject_max_distance_m`` of it, though another lies
+      # nearer (a track that took a segment of two touching objects in some frames explains either
+      # object as well as the object's own track); False gives each instance the nearest track
+      # (:class:`~rf_annotate_core.reprojection.Reprojector`).
+      reproject_follow_registration: true
       # Points of each frame instance kept for the reprojection (a seeded sample; 0 keeps all), so
       # memory grows by a few kB per frame, not by the clouds.
       reproject_samples: 256
