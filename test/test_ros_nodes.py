@@ -1029,6 +1029,19 @@ def test_frame_instances_and_tracks_round_trip_exactly_through_cdr(store):
         np.testing.assert_array_equal(a.frame_indices, b.frame_indices)
         np.testing.assert_array_equal(a.frame_centroids, b.frame_centroids)
 
+    # the reprojection finds the track the registration matched an instance to from these
+    # bits alone (the instance's centroid is the track's in its frame): the matcher node
+    # labels as the offline tool does
+    from rf_annotate_core.reprojection import Reprojector
+
+    seen = Track(3, insts[1].points_world, insts[1].centroid, np.array([7]),
+                 insts[1].centroid[None, :], 1, 1)
+    msg = cv.tracks_msg([*tracks, seen], stamp_ns=T0, world_frame=WORLD, frames=8,
+                        candidates=3, factory=f)
+    got = cv.tracks_from_msg(_round_trip(store, msg, cv.TRACK_ARRAY))
+    reproject = Reprojector(got, max_distance_m=0.03)
+    assert [reproject.registered_track(i) for i in record.instances] == [None, 2]
+
 
 def test_rgbd_frame_message_gives_back_the_frame_and_rejects_mismatched_sizes(store):
     from rf_annotate_core.errors import MessageError
