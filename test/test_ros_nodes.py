@@ -288,6 +288,13 @@ def test_reader_publishes_llrp_reads_through_faults(tmp_path):
         em.reboot(0.5)
         assert _wait_until(lambda: em.connections == 3, 20.0)
         time.sleep(max(0.0, fault + 2.0 - time.monotonic()))
+
+        def sent_since_subscribed() -> int:
+            first = min(cv.stamp_to_ns(r.stamp) for m in list(reads.messages) for r in m.reads)
+            return sum(s.host_ns > first + 10_000_000 for s in list(em.sent))
+
+        # enough reads to judge the stamps by (a loaded machine sends fewer in that time)
+        assert _wait_until(lambda: sent_since_subscribed() > 520, 20.0)
         assert em.connections == 3
         assert reader.alive
         sent = list(em.sent)
