@@ -42,7 +42,12 @@ from rf_annotate_core.registration import (
     piece_counts,
     prepare_instances,
 )
-from rf_annotate_core.reprojection import Reprojector, paint_epc_labels, split_mixed
+from rf_annotate_core.reprojection import (
+    Reprojector,
+    fill_enclosed,
+    paint_epc_labels,
+    split_mixed,
+)
 from rf_annotate_core.segmentation import DEFAULT_SEGMENTER, Segmenter, make_segmenter
 from rf_annotate_core.types import FloatArray, RGBDFrame, TagReads
 
@@ -83,6 +88,12 @@ class PipelineConfig:
         split_min_share: Least share of an instance's points for another track to take a part
             of it.
         split_min_points: Least number of its points for the same.
+        fill_enclosed: Unlabelled pixels that the frame's segments together enclose (no path
+            to the image's edge but through a segment: a bowl's floor, too low over the
+            table to be segmented, whose outline is its inside, its rim and a neighbour in
+            front; a seam between two objects) take the nearest segment's track in the
+            labelled masks (:func:`~rf_annotate_core.reprojection.fill_enclosed`); the
+            instances' clouds, and so registration and matching, stay as segmented.
         antenna_boresight: The antenna's boresight in its own frame (the tag reads'
             ``header.frame_id``): +x by REP 103. The matcher's RSSI beam model turns it with
             each frame's antenna pose. (0, 0, 0) says it is unknown: the beam is then taken
@@ -103,6 +114,7 @@ class PipelineConfig:
     split_off_own_m: float = 0.02
     split_min_share: float = 0.15
     split_min_points: int = 12
+    fill_enclosed: bool = True
     antenna_boresight: tuple[float, float, float] = (1.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
@@ -345,12 +357,19 @@ def split_frame(config: PipelineConfig, reprojector: Reprojector, seg: NDArray[n
                 instances: Sequence[FrameInstance], tracks: Mapping[int, int],
                 ) -> tuple[NDArray[np.uint16], dict[int, int]]:
     """One frame's segmentation and label -> track map with the instances that straddle two
-    tracks split between them (``config.split_*``; unchanged with ``split_within_m`` = 0)."""
-    if not config.split_within_m > 0:
-        return np.asarray(seg, dtype=np.uint16), dict(tracks)
-    return split_mixed(seg, list(instances), tracks, reprojector,
-                       within_m=config.split_within_m, off_own_m=config.split_off_own_m,
-                       min_share=config.split_min_share, min_points=config.split_min_points)
+    tracks split between them (``config.split_*``; unchanged with ``split_within_m`` = 0)
+    and, with ``config.fill_enclosed``, the unlabelled pixels the segments enclose given to
+    the nearest segment."""
+    out, tracks = np.asarray(seg, dtype=np.uint16), dict(tracks)
+    if config.split_within_m > 0:
+        out, tracks = split_mixed(out, list(instances), tracks, reprojector,
+                                  within_m=config.split_within_m,
+                                  off_own_m=config.split_off_own_m,
+                                  min_share=config.split_min_share,
+                                  min_points=config.split_min_points)
+    if config.fill_enclosed:
+        out = fill_enclosed(out)
+    return out, tracks
 
 
 class SceneAnnotator:

@@ -20,6 +20,7 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from rf_annotate_core.errors import ConfigError
@@ -31,6 +32,7 @@ from rf_annotate_core.registration import (
     nearest_distances,
     trimmed_chamfer,
 )
+from rf_annotate_core.segmentation.cues import bounding_box, filled_holes
 from rf_annotate_core.types import FloatArray
 
 _UINT16_MAX = 65535
@@ -209,6 +211,32 @@ def split_mixed(seg_labels: NDArray[np.integer], instances: list[FrameInstance],
                 tracks[next_label] = other
                 next_label += 1
     return (np.asarray(seg_labels, dtype=np.uint16) if out is None else out), tracks
+
+
+def fill_enclosed(seg_labels: NDArray[np.uint16]) -> NDArray[np.uint16]:
+    """``seg_labels`` with each unlabelled pixel that the segments together enclose (no
+    4-connected path of unlabelled pixels to the image's edge) given the label of the
+    nearest labelled pixel (chessboard distance); the input itself where nothing is enclosed.
+
+    Only the segments' bounding box is looked at: with a pixel of margin, every unlabelled
+    pixel outside it reaches the edge.
+    """
+    box = bounding_box(seg_labels > 0, pad=1)
+    if box is None:
+        return seg_labels
+    sub = seg_labels[box]
+    empty = sub == 0
+    holes = filled_holes(~empty)
+    holes &= empty
+    inner = bounding_box(holes, pad=1)
+    if inner is None:
+        return seg_labels
+    _, (iy, ix) = ndimage.distance_transform_cdt(empty[inner], metric='chessboard',
+                                                 return_indices=True)
+    at = holes[inner]
+    out = seg_labels.copy()
+    out[box][inner][at] = sub[inner][iy[at], ix[at]]
+    return out
 
 
 def paint_epc_labels(seg_labels: NDArray[np.integer], track_of_label: Mapping[int, int],

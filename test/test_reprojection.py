@@ -239,3 +239,86 @@ def test_the_split_settings_are_checked(bad: dict[str, float]) -> None:
 
     with pytest.raises(ConfigError, match='split_within_m'):
         PipelineConfig(**bad)  # type: ignore[arg-type]
+
+
+def _nearest_labels(seg: np.ndarray, r: int, c: int) -> set[int]:
+    """The labels at the least chessboard distance from pixel (r, c), by brute force."""
+    rows, cols = np.nonzero(seg)
+    d = np.maximum(np.abs(rows - r), np.abs(cols - c))
+    return {int(v) for v in seg[rows[d == d.min()], cols[d == d.min()]]}
+
+
+def test_unlabelled_pixels_the_segments_enclose_go_to_the_nearest_segment() -> None:
+    """A ring's hole goes to the ring; a hole that two segments close together (a bowl's
+    floor between its inside and its rim) is shared by nearness; a notch open to the
+    image's edge, or to the unlabelled pixels around the segments, stays unlabelled."""
+    from rf_annotate_core.reprojection import fill_enclosed
+
+    seg = np.zeros((60, 80), dtype=np.uint16)
+    seg[5:25, 5:25] = 1
+    seg[10:20, 10:20] = 0  # the ring's hole
+    seg[5:30, 40:50] = 2  # two segments around one hole
+    seg[5:30, 50:60] = 3
+    seg[10:25, 45:55] = 0
+    seg[35:60, 5:25] = 4  # a U open at the image's bottom edge
+    seg[40:60, 10:20] = 0
+    seg[35:50, 40:60] = 5  # a notch open to its side
+    seg[40:45, 45:60] = 0
+    out = fill_enclosed(seg)
+    assert out.dtype == np.uint16
+    assert out.shape == seg.shape
+    assert np.all(out[10:20, 10:20] == 1)
+    hole = np.argwhere(seg[10:25, 45:55] == 0) + np.array([10, 45])
+    for r, c in hole:
+        assert int(out[r, c]) in _nearest_labels(seg, int(r), int(c))
+    assert set(np.unique(out[10:25, 45:55]).tolist()) == {2, 3}
+    assert np.all(out[40:60, 10:20] == 0)
+    assert np.all(out[40:45, 45:60] == 0)
+    changed = out != seg
+    assert changed.sum() == 100 + hole.shape[0]
+    # nothing enclosed: the very same image back; no segment at all: the same
+    open_only = np.where(changed, out, seg)
+    open_only[10:20, 10:20] = 1
+    open_only[10:25, 45:55] = 2
+    assert fill_enclosed(open_only) is open_only
+    empty = np.zeros((8, 8), dtype=np.uint16)
+    assert fill_enclosed(empty) is empty
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_enclosed_pixels_take_a_nearest_label_on_random_blobs(seed: int) -> None:
+    """Random blobs of four labels: every pixel filled had no unlabelled path to the edge
+    and took one of the labels nearest to it; no other pixel changed."""
+    from scipy import ndimage
+
+    from rf_annotate_core.reprojection import fill_enclosed
+
+    rng = np.random.default_rng(seed)
+    seg = np.zeros((48, 64), dtype=np.uint16)
+    for label in range(1, 5):
+        blob = ndimage.binary_dilation(rng.random(seg.shape) < 0.004, iterations=4)
+        seg[blob & (rng.random(seg.shape) < 0.8)] = label
+    out = fill_enclosed(seg)
+    outside, _ = ndimage.label(seg == 0)
+    edge = set(np.unique(np.concatenate([outside[0], outside[-1], outside[:, 0],
+                                         outside[:, -1]])).tolist()) - {0}
+    enclosed = (seg == 0) & ~np.isin(outside, list(edge))
+    assert enclosed.any()
+    assert np.array_equal(out != seg, enclosed)
+    for r, c in np.argwhere(enclosed):
+        assert int(out[r, c]) in _nearest_labels(seg, int(r), int(c))
+
+
+def test_the_labelled_masks_fill_what_the_segments_enclose_only_when_asked() -> None:
+    from rf_annotate_core.pipeline import PipelineConfig, split_frame
+
+    seg = np.zeros((20, 20), dtype=np.uint16)
+    seg[2:12, 2:12] = 3
+    seg[5:8, 5:8] = 0
+    reproject = Reprojector([], max_distance_m=0.02)
+    filled, tracks = split_frame(PipelineConfig(), reproject, seg, [], {3: 7})
+    assert tracks == {3: 7}
+    assert np.all(filled[2:12, 2:12] == 3)
+    assert int(filled.sum()) == 3 * 100
+    kept, _ = split_frame(PipelineConfig(fill_enclosed=False), reproject, seg, [], {3: 7})
+    assert np.array_equal(kept, seg)

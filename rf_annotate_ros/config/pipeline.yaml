@@ -229,6 +229,13 @@
       split_min_share: 0.15
       # Least number of its points for the same.
       split_min_points: 12
+      # Unlabelled pixels that the frame's segments together enclose (no path to the image's edge
+      # but through a segment: a bowl's floor, too low over the table to be segmented, whose
+      # outline is its inside, its rim and a neighbour in front; a seam between two objects) take
+      # the nearest segment's track in the labelled masks
+      # (:func:`~rf_annotate_core.reprojection.fill_enclosed`); the instances' clouds, and so
+      # registration and matching, stay as segmented.
+      fill_enclosed: true
       # The antenna's boresight in its own frame (the tag reads' ``header.frame_id``): +x by REP
       # 103. The matcher's RSSI beam model turns it with each frame's antenna pose. (0, 0, 0) says
       # it is unknown: the beam is then taken to aim at the middle of the tracks.
