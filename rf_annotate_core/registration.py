@@ -199,6 +199,14 @@ class RegistrationConfig:
             other's (m): the inside and the outside of one bowl or mug, which registration
             kept apart where the inside's floor is not labelled (:func:`nested_pieces`); 0
             share turns this off.
+        shared_footprint: With ``join_pieces``: two final candidates also count as joined in
+            every frame where both were seen when each lies this much over the other's
+            footprint ...
+        shared_surface_m: ... and nine tenths of the smaller one's points lie within this
+            of the larger one's (m): two pieces of one surface (a can's label cut along a
+            seam in the frames where both pieces were segments of their own), not a
+            neighbour whose surface a larger track took in, which reaches past it; 0
+            share turns this off.
         seed: Seed of the point sub-sampling.
         brute_force: Nearest neighbours by exhaustive search instead of KD-trees (the
             reference path of the speed benchmark; same answers, much slower).
@@ -243,6 +251,8 @@ class RegistrationConfig:
     drop_joined_pairs: bool = True
     nested_share: float = 0.8
     nested_height_m: float = 0.015
+    shared_footprint: float = 0.75
+    shared_surface_m: float = 0.005
     seed: int = 0
     brute_force: bool = False
 
@@ -276,15 +286,16 @@ class RegistrationConfig:
                      'min_reverse_inlier_fraction', 'handover_overlap', 'handover_max_together',
                      'min_part_inlier_fraction', 'enclosed_fraction', 'enclosed_max_seen',
                      'beside_together', 'beside_seen', 'restart_share', 'absorb_min_inlier',
-                     'nested_share')
+                     'nested_share', 'shared_footprint')
         for name in fractions:
             value = getattr(self, name)
             if not (0.0 <= value < 1.0 if name == 'chamfer_trim' else 0.0 <= value <= 1.0):
                 span = '[0, 1)' if name == 'chamfer_trim' else '[0, 1]'
                 msg = f'RegistrationConfig.{name} must be a fraction in {span}, got {value!r}'
                 raise ConfigError(msg)
-        if self.nested_height_m < 0:
-            msg = f'RegistrationConfig.nested_height_m must be >= 0, got {self.nested_height_m}'
+        if self.nested_height_m < 0 or self.shared_surface_m < 0:
+            msg = ('RegistrationConfig.nested_height_m and shared_surface_m must be >= 0, got '
+                   f'{self.nested_height_m} and {self.shared_surface_m}')
             raise ConfigError(msg)
         if self.max_sample_rows < 0:
             msg = f'RegistrationConfig.max_sample_rows must be >= 0, got {self.max_sample_rows}'
@@ -987,36 +998,80 @@ def joined_counts(tracks: Sequence[Track], joints: Joints) -> dict[tuple[int, in
 
 def nested_pieces(tracks: Sequence[Track], config: RegistrationConfig,
                   ) -> dict[tuple[int, int], int]:
-    """Track id pair (a < b) -> the frames where both were seen, for the pairs of which one
-    stands within the other's footprint at the other's height: at least ``nested_share`` of
-    one's points lie over the convex hull of the other's on the ground (world x-y, give or
-    take ``enclosed_tolerance_m``), and their lowest and highest points (5th and 95th
-    percentiles of z) are within ``nested_height_m`` of each other's. Solid objects do not
-    overlap, so such two are the inside and the outside of one bowl or mug that registration
-    kept apart (the inside's floor unlabelled, the two never met in a frame); a can standing
-    in a bowl rises above its rim, and a box on a box stands on its top. Empty with
-    ``nested_share`` 0."""
-    if config.nested_share <= 0:
+    """Track id pair (a < b) -> the frames where both were seen, for the pairs that are
+    pieces of one object by where they lie (solid objects do not overlap):
+
+    - one stands within the other's footprint at the other's height: at least
+      ``nested_share`` of one's points lie over the convex hull of the other's on the ground
+      (world x-y, give or take ``enclosed_tolerance_m``), and their lowest and highest points
+      (5th and 95th percentiles of z) are within ``nested_height_m`` of each other's: the
+      inside and the outside of one bowl or mug that registration kept apart (the inside's
+      floor unlabelled, the two never met in a frame); a can standing in a bowl rises above
+      its rim, and a box on a box stands on its top;
+    - or each lies ``shared_footprint`` or more over the other's footprint and nine tenths of
+      the smaller one's points lie within ``shared_surface_m`` of the larger one's: two
+      pieces of one surface, seen as two segments in most frames where both were seen (so
+      registration's own merging leaves them apart as neighbours); a box on a box lies
+      above it, not on it, and a track that took in a neighbour's surface reaches past the
+      neighbour's footprint.
+
+    Empty with both shares 0."""
+    if config.nested_share <= 0 and config.shared_footprint <= 0:
         return {}
     shapes = [_ground_shape(t.points) for t in tracks]
-    tol = config.enclosed_tolerance_m
     out: dict[tuple[int, int], int] = {}
     for i, a in enumerate(tracks):
         for j in range(i + 1, len(tracks)):
-            b = tracks[j]
-            sa, sb = shapes[i], shapes[j]
+            b, sa, sb = tracks[j], shapes[i], shapes[j]
             if sa is None or sb is None:
                 continue
-            if (abs(sa[0] - sb[0]) > config.nested_height_m
-                    or abs(sa[1] - sb[1]) > config.nested_height_m):
-                continue
-            share = max(_inside_share(a.points[:, :2], sb[2], tol),
-                        _inside_share(b.points[:, :2], sa[2], tol))
-            if share >= config.nested_share:
+            if _nested(a, b, sa, sb, config) or _one_surface(a, b, sa, sb, config):
                 together = np.intersect1d(a.frame_indices, b.frame_indices).size
                 if together:
                     out[(min(a.track_id, b.track_id), max(a.track_id, b.track_id))] = together
     return out
+
+
+_Shape = tuple[float, float, FloatArray]
+
+
+def _nested(a: Track, b: Track, sa: _Shape, sb: _Shape, config: RegistrationConfig) -> bool:
+    """One of the two within the other's footprint at its height (:func:`nested_pieces`)."""
+    if (config.nested_share <= 0 or abs(sa[0] - sb[0]) > config.nested_height_m
+            or abs(sa[1] - sb[1]) > config.nested_height_m):
+        return False
+    tol = config.enclosed_tolerance_m
+    if max(_box_share(a.points, b.points, tol),
+           _box_share(b.points, a.points, tol)) < config.nested_share:
+        return False
+    return max(_inside_share(a.points[:, :2], sb[2], tol),
+               _inside_share(b.points[:, :2], sa[2], tol)) >= config.nested_share
+
+
+def _box_share(points: FloatArray, other: FloatArray, tolerance: float) -> float:
+    """Share of ``points`` over the ground box (x-y) of ``other``'s, give or take
+    ``tolerance``: at least their share over its hull."""
+    lo, hi = other[:, :2].min(axis=0) - tolerance, other[:, :2].max(axis=0) + tolerance
+    xy = points[:, :2]
+    return float(np.mean(np.all((xy >= lo) & (xy <= hi), axis=1)))
+
+
+def _one_surface(a: Track, b: Track, sa: _Shape, sb: _Shape,
+                 config: RegistrationConfig) -> bool:
+    """The two over each other's footprint, the smaller on the larger (:func:`nested_pieces`)."""
+    if config.shared_footprint <= 0:
+        return False
+    tol = config.enclosed_tolerance_m
+    if min(_box_share(a.points, b.points, tol),
+           _box_share(b.points, a.points, tol)) < config.shared_footprint:
+        return False  # the hulls lie within the boxes: no need to test them
+    if min(_inside_share(a.points[:, :2], sb[2], tol),
+           _inside_share(b.points[:, :2], sa[2], tol)) < config.shared_footprint:
+        return False
+    small, large = (a, b) if a.points.shape[0] <= b.points.shape[0] else (b, a)
+    bound = 2 * config.shared_surface_m
+    dist = nearest_distances(small.points, config.index(large.points), bound)
+    return float(np.percentile(dist, 90.0)) <= config.shared_surface_m
 
 
 def _ground_shape(points: FloatArray) -> tuple[float, float, FloatArray] | None:

@@ -127,8 +127,55 @@ def test_the_inside_and_outside_of_a_bowl_kept_apart_are_nested_pieces_and_a_can
     assert piece_counts(tracks, {(1, 4): frozenset({1, 2})}, cfg) == {(1, 2): 7, (1, 4): 2}
     merged = join_pieces(tracks, piece_counts(tracks, {}, cfg), cfg)
     assert [t.member_ids for t in merged] == [(1, 2), (3,), (4,), (5,)]
-    with pytest.raises(ConfigError, match='nested_height_m must be >= 0'):
+    with pytest.raises(ConfigError, match='nested_height_m and shared_surface_m must be >= 0'):
         RegistrationConfig(nested_height_m=-0.01)
+
+
+def cube_surface(centre: tuple[float, float, float], side: float,
+                 spacing: float = 0.004) -> np.ndarray:
+    """Grid points on the six faces of an axis-aligned cube (m)."""
+    g = np.arange(-side / 2, side / 2 + 1e-9, spacing)
+    a, b = (m.ravel() for m in np.meshgrid(g, g))
+    faces = []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            f = np.zeros((a.size, 3))
+            f[:, axis] = sign * side / 2
+            f[:, [k for k in range(3) if k != axis]] = np.stack([a, b], axis=1)
+            faces.append(f)
+    return np.unique(np.concatenate(faces), axis=0) + np.asarray(centre)
+
+
+def test_two_pieces_of_one_surface_over_one_footprint_are_pieces_and_neighbours_not():
+    """A can whose label was cut along a seam: a track of its wall and one of a band of it
+    (the pieces seen as two segments in most frames), the band's top 18 mm under the wall's,
+    which the bowl rule's height check does not take. A cube beside a box whose track took
+    the cube's surface in, a box standing on a box of the same footprint, and a sleeve 8 mm
+    outside a can are no pieces."""
+    from rf_annotate_core.registration import nested_pieces
+
+    cfg = RegistrationConfig()
+    wall = ring(0.025, 0.0, 0.12, n=3000)
+    band = ring(0.025, 0.02, 0.10, n=1500)
+    band[:, :2] += np.random.default_rng(1).normal(0.0, 0.001, (band.shape[0], 2))
+    box, cube = cube_surface((0.5, 0.0, 0.06), 0.12), cube_surface((0.585, 0.0, 0.025), 0.05)
+    lower = cube_surface((1.0, 0.0, 0.05), 0.10)
+    upper = cube_surface((1.0, 0.0, 0.15), 0.10)
+    sleeve = ring(0.033, 0.02, 0.10, n=1500)
+    sleeve[:, 1] += 2.0
+    tracks = [cloud_track(1, wall), cloud_track(2, band, range(2, 10)),
+              cloud_track(3, np.concatenate([box, cube])), cloud_track(4, cube),
+              cloud_track(5, lower), cloud_track(6, upper),
+              cloud_track(7, ring(0.025, 0.0, 0.12, n=3000) + np.array([0.0, 2.0, 0.0])),
+              cloud_track(8, sleeve)]
+    assert nested_pieces(tracks, cfg) == {(1, 2): 8}
+    assert nested_pieces(tracks, RegistrationConfig(nested_share=0.0)) == {(1, 2): 8}
+    assert nested_pieces(tracks, RegistrationConfig(shared_footprint=0.0)) == {}
+    assert nested_pieces(tracks, RegistrationConfig(shared_surface_m=0.0005)) == {}
+    merged = join_pieces(tracks, nested_pieces(tracks, cfg), cfg, tagged={1})
+    assert [t.member_ids for t in merged][:2] == [(1, 2), (3,)]
+    with pytest.raises(ConfigError, match='shared_surface_m must be >= 0'):
+        RegistrationConfig(shared_surface_m=-0.01)
 
 
 def test_a_chain_of_joined_pieces_becomes_one_track():

@@ -156,6 +156,14 @@
         # and the outside of one bowl or mug, which registration kept apart where the inside's
         # floor is not labelled (:func:`nested_pieces`); 0 share turns this off.
         nested_height_m: 0.015
+        # With ``join_pieces``: two final candidates also count as joined in every frame where
+        # both were seen when each lies this much over the other's footprint ...
+        shared_footprint: 0.75
+        # ... and nine tenths of the smaller one's points lie within this of the larger one's (m):
+        # two pieces of one surface (a can's label cut along a seam in the frames where both
+        # pieces were segments of their own), not a neighbour whose surface a larger track took
+        # in, which reaches past it; 0 share turns this off.
+        shared_surface_m: 0.005
         # Seed of the point sub-sampling.
         seed: 0
         # Nearest neighbours by exhaustive search instead of KD-trees (the reference path of the
