@@ -131,27 +131,14 @@ def test_the_inside_and_outside_of_a_bowl_kept_apart_are_nested_pieces_and_a_can
         RegistrationConfig(nested_height_m=-0.01)
 
 
-def cube_surface(centre: tuple[float, float, float], side: float,
-                 spacing: float = 0.004) -> np.ndarray:
-    """Grid points on the six faces of an axis-aligned cube (m)."""
-    g = np.arange(-side / 2, side / 2 + 1e-9, spacing)
-    a, b = (m.ravel() for m in np.meshgrid(g, g))
-    faces = []
-    for axis in range(3):
-        for sign in (-1.0, 1.0):
-            f = np.zeros((a.size, 3))
-            f[:, axis] = sign * side / 2
-            f[:, [k for k in range(3) if k != axis]] = np.stack([a, b], axis=1)
-            faces.append(f)
-    return np.unique(np.concatenate(faces), axis=0) + np.asarray(centre)
-
-
 def test_two_pieces_of_one_surface_over_one_footprint_are_pieces_and_neighbours_not():
     """A can whose label was cut along a seam: a track of its wall and one of a band of it
     (the pieces seen as two segments in most frames), the band's top 18 mm under the wall's,
     which the bowl rule's height check does not take. A cube beside a box whose track took
     the cube's surface in, a box standing on a box of the same footprint, and a sleeve 8 mm
     outside a can are no pieces."""
+    from test_registration import cube_surface
+
     from rf_annotate_core.registration import nested_pieces
 
     cfg = RegistrationConfig()
