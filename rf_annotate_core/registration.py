@@ -31,6 +31,7 @@ candidate.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TypeAlias
@@ -207,6 +208,13 @@ class RegistrationConfig:
             seam in the frames where both pieces were segments of their own), not a
             neighbour whose surface a larger track took in, which reaches past it; 0
             share turns this off.
+        wall_fit: With ``join_pieces``: two final candidates also count as joined in every
+            frame where both were seen when their lowest and highest points are within
+            ``nested_height_m`` of each other's, they come within ``wall_gap_m`` of each
+            other, and together they lie on one circle on the ground: nine tenths of their
+            points within this share of its radius of it (arcs of one bowl's wall around
+            what stands in it); 0 turns this off.
+        wall_gap_m: See ``wall_fit`` (m).
         seed: Seed of the point sub-sampling.
         brute_force: Nearest neighbours by exhaustive search instead of KD-trees (the
             reference path of the speed benchmark; same answers, much slower).
@@ -253,6 +261,8 @@ class RegistrationConfig:
     nested_height_m: float = 0.015
     shared_footprint: float = 0.75
     shared_surface_m: float = 0.005
+    wall_fit: float = 0.25
+    wall_gap_m: float = 0.015
     seed: int = 0
     brute_force: bool = False
 
@@ -286,16 +296,17 @@ class RegistrationConfig:
                      'min_reverse_inlier_fraction', 'handover_overlap', 'handover_max_together',
                      'min_part_inlier_fraction', 'enclosed_fraction', 'enclosed_max_seen',
                      'beside_together', 'beside_seen', 'restart_share', 'absorb_min_inlier',
-                     'nested_share', 'shared_footprint')
+                     'nested_share', 'shared_footprint', 'wall_fit')
         for name in fractions:
             value = getattr(self, name)
             if not (0.0 <= value < 1.0 if name == 'chamfer_trim' else 0.0 <= value <= 1.0):
                 span = '[0, 1)' if name == 'chamfer_trim' else '[0, 1]'
                 msg = f'RegistrationConfig.{name} must be a fraction in {span}, got {value!r}'
                 raise ConfigError(msg)
-        if self.nested_height_m < 0 or self.shared_surface_m < 0:
-            msg = ('RegistrationConfig.nested_height_m and shared_surface_m must be >= 0, got '
-                   f'{self.nested_height_m} and {self.shared_surface_m}')
+        if min(self.nested_height_m, self.shared_surface_m, self.wall_gap_m) < 0:
+            msg = ('RegistrationConfig.nested_height_m, shared_surface_m and wall_gap_m must be '
+                   f'>= 0, got {self.nested_height_m}, {self.shared_surface_m} and '
+                   f'{self.wall_gap_m}')
             raise ConfigError(msg)
         if self.max_sample_rows < 0:
             msg = f'RegistrationConfig.max_sample_rows must be >= 0, got {self.max_sample_rows}'
@@ -1013,10 +1024,13 @@ def nested_pieces(tracks: Sequence[Track], config: RegistrationConfig,
       pieces of one surface, seen as two segments in most frames where both were seen (so
       registration's own merging leaves them apart as neighbours); a box on a box lies
       above it, not on it, and a track that took in a neighbour's surface reaches past the
-      neighbour's footprint.
+      neighbour's footprint;
+    - or, at one height and touching, together they lie on one circle on the ground (within
+      ``wall_fit`` of its radius): arcs of one bowl's wall cut apart around what stands in
+      it; two cans or boxes side by side lie on no one circle.
 
-    Empty with both shares 0."""
-    if config.nested_share <= 0 and config.shared_footprint <= 0:
+    Empty with all three off."""
+    if config.nested_share <= 0 and config.shared_footprint <= 0 and config.wall_fit <= 0:
         return {}
     shapes = [_ground_shape(t.points) for t in tracks]
     out: dict[tuple[int, int], int] = {}
@@ -1025,7 +1039,8 @@ def nested_pieces(tracks: Sequence[Track], config: RegistrationConfig,
             b, sa, sb = tracks[j], shapes[i], shapes[j]
             if sa is None or sb is None:
                 continue
-            if _nested(a, b, sa, sb, config) or _one_surface(a, b, sa, sb, config):
+            if (_nested(a, b, sa, sb, config) or _one_surface(a, b, sa, sb, config)
+                    or _one_wall(a, b, sa, sb, config)):
                 together = np.intersect1d(a.frame_indices, b.frame_indices).size
                 if together:
                     out[(min(a.track_id, b.track_id), max(a.track_id, b.track_id))] = together
@@ -1072,6 +1087,35 @@ def _one_surface(a: Track, b: Track, sa: _Shape, sb: _Shape,
     bound = 2 * config.shared_surface_m
     dist = nearest_distances(small.points, config.index(large.points), bound)
     return float(np.percentile(dist, 90.0)) <= config.shared_surface_m
+
+
+def _one_wall(a: Track, b: Track, sa: _Shape, sb: _Shape, config: RegistrationConfig) -> bool:
+    """The two at one height, touching, on one circle on the ground (:func:`nested_pieces`)."""
+    if (config.wall_fit <= 0 or abs(sa[0] - sb[0]) > config.nested_height_m
+            or abs(sa[1] - sb[1]) > config.nested_height_m):
+        return False
+    gap = config.wall_gap_m
+    lo = np.maximum(a.points.min(axis=0), b.points.min(axis=0))
+    hi = np.minimum(a.points.max(axis=0), b.points.max(axis=0))
+    if float(np.max(lo - hi)) > gap:  # their boxes lie farther apart than the gap
+        return False
+    if float(nearest_distances(a.points, config.index(b.points), 2 * gap).min()) > gap:
+        return False
+    return _circle_spread(np.concatenate([a.points[:, :2], b.points[:, :2]])) <= config.wall_fit
+
+
+def _circle_spread(xy: FloatArray) -> float:
+    """90th percentile of the points' distances to the least-squares circle through them, as
+    a share of its radius (inf where no circle fits)."""
+    design = np.column_stack([xy, np.ones(xy.shape[0])])
+    coef = np.linalg.lstsq(design, -(xy * xy).sum(axis=1), rcond=None)[0]
+    centre = -0.5 * coef[:2]
+    r2 = float(centre @ centre - coef[2])
+    if not r2 > 0:
+        return math.inf
+    radius = math.sqrt(r2)
+    off = np.abs(np.linalg.norm(xy - centre, axis=1) - radius)
+    return float(np.percentile(off, 90.0)) / radius
 
 
 def _ground_shape(points: FloatArray) -> tuple[float, float, FloatArray] | None:

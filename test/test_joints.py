@@ -122,12 +122,14 @@ def test_the_inside_and_outside_of_a_bowl_kept_apart_are_nested_pieces_and_a_can
               cloud_track(4, ring(0.07, 0.0, 0.06, x=0.16)),  # a bowl beside it
               cloud_track(5, ring(0.07, 0.06, 0.12))]  # a bowl standing on it
     assert nested_pieces(tracks, cfg) == {(1, 2): 7}
-    assert nested_pieces(tracks, RegistrationConfig(nested_share=0.0)) == {}
+    # the inside and the outside lie on one circle too: the wall rule alone finds them
+    assert nested_pieces(tracks, RegistrationConfig(nested_share=0.0)) == {(1, 2): 7}
+    assert nested_pieces(tracks, RegistrationConfig(nested_share=0.0, wall_fit=0.0)) == {}
     assert piece_counts(tracks, {}, cfg) == {(1, 2): 7}
     assert piece_counts(tracks, {(1, 4): frozenset({1, 2})}, cfg) == {(1, 2): 7, (1, 4): 2}
     merged = join_pieces(tracks, piece_counts(tracks, {}, cfg), cfg)
     assert [t.member_ids for t in merged] == [(1, 2), (3,), (4,), (5,)]
-    with pytest.raises(ConfigError, match='nested_height_m and shared_surface_m must be >= 0'):
+    with pytest.raises(ConfigError, match='nested_height_m, shared_surface_m and wall_gap_m'):
         RegistrationConfig(nested_height_m=-0.01)
 
 
@@ -156,13 +158,53 @@ def test_two_pieces_of_one_surface_over_one_footprint_are_pieces_and_neighbours_
               cloud_track(7, ring(0.025, 0.0, 0.12, n=3000) + np.array([0.0, 2.0, 0.0])),
               cloud_track(8, sleeve)]
     assert nested_pieces(tracks, cfg) == {(1, 2): 8}
-    assert nested_pieces(tracks, RegistrationConfig(nested_share=0.0)) == {(1, 2): 8}
-    assert nested_pieces(tracks, RegistrationConfig(shared_footprint=0.0)) == {}
-    assert nested_pieces(tracks, RegistrationConfig(shared_surface_m=0.0005)) == {}
+    only = {'nested_share': 0.0, 'wall_fit': 0.0}
+    assert nested_pieces(tracks, RegistrationConfig(**only)) == {(1, 2): 8}
+    assert nested_pieces(tracks, RegistrationConfig(**only, shared_footprint=0.0)) == {}
+    assert nested_pieces(tracks, RegistrationConfig(**only, shared_surface_m=0.0005)) == {}
     merged = join_pieces(tracks, nested_pieces(tracks, cfg), cfg, tagged={1})
     assert [t.member_ids for t in merged][:2] == [(1, 2), (3,)]
-    with pytest.raises(ConfigError, match='shared_surface_m must be >= 0'):
+    with pytest.raises(ConfigError, match='wall_gap_m must be >= 0'):
         RegistrationConfig(shared_surface_m=-0.01)
+
+
+def arc(radius: float, start_deg: float, stop_deg: float, z0: float, z1: float,
+        x: float = 0.0, n: int = 600) -> np.ndarray:
+    """Points on an arc of a vertical wall of ``radius`` between two angles (deg), z0 to z1."""
+    rng = np.random.default_rng(int(start_deg) + 1000)
+    a = np.radians(rng.uniform(start_deg, stop_deg, n))
+    return np.stack([x + radius * np.cos(a), radius * np.sin(a), rng.uniform(z0, z1, n)], 1)
+
+
+def test_arcs_of_one_bowls_wall_at_one_height_are_pieces_and_cans_side_by_side_not():
+    """A bowl's wall cut into three arcs around a can standing in it (10 degree gaps: 1.2 cm
+    apart), each arc seen from the rim down to the foot: the arcs are pieces of one object,
+    the can is not (taller). Two cans of one height touching side by side, two boxes of one
+    height touching, and arcs of two bowls side by side lie on no one circle."""
+    from test_registration import cube_surface
+
+    from rf_annotate_core.registration import nested_pieces
+
+    cfg = RegistrationConfig(nested_share=0.0, shared_footprint=0.0)
+    tracks = [cloud_track(1, arc(0.07, 0, 110, 0.0, 0.06)),
+              cloud_track(2, arc(0.07, 120, 230, 0.0, 0.06)),
+              cloud_track(3, arc(0.066, 240, 350, 0.004, 0.058)),
+              cloud_track(4, ring(0.02, 0.006, 0.14)),  # the can in it
+              cloud_track(5, ring(0.025, 0.0, 0.12, x=1.0)),  # two cans side by side
+              cloud_track(6, ring(0.025, 0.0, 0.12, x=1.05)),
+              cloud_track(7, cube_surface((2.0, 0.0, 0.05), 0.10)),  # two boxes
+              cloud_track(8, cube_surface((2.1, 0.0, 0.05), 0.10)),
+              cloud_track(9, arc(0.07, -60, 60, 0.0, 0.06, x=3.0)),  # two bowls' near arcs
+              cloud_track(10, arc(0.07, 120, 240, 0.0, 0.06, x=3.145))]
+    assert nested_pieces(tracks, cfg) == {(1, 2): 10, (1, 3): 10, (2, 3): 10}
+    merged = join_pieces(tracks, nested_pieces(tracks, cfg), cfg, tagged={2})
+    assert merged[0].track_id == 2  # under the tagged arc's id
+    assert sorted(merged[0].member_ids) == [1, 2, 3]
+    assert [t.member_ids for t in merged[1:]] == [(k,) for k in range(4, 11)]
+    assert nested_pieces(tracks, RegistrationConfig(nested_share=0.0, shared_footprint=0.0,
+                                                    wall_fit=0.0)) == {}
+    assert nested_pieces(tracks, RegistrationConfig(nested_share=0.0, shared_footprint=0.0,
+                                                    wall_gap_m=0.005)) == {}
 
 
 def test_a_chain_of_joined_pieces_becomes_one_track():

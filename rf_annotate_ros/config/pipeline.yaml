@@ -164,6 +164,14 @@
         # pieces were segments of their own), not a neighbour whose surface a larger track took
         # in, which reaches past it; 0 share turns this off.
         shared_surface_m: 0.005
+        # With ``join_pieces``: two final candidates also count as joined in every frame where
+        # both were seen when their lowest and highest points are within ``nested_height_m`` of
+        # each other's, they come within ``wall_gap_m`` of each other, and together they lie on
+        # one circle on the ground: nine tenths of their points within this share of its radius of
+        # it (arcs of one bowl's wall around what stands in it); 0 turns this off.
+        wall_fit: 0.25
+        # See ``wall_fit`` (m).
+        wall_gap_m: 0.015
         # Seed of the point sub-sampling.
         seed: 0
         # Nearest neighbours by exhaustive search instead of KD-trees (the reference path of the
