@@ -262,7 +262,7 @@ class RegistrationConfig:
     shared_footprint: float = 0.75
     shared_surface_m: float = 0.005
     wall_fit: float = 0.25
-    wall_gap_m: float = 0.015
+    wall_gap_m: float = 0.03
     seed: int = 0
     brute_force: bool = False
 

@@ -177,8 +177,9 @@ def arc(radius: float, start_deg: float, stop_deg: float, z0: float, z1: float,
 
 
 def test_arcs_of_one_bowls_wall_at_one_height_are_pieces_and_cans_side_by_side_not():
-    """A bowl's wall cut into three arcs around a can standing in it (10 degree gaps: 1.2 cm
-    apart), each arc seen from the rim down to the foot: the arcs are pieces of one object,
+    """A bowl's wall cut into three arcs around a can standing in it (gaps of 10, 20 and 10
+    degrees: 1.2 to 2.6 cm), each arc seen from the rim down to the foot: the arcs are
+    pieces of one object, and at a gap of 1.5 cm only the two pairs nearer than that are;
     the can is not (taller). Two cans of one height touching side by side, two boxes of one
     height touching, and arcs of two bowls side by side lie on no one circle."""
     from test_registration import cube_surface
@@ -188,7 +189,7 @@ def test_arcs_of_one_bowls_wall_at_one_height_are_pieces_and_cans_side_by_side_n
     cfg = RegistrationConfig(nested_share=0.0, shared_footprint=0.0)
     tracks = [cloud_track(1, arc(0.07, 0, 110, 0.0, 0.06)),
               cloud_track(2, arc(0.07, 120, 230, 0.0, 0.06)),
-              cloud_track(3, arc(0.066, 240, 350, 0.004, 0.058)),
+              cloud_track(3, arc(0.066, 250, 350, 0.004, 0.058)),
               cloud_track(4, ring(0.02, 0.006, 0.14)),  # the can in it
               cloud_track(5, ring(0.025, 0.0, 0.12, x=1.0)),  # two cans side by side
               cloud_track(6, ring(0.025, 0.0, 0.12, x=1.05)),
@@ -204,7 +205,8 @@ def test_arcs_of_one_bowls_wall_at_one_height_are_pieces_and_cans_side_by_side_n
     assert nested_pieces(tracks, RegistrationConfig(nested_share=0.0, shared_footprint=0.0,
                                                     wall_fit=0.0)) == {}
     assert nested_pieces(tracks, RegistrationConfig(nested_share=0.0, shared_footprint=0.0,
-                                                    wall_gap_m=0.005)) == {}
+                                                    wall_gap_m=0.015)) == {(1, 2): 10,
+                                                                           (1, 3): 10}
 
 
 def test_a_chain_of_joined_pieces_becomes_one_track():

@@ -171,7 +171,7 @@
         # it (arcs of one bowl's wall around what stands in it); 0 turns this off.
         wall_fit: 0.25
         # See ``wall_fit`` (m).
-        wall_gap_m: 0.015
+        wall_gap_m: 0.03
         # Seed of the point sub-sampling.
         seed: 0
         # Nearest neighbours by exhaustive search instead of KD-trees (the reference path of the
