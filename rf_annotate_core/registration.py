@@ -1050,10 +1050,15 @@ def nested_pieces(tracks: Sequence[Track], config: RegistrationConfig,
 _Shape = tuple[float, float, FloatArray]
 
 
+def _one_height(sa: _Shape, sb: _Shape, config: RegistrationConfig) -> bool:
+    """Lowest and highest points of two clouds within ``nested_height_m`` of each other's."""
+    return (abs(sa[0] - sb[0]) <= config.nested_height_m
+            and abs(sa[1] - sb[1]) <= config.nested_height_m)
+
+
 def _nested(a: Track, b: Track, sa: _Shape, sb: _Shape, config: RegistrationConfig) -> bool:
     """One of the two within the other's footprint at its height (:func:`nested_pieces`)."""
-    if (config.nested_share <= 0 or abs(sa[0] - sb[0]) > config.nested_height_m
-            or abs(sa[1] - sb[1]) > config.nested_height_m):
+    if config.nested_share <= 0 or not _one_height(sa, sb, config):
         return False
     tol = config.enclosed_tolerance_m
     if max(_box_share(a.points, b.points, tol),
@@ -1091,13 +1096,11 @@ def _one_surface(a: Track, b: Track, sa: _Shape, sb: _Shape,
 
 def _one_wall(a: Track, b: Track, sa: _Shape, sb: _Shape, config: RegistrationConfig) -> bool:
     """The two at one height, touching, on one circle on the ground (:func:`nested_pieces`)."""
-    if (config.wall_fit <= 0 or abs(sa[0] - sb[0]) > config.nested_height_m
-            or abs(sa[1] - sb[1]) > config.nested_height_m):
+    if config.wall_fit <= 0 or not _one_height(sa, sb, config):
         return False
     gap = config.wall_gap_m
-    lo = np.maximum(a.points.min(axis=0), b.points.min(axis=0))
-    hi = np.minimum(a.points.max(axis=0), b.points.max(axis=0))
-    if float(np.max(lo - hi)) > gap:  # their boxes lie farther apart than the gap
+    if box_gap(a.points.min(axis=0), a.points.max(axis=0), b.points.min(axis=0),
+               b.points.max(axis=0)) > gap:  # no tree where the boxes lie too far apart
         return False
     if float(nearest_distances(a.points, config.index(b.points), 2 * gap).min()) > gap:
         return False
